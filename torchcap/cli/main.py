@@ -21,7 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     from torchcap.cli.config_cmd import add_config_parser
     from torchcap.cli.demo import add_demo_parser
     from torchcap.cli.detect_cmd import add_detect_parser
+    from torchcap.cli.eval_cmd import add_eval_parser
     from torchcap.cli.models_cmd import add_models_parser
+    from torchcap.cli.synth_cmd import add_synth_parser
     from torchcap.cli.template_cmd import add_template_parser
 
     parser = argparse.ArgumentParser(
@@ -35,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_parser(sub)
     add_detect_parser(sub)
     add_models_parser(sub)
+    add_synth_parser(sub)
+    add_eval_parser(sub)
     return parser
 
 

@@ -14,8 +14,22 @@ from torchcap.eval.metrics import (
     silhouette_iou,
     vertex_errors,
 )
+from torchcap.eval.sequence import (
+    EvalReport,
+    GroundTruth,
+    Prediction,
+    evaluate,
+    load_ground_truth,
+    load_prediction,
+)
 
 __all__ = [
+    "EvalReport",
+    "GroundTruth",
+    "Prediction",
+    "evaluate",
+    "load_ground_truth",
+    "load_prediction",
     "acceleration_error",
     "chamfer_distance",
     "jitter",

@@ -8,7 +8,7 @@ torchcap, ``uint8`` (numpy) at the boundary to files and OpenCV (see
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -36,6 +36,8 @@ DEFAULT_BACKGROUND = (1.0, 1.0, 1.0)
 UINT8_MAX = 255
 
 ImageLike = torch.Tensor | np.ndarray
+Texture = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+"""A procedural texture: ``(coords (M, C), albedo (M, 3)) -> albedo (M, 3)``."""
 ColorLike = ImageLike | Sequence[float] | float
 
 
@@ -115,6 +117,8 @@ def shade(
     diffuse: float = DEFAULT_DIFFUSE,
     background: ColorLike | None = None,
     two_sided: bool = True,
+    texcoords: torch.Tensor | None = None,
+    texture: Texture | None = None,
 ) -> torch.Tensor:
     """Lambert-shade rasterised fragments and composite them over a background.
 
@@ -135,6 +139,10 @@ def shade(
         background: Image ``(H, W, 3)`` (float ``[0, 1]`` or ``uint8``) or a
             colour; default :data:`DEFAULT_BACKGROUND`.
         two_sided: Flip normals that face away from the camera (lit back faces).
+        texcoords: Per-vertex texture coordinates ``(V, C)`` (e.g. rest-pose
+            positions for a solid texture), interpolated per pixel for ``texture``.
+        texture: Procedural texture ``texture(coords (M, C), albedo (M, 3)) ->
+            albedo (M, 3)`` applied per pixel; needs ``texcoords``.
 
     Returns:
         Image ``(H, W, 3)`` in ``[0, 1]``, dtype of ``vertices_cam``.
@@ -184,7 +192,14 @@ def shade(
         point = (bary * vertices_cam[corner]).sum(-2)  # the camera sits at the origin
         n = torch.where(((n * point).sum(-1) > 0)[:, None], -n, n)
     lambert = (n @ light).clamp_min(0.0)
-    rgb = (bary * albedo[corner]).sum(-2) * (ambient + diffuse * lambert)[:, None]
+    pixel_albedo = (bary * albedo[corner]).sum(-2)
+    if texture is not None:
+        if texcoords is None or texcoords.dim() != 2 or texcoords.shape[0] != num_v:
+            got = None if texcoords is None else tuple(texcoords.shape)
+            raise ShapeError(f"texture needs texcoords of shape ({num_v}, C), got {got}")
+        coords = (bary * texcoords.to(like)[corner]).sum(-2)
+        pixel_albedo = texture(coords, pixel_albedo).clamp(0.0, 1.0)
+    rgb = pixel_albedo * (ambient + diffuse * lambert)[:, None]
     image[mask] = rgb.clamp(0.0, 1.0)
     return image
 

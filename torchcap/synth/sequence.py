@@ -1,0 +1,348 @@
+"""Synthetic ground-truth sequences rendered through a known camera.
+
+A template is driven by real (BVH) or procedural motion and dressed in known
+cloth motion.
+:func:`synthesize` writes into a folder (formats in docs/formats.md):
+
+* ``video.mp4``: the rendered frames (mp4v);
+* ``template.npz``: the undeformed rig to give the tracker (``Template.save``);
+* ``camera.json``: the intrinsics (``Camera.save``);
+* ``gt.npz``: the pose, joints (3D and 2D), vertices with the cloth motion,
+  faces, bit-packed silhouettes and the camera matrix of every frame.
+
+Everything is deterministic for a given seed: the viewing direction, light,
+colours, background and sensor noise all derive from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.errors import ConfigError, InputFileError
+from torchcap.io.atomic import atomic_path
+from torchcap.io.bvh import read_bvh
+from torchcap.io.masks import pack_masks
+from torchcap.motion.procedural import MOTION_KINDS, procedural_motion
+from torchcap.motion.retarget import load_bvh_mapping, retarget_bvh
+from torchcap.render.rasterize import rasterize
+from torchcap.render.shading import shade
+from torchcap.rig.joints import JOINT_NAMES, PARAM_NAMES
+from torchcap.rig.template import Template
+from torchcap.synth.appearance import clothing_appearance
+from torchcap.synth.cloth import CLOTH_LEVELS, cloth_offsets
+from torchcap.synth.scene import (
+    photo_background,
+    place_subject,
+    procedural_background,
+    random_lighting,
+    transform_params,
+)
+
+DEFAULT_SIZE = (854, 480)
+DEFAULT_FPS = 30.0
+DEFAULT_FOV_DEG = 50.0
+DEFAULT_PROCEDURAL_FRAMES = 90
+DEFAULT_NOISE = 0.01
+"""Sensor noise: standard deviation of Gaussian noise on ``[0, 1]`` intensities."""
+
+YAW_RANGE_DEG = 40.0
+PITCH_RANGE_DEG = (0.0, 12.0)
+"""The seed draws the viewing yaw in ``±YAW_RANGE_DEG`` about the actor's initial
+front and the camera's downward pitch in ``PITCH_RANGE_DEG``."""
+
+BLUR_SHUTTER = 0.5
+"""Motion blur: the shutter is open for this fraction of the frame interval."""
+
+MAX_SIZE_PX = 4096
+MAX_FRAMES = 10000
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthOptions:
+    """Options of :func:`synthesize` (the ``torchcap synth`` flags).
+
+    Attributes:
+        bvh: BVH clip driving the motion; ``None`` for a procedural motion.
+        bvh_map: Mapping of the BVH's joints (default configs/rigs/bvh_cmu.yaml).
+        motion: Procedural motion kind when there is no BVH.
+        frames: Number of frames (default: the whole clip, or 90 procedural).
+        fps: Frame rate of the output.
+        size: ``(W, H)`` in pixels.
+        cloth: Cloth level, one of ``none``, ``loose``, ``skirt``.
+        background: A photo for the background; ``None`` for a procedural room.
+        seed: Random seed.
+        fov_deg: Horizontal field of view, degrees.
+        noise: Sensor noise standard deviation (intensities in ``[0, 1]``).
+        motion_blur: Sub-frames averaged per frame (1: no blur).
+        yaw_deg: Viewing yaw about the actor's initial front (default from the seed).
+        pitch_deg: Downward camera pitch (default from the seed).
+    """
+
+    bvh: str | None = None
+    bvh_map: str | None = None
+    motion: str = "walk"
+    frames: int | None = None
+    fps: float = DEFAULT_FPS
+    size: tuple[int, int] = DEFAULT_SIZE
+    cloth: str = "loose"
+    background: str | None = None
+    seed: int = 0
+    fov_deg: float = DEFAULT_FOV_DEG
+    noise: float = DEFAULT_NOISE
+    motion_blur: int = 1
+    yaw_deg: float | None = None
+    pitch_deg: float | None = None
+
+    def check(self) -> None:
+        """Raise :class:`ConfigError` on an out-of-range option."""
+        w, h = self.size
+        if not (16 <= w <= MAX_SIZE_PX and 16 <= h <= MAX_SIZE_PX):
+            raise ConfigError(f"size {w}x{h} is out of range; width and height must be in "
+                              f"16..{MAX_SIZE_PX} pixels")
+        if self.frames is not None and (isinstance(self.frames, bool) or not isinstance(
+                self.frames, int) or not 1 <= self.frames <= MAX_FRAMES):
+            raise ConfigError(f"--frames {self.frames} is out of range; use 1..{MAX_FRAMES}")
+        if not (math.isfinite(self.fps) and 1.0 <= self.fps <= 240.0):
+            raise ConfigError(f"--fps {self.fps:g} is out of range; use 1..240")
+        if self.cloth not in CLOTH_LEVELS:
+            raise ConfigError(f"--cloth {self.cloth!r} is unknown; choose one of "
+                              f"{', '.join(CLOTH_LEVELS)}")
+        if self.bvh is None and self.motion not in MOTION_KINDS:
+            raise ConfigError(f"--motion {self.motion!r} is unknown; choose one of "
+                              f"{', '.join(MOTION_KINDS)}")
+        if not (math.isfinite(self.fov_deg) and 10.0 <= self.fov_deg <= 120.0):
+            raise ConfigError(f"--fov {self.fov_deg:g} is out of range; use 10..120 degrees")
+        if not (math.isfinite(self.noise) and 0.0 <= self.noise <= 0.5):
+            raise ConfigError(f"--noise {self.noise:g} is out of range; use 0..0.5")
+        if not 1 <= self.motion_blur <= 16:
+            raise ConfigError(f"--motion-blur {self.motion_blur} is out of range; use 1..16 "
+                              "sub-frames (1 = no blur)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"--seed must be a non-negative integer, got {self.seed!r}")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"854x480"`` to ``(854, 480)``.
+
+    Raises:
+        ConfigError: If the text is not ``WxH`` with positive integers.
+    """
+    parts = str(text).lower().replace(" ", "").split("x")
+    if len(parts) == 2 and all(p.isdigit() for p in parts):
+        w, h = int(parts[0]), int(parts[1])
+        if w > 0 and h > 0:
+            return w, h
+    raise ConfigError(f"--size must be WxH in pixels, e.g. 854x480, got {text!r}")
+
+
+def _facing_yaw(params: torch.Tensor) -> float:
+    """Yaw (degrees) of the actor's front in the first frame (0: facing ``-z``)."""
+    from torchcap.geometry.rotations import axis_angle_to_matrix
+
+    front = axis_angle_to_matrix(params[0, 3:6].double()) @ torch.tensor(
+        [0.0, 0.0, -1.0], dtype=torch.float64)
+    return math.degrees(math.atan2(-float(front[0]), -float(front[2])))
+
+
+def _motion(template: Template, opts: SynthOptions) -> tuple[torch.Tensor, str, dict[str, Any]]:
+    if opts.bvh is not None:
+        clip = read_bvh(opts.bvh)
+        mapping = load_bvh_mapping(opts.bvh_map)
+        result = retarget_bvh(clip, template.skeleton.double(), opts.fps, opts.frames, mapping)
+        info = {"retarget_rms_mm": float(result.rms_m.mean() * 1000.0),
+                "retarget_max_mm": float(result.rms_m.max() * 1000.0)}
+        return result.params, Path(opts.bvh).name, info
+    frames = opts.frames or DEFAULT_PROCEDURAL_FRAMES
+    params = procedural_motion(frames, opts.fps, opts.motion, dtype=torch.float64)
+    return params, f"procedural:{opts.motion}", {}
+
+
+def _blur_vertices(vertices: torch.Tensor, f: int, k: int) -> list[torch.Tensor]:
+    """Vertices at ``k`` instants across the shutter, centred on frame ``f``."""
+    n = vertices.shape[0]
+    out = []
+    for tau in np.linspace(-0.5 * BLUR_SHUTTER, 0.5 * BLUR_SHUTTER, k):
+        t = min(max(f + float(tau), 0.0), n - 1.0)
+        i0 = int(math.floor(t))
+        i1 = min(i0 + 1, n - 1)
+        w = t - i0
+        out.append(vertices[i0] * (1.0 - w) + vertices[i1] * w)
+    return out
+
+
+class _VideoOut:
+    """An mp4v video written to a temporary file beside its target."""
+
+    def __init__(self, path: Path, width: int, height: int, fps: float) -> None:
+        self._ctx = atomic_path(path)
+        tmp = self._ctx.__enter__()
+        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+        self.writer = cv2.VideoWriter(str(tmp), fourcc, float(fps), (width, height))
+        if not self.writer.isOpened():
+            self._ctx.__exit__(None, None, None)
+            raise InputFileError(f"{path}: OpenCV cannot write a video here; check the folder")
+
+    def write(self, rgb_u8: np.ndarray) -> None:
+        self.writer.write(cv2.cvtColor(rgb_u8, cv2.COLOR_RGB2BGR))
+
+    def close(self, ok: bool) -> None:
+        self.writer.release()
+        if ok:
+            self._ctx.__exit__(None, None, None)
+        else:
+            err = RuntimeError("synth aborted")
+            self._ctx.__exit__(type(err), err, None)
+
+
+def synthesize(
+    out_dir: str | os.PathLike[str],
+    template: Template | None = None,
+    options: SynthOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Make a synthetic sequence with ground truth.
+
+    Args:
+        out_dir: Output folder (created; torchcap's files in it are replaced).
+        template: The actor (default :meth:`Template.default`).
+        options: :class:`SynthOptions`.
+        progress: Called as ``progress(done, total)`` after each rendered frame.
+
+    Returns:
+        Summary: ``out_dir``, ``num_frames``, ``size``, ``fps``, ``motion``,
+        ``cloth``, ``cloth_rms_mm`` (mean over frames), ``distance_m`` (camera
+        to subject centre), ``yaw_deg``, ``pitch_deg``, ``files`` and ``timings``
+        (seconds: ``motion``, ``render``, ``render_per_frame``, ``total``).
+
+    Raises:
+        ConfigError: On an out-of-range option.
+        InputFileError: On an unreadable BVH, background or output folder.
+        RigError: If the BVH's joints cannot be mapped.
+    """
+    opts = options or SynthOptions()
+    opts.check()
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputFileError(f"--out {out}: exists and is not a folder; choose another path")
+    template = template if template is not None else Template.default()
+    template = template.float()
+    rng = np.random.default_rng(opts.seed)
+
+    params_body, source, info = _motion(template, opts)
+    t_motion = time.perf_counter()
+    n = params_body.shape[0]
+    w, h = opts.size
+    camera = Camera.from_fov(w, h, opts.fov_deg)
+    yaw_draw = float(rng.uniform(-YAW_RANGE_DEG, YAW_RANGE_DEG))
+    pitch_draw = float(rng.uniform(*PITCH_RANGE_DEG))
+    yaw = opts.yaw_deg if opts.yaw_deg is not None else yaw_draw
+    pitch = opts.pitch_deg if opts.pitch_deg is not None else pitch_draw
+    with torch.no_grad():
+        body_vertices = template.pose(params_body.float())
+        placement = place_subject(body_vertices, camera, -_facing_yaw(params_body) + yaw, pitch)
+        params = transform_params(params_body, placement.rotation, placement.translation)
+        skinned = template.pose(params.float())
+        offsets = cloth_offsets(template, params.float(), opts.fps, opts.cloth, opts.seed)
+        vertices = skinned + offsets
+        joints3d = template.skeleton(params).joints
+        joints2d = camera.project(joints3d.float())
+    if opts.background is not None:
+        background = photo_background(opts.background, w, h)
+    else:
+        background = procedural_background(camera, placement, seed=opts.seed)
+    light = random_lighting(opts.seed)
+    look = clothing_appearance(template, opts.seed)
+    bg = torch.from_numpy(background)
+    faces = template.faces
+
+    out.mkdir(parents=True, exist_ok=True)
+    masks = np.zeros((n, h, w), dtype=bool)
+    video = _VideoOut(out / "video.mp4", w, h, opts.fps)
+    ok = False
+    t_render0 = time.perf_counter()
+    if progress is not None:
+        progress(0, n)
+    try:
+        with torch.no_grad():
+            for f in range(n):
+                instants = ([vertices[f]] if opts.motion_blur == 1
+                            else _blur_vertices(vertices, f, opts.motion_blur))
+                acc = torch.zeros(h, w, 3)
+                for k, verts in enumerate(instants):
+                    frags = rasterize(verts, faces, camera)
+                    acc += shade(frags, verts, faces, look.colors, light_dir=light.direction,
+                                 ambient=light.ambient, diffuse=light.diffuse, background=bg,
+                                 texcoords=look.texcoords, texture=look.texture)
+                    if opts.motion_blur == 1 or k == len(instants) // 2:
+                        masks[f] = frags.mask.numpy()
+                if opts.motion_blur > 1 and len(instants) % 2 == 0:
+                    masks[f] = rasterize(vertices[f], faces, camera).mask.numpy()
+                image = (acc / len(instants)).numpy()
+                if opts.noise > 0:
+                    noise_rng = np.random.default_rng([opts.seed, f])
+                    image = image + noise_rng.normal(0.0, opts.noise, image.shape).astype(
+                        np.float32)
+                video.write(np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8))
+                if progress is not None:
+                    progress(f + 1, n)
+        ok = True
+    finally:
+        video.close(ok)
+    t_render = time.perf_counter() - t_render0
+
+    template.save(out / "template.npz")
+    camera.save(out / "camera.json")
+    cloth_rms = offsets.norm(dim=-1).pow(2).mean(-1).sqrt() * 1000.0
+    gt: dict[str, Any] = {
+        "params": params.numpy(),
+        "joints3d": joints3d.numpy(),
+        "joints2d": joints2d.numpy().astype(np.float64),
+        "vertices": vertices.numpy().astype(np.float32),
+        "faces": faces.numpy().astype(np.int32),
+        "K": camera.K.numpy().astype(np.float64),
+        "image_size": np.array([w, h], dtype=np.int64),
+        "joint_names": np.array(JOINT_NAMES),
+        "param_names": np.array(PARAM_NAMES),
+        "fps": np.float64(opts.fps),
+        "cloth": np.array(opts.cloth),
+        "cloth_rms_mm": cloth_rms.numpy().astype(np.float64),
+        "motion": np.array(source),
+        "seed": np.int64(opts.seed),
+        **pack_masks(masks),
+    }
+    for key, value in gt.items():
+        arr = np.asarray(value)
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise InputFileError(f"synth produced non-finite {key}; report this as a bug")
+    with atomic_path(out / "gt.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **gt)
+    total = time.perf_counter() - t_start
+    return {
+        "out_dir": out,
+        "num_frames": n,
+        "size": (w, h),
+        "fps": opts.fps,
+        "motion": source,
+        "cloth": opts.cloth,
+        "cloth_rms_mm": float(cloth_rms.mean()),
+        "distance_m": float(placement.translation.norm()),
+        "yaw_deg": yaw,
+        "pitch_deg": pitch,
+        "files": [out / name for name in ("video.mp4", "template.npz", "camera.json", "gt.npz")],
+        "timings": {"motion": t_motion - t_start, "render": t_render,
+                    "render_per_frame": t_render / n, "total": total},
+        **info,
+    }
