@@ -42,7 +42,8 @@ def test_run_demo_writes_meshes_motion_and_sheet(tmp_path):
 
     with np.load(summary["motion"]) as data:
         assert data["params"].shape == (FRAMES, 33)
-        assert data["joints"].shape == (FRAMES, 16, 3)
+        assert data["joints3d"].shape == (FRAMES, 16, 3)
+        assert str(data["frame"]) == "body"
         assert tuple(data["param_names"]) == PARAM_NAMES
         assert tuple(data["joint_names"]) == JOINT_NAMES
         assert float(data["fps"]) == summary["fps"] > 0

@@ -4,7 +4,8 @@ Writes, under the output folder:
 
 * ``meshes/frame_0000.ply ...``: the posed mesh of every frame (binary PLY with
   vertex colours, body frame: ``+x`` the actor's left, ``+y`` down, ``+z`` back);
-* ``motion.npz``: ``params (N, 33)``, ``joints (N, 16, 3)``, ``param_names``,
+* ``motion.npz`` (docs/formats.md, ``frame = "body"``): ``params (N, 33)``,
+  ``joints3d (N, 16, 3)``, ``param_names``,
   ``joint_names`` and ``fps``;
 * ``contact_sheet.png``: row 1 the rest pose from the front, side and back;
   row 2 a few frames of the motion from the front; row 3 the same frames from
@@ -102,9 +103,9 @@ def run_demo(
               for i in range(frames)]
     motion_path = out / "motion.npz"
     with atomic_path(motion_path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, params=params.cpu().numpy(), joints=joints.cpu().numpy(),
+        np.savez(fh, params=params.cpu().numpy(), joints3d=joints.cpu().numpy(),
                  param_names=np.asarray(PARAM_NAMES), joint_names=np.asarray(JOINT_NAMES),
-                 fps=np.asarray(DEFAULT_FPS), motion=np.asarray(motion))
+                 fps=np.asarray(DEFAULT_FPS), frame=np.asarray("body"), motion=np.asarray(motion))
     lap("write")
 
     shown = sheet_frame_indices(frames)

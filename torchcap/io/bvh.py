@@ -38,11 +38,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
 
-from torchcap.errors import InputFileError
+from torchcap.errors import ConfigError, InputFileError, ShapeError
+from torchcap.functional.kinematics import forward_kinematics
+from torchcap.io.atomic import atomic_write_text
+from torchcap.rig.joints import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, NUM_PARAMS, PARENTS
+
+if TYPE_CHECKING:
+    from torchcap.rig.skeleton import Skeleton
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 _POSITION = ("Xposition", "Yposition", "Zposition")
@@ -217,9 +227,11 @@ def parse_bvh(text: str, source: str = "bvh") -> BvhClip:
     try:
         motion = np.array([float(t) for t, _ in rest], dtype=np.float64)
     except ValueError:
-        bad = next(t for t, _ in rest if not _is_number(t))
-        raise tok.error(f"the MOTION block holds {bad!r}, not a number") from None
+        bad = next(i for i, (t, _) in enumerate(rest) if not _is_number(t))
+        tok.pos += bad  # the message names the line of the bad value
+        raise tok.error(f"the MOTION block holds {rest[bad][0]!r}, not a number") from None
     if not np.isfinite(motion).all():
+        tok.pos += int(np.flatnonzero(~np.isfinite(motion))[0])
         raise tok.error("the MOTION block holds NaN or inf")
     return BvhClip(
         names=tuple(out["names"]),
@@ -310,3 +322,254 @@ def rest_points(clip: BvhClip) -> np.ndarray:
     for j, p in enumerate(clip.parents):
         pos[j] = clip.offsets[j] if p < 0 else pos[p] + clip.offsets[j]
     return pos
+
+
+# --------------------------------------------------------------------------- writer
+
+BVH_FRAMES: tuple[str, ...] = ("y_up", "native")
+"""Frames :func:`write_bvh` can write."""
+
+Y_UP = np.diag([1.0, -1.0, -1.0])
+"""``S``: torchcap's body frame (``+y`` down, ``+z`` back) to BVH's usual y-up frame,
+a half turn about ``x`` (a proper rotation, so the file stays right-handed)."""
+
+HEAD_END_RATIO = 1.13
+"""Head end site: this many neck-to-head lengths straight up from the head joint
+(the skull base), which reaches the crown with the default proportions (0.085 of
+the body height above the skull base, for a 0.075 neck-to-head bone)."""
+
+HAND_END_RATIO = 0.77
+"""Wrist end sites: this many forearm lengths along the forearm (elbow to wrist),
+the hand length to the fingertips (0.108 of the body height for a 0.140 forearm)."""
+
+FOOT_END_RATIOS = (0.45, 0.16)
+"""Ankle end sites, in shank (knee-to-ankle) lengths: this far forward and this far
+down from the ankle, i.e. at the toes on the floor (0.11 and 0.039 of the body
+height for a 0.246 shank)."""
+
+_ROTATION_ORDER = "ZYX"
+_POS_FMT = "{:.8f}"
+_ANGLE_FMT = "{:.6f}"
+_GIMBAL_EPS = 1e-7
+
+
+def _number(fmt: str, value: float) -> str:
+    text = fmt.format(float(value))
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text
+
+
+def _end_offsets(rest: np.ndarray) -> dict[int, np.ndarray]:
+    """End-site offsets (body frame, metres) of the leaf joints, keyed by joint index."""
+    def length(a: str, b: str) -> float:
+        return float(np.linalg.norm(rest[JOINT_INDEX[b]] - rest[JOINT_INDEX[a]]))
+
+    out = {JOINT_INDEX["head"]: np.array([0.0, -HEAD_END_RATIO * length("neck", "head"), 0.0])}
+    for side in ("left", "right"):
+        forearm = rest[JOINT_INDEX[f"{side}_wrist"]] - rest[JOINT_INDEX[f"{side}_elbow"]]
+        out[JOINT_INDEX[f"{side}_wrist"]] = HAND_END_RATIO * forearm
+        shank = length(f"{side}_knee", f"{side}_ankle")
+        forward, down = FOOT_END_RATIOS
+        out[JOINT_INDEX[f"{side}_ankle"]] = np.array([0.0, down * shank, -forward * shank])
+    return out
+
+
+def _children() -> list[list[int]]:
+    kids: list[list[int]] = [[] for _ in range(NUM_JOINTS)]
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            kids[p].append(j)
+    return kids
+
+
+def _euler_zyx(rot: np.ndarray) -> np.ndarray:
+    """Intrinsic ``Z Y X`` angles in degrees, continuous across frames.
+
+    Args:
+        rot: Rotations ``(N, J, 3, 3)``.
+
+    Returns:
+        Angles ``(N, J, 3)`` (Z, Y, X) with ``R = Rz @ Ry @ Rx``. Each frame takes,
+        of the two equivalent triples ``(a, b, c)`` and ``(a + 180, 180 - b, c + 180)``
+        and their 360-degree shifts, the one closest to the previous frame; at gimbal
+        lock (``b = +-90``) it keeps the previous ``c`` and solves ``a``.
+    """
+    n, j = rot.shape[:2]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy's gimbal-lock warning
+        raw = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler(_ROTATION_ORDER, degrees=True)
+    raw = raw.reshape(n, j, 3)
+    # sin(b) = -R[2, 0] for R = Rz Ry Rx; cos(b) ~ 0 is gimbal lock.
+    cos_b = np.hypot(rot[..., 0, 0], rot[..., 1, 0])
+    out = np.empty_like(raw)
+    for f in range(n):
+        prev = out[f - 1] if f else np.zeros((j, 3))
+        cand = raw[f].copy()
+        locked = cos_b[f] < _GIMBAL_EPS
+        if locked.any():
+            c = prev[locked, 2]
+            b = raw[f, locked, 1]
+            # Rz(a) = R @ Rx(c)^T @ Ry(b)^T
+            rx = Rotation.from_euler("X", c, degrees=True).as_matrix()
+            ry = Rotation.from_euler("Y", b, degrees=True).as_matrix()
+            m = rot[f, locked] @ np.swapaxes(rx, -1, -2) @ np.swapaxes(ry, -1, -2)
+            cand[locked, 0] = np.degrees(np.arctan2(m[:, 1, 0], m[:, 0, 0]))
+            cand[locked, 2] = c
+        if f == 0:
+            out[f] = cand
+            continue
+        alt = cand + np.array([180.0, 0.0, 180.0])
+        alt[:, 1] = 180.0 - cand[:, 1]
+        options = np.stack([cand, alt])  # (2, J, 3)
+        options = options + 360.0 * np.round((prev - options) / 360.0)
+        cost = np.abs(options - prev).sum(-1)  # (2, J)
+        pick = (cost[1] < cost[0] - 1e-9).astype(np.int64)
+        out[f] = options[pick, np.arange(j)]
+    return out
+
+
+def write_bvh(
+    path: str | os.PathLike[str],
+    skeleton: Skeleton,
+    params: torch.Tensor,
+    fps: float,
+    *,
+    frame: str = "y_up",
+) -> Path:
+    """Write a motion of torchcap's skeleton as a BVH file (metres, degrees).
+
+    The hierarchy is torchcap's 16 joints with their names and parents
+    (:data:`torchcap.rig.joints.JOINT_NAMES`, :data:`~torchcap.rig.joints.PARENTS`);
+    each ``OFFSET`` is the rest bone vector ``rest_joints[j] - rest_joints[parent]``
+    (the root's is zero). The leaves get an ``End Site`` (read back as
+    ``<joint>_end``): the head :data:`HEAD_END_RATIO` neck-to-head lengths up, the
+    wrists :data:`HAND_END_RATIO` forearm lengths along the forearm, the ankles
+    :data:`FOOT_END_RATIOS` shank lengths forward and down. The root has
+    ``CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation``
+    (the pelvis position and rotation), every other joint ``CHANNELS 3 Zrotation
+    Yrotation Xrotation``: its local rotation ``R_parent^T @ R_joint`` as
+    intrinsic ``Z Y X`` angles, ``R = Rz @ Ry @ Rx``, unwrapped across frames
+    (no 360-degree jumps, continuous through the two Euler solutions) so that
+    interpolation in Blender is smooth.
+
+    Axes of the file:
+
+    * ``frame="y_up"`` (default): ``+x`` the actor's left, ``+y`` up, ``+z`` the
+      actor's front (right-handed; the actor faces ``+z``), i.e. torchcap's
+      body/camera frame turned by ``S = diag(1, -1, -1)``: positions and offsets
+      ``p' = S p``, rotations ``R' = S R S``. Then
+      ``bvh_points(read_bvh(path))[:, :16] == fk.joints @ S`` (``S`` is symmetric).
+    * ``frame="native"``: torchcap's frame unchanged (``+x`` the actor's left,
+      ``+y`` down, ``+z`` back; right-handed), and
+      ``bvh_points(read_bvh(path))[:, :16] == fk.joints``.
+
+    Here ``fk = skeleton.forward_kinematics(params)``, and the point order of the
+    re-read clip is the joint order (each leaf's ``<joint>_end`` follows it, so
+    index the re-read points by name). Values are written with 8 decimals for
+    positions (0.01 micrometre) and 6 for angles; the file is written atomically.
+
+    Args:
+        path: Output file (``.bvh``).
+        skeleton: The skeleton (its rest joints give the offsets).
+        params: Pose parameters, shape ``(N, 33)``, ``N >= 1``, finite.
+        fps: Frames per second, positive.
+        frame: ``"y_up"`` or ``"native"``, see above.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ShapeError: If ``params`` is not a finite ``(N, 33)`` tensor with ``N >= 1``.
+        ConfigError: If ``fps`` is not a positive number or ``frame`` is unknown.
+
+    Example:
+        >>> import tempfile
+        >>> from torchcap.rig.skeleton import Skeleton
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     out = write_bvh(Path(tmp) / "motion.bvh", Skeleton.default(), torch.zeros(2, 33),
+        ...                     30.0)
+        ...     clip = read_bvh(out)
+        >>> clip.num_frames, len(clip.names), round(clip.fps, 6)
+        (2, 21, 30.0)
+    """
+    if frame not in BVH_FRAMES:
+        raise ConfigError(f"unknown BVH frame {frame!r}; choose one of {', '.join(BVH_FRAMES)}")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
+            or fps <= 0:
+        raise ConfigError(f"fps must be a positive number, got {fps!r}")
+    if not isinstance(params, torch.Tensor):
+        raise ShapeError(f"params must be a torch.Tensor of shape (N, {NUM_PARAMS}), "
+                         f"got {type(params).__name__}")
+    if params.ndim != 2 or params.shape[1] != NUM_PARAMS or params.shape[0] < 1:
+        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}) with N >= 1, "
+                         f"got {tuple(params.shape)}")
+    if not params.is_floating_point():
+        raise ShapeError(f"params must be a floating tensor, got {params.dtype}")
+    p64 = params.detach().to("cpu", torch.float64)
+    bad = torch.nonzero(~torch.isfinite(p64))
+    if bad.numel():
+        raise ShapeError(f"params must be finite; frame {int(bad[0, 0])}, parameter "
+                         f"{int(bad[0, 1])} is {float(p64[bad[0, 0], bad[0, 1]])}")
+    rest_t = skeleton.rest_joints.detach().to("cpu", torch.float64)
+    fk = forward_kinematics(p64, rest_t, PARENTS,
+                            skeleton.dof_axes.detach().to("cpu", torch.float64),
+                            tuple(int(j) for j in skeleton.dof_joint.tolist()), check=False)
+    world = fk.transforms[..., :3, :3].numpy()  # (N, 16, 3, 3)
+    joints = fk.joints.numpy()
+    rest = rest_t.numpy()
+    local = world.copy()
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            local[:, j] = np.swapaxes(world[:, p], -1, -2) @ world[:, j]
+    offsets = np.zeros((NUM_JOINTS, 3))
+    for j, p in enumerate(PARENTS):
+        if p >= 0:
+            offsets[j] = rest[j] - rest[p]
+    ends = _end_offsets(rest)
+    root_pos = joints[:, 0]
+    if frame == "y_up":
+        s = Y_UP
+        local = s @ local @ s
+        offsets = offsets @ s
+        root_pos = root_pos @ s
+        ends = {j: s @ v for j, v in ends.items()}
+    angles = _euler_zyx(local)  # (N, 16, 3)
+
+    def vec(v: np.ndarray) -> str:
+        return " ".join(_number(_POS_FMT, x) for x in v)
+
+    kids = _children()
+    lines = ["HIERARCHY"]
+    order: list[int] = []
+
+    def emit(j: int, depth: int) -> None:
+        pad = "\t" * depth
+        head = "ROOT" if PARENTS[j] < 0 else "JOINT"
+        lines.append(f"{pad}{head} {JOINT_NAMES[j]}")
+        lines.append(f"{pad}{{")
+        lines.append(f"{pad}\tOFFSET {vec(offsets[j])}")
+        if PARENTS[j] < 0:
+            lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition "
+                         "Zrotation Yrotation Xrotation")
+        else:
+            lines.append(f"{pad}\tCHANNELS 3 Zrotation Yrotation Xrotation")
+        order.append(j)
+        for k in kids[j]:
+            emit(k, depth + 1)
+        if not kids[j]:
+            lines.append(f"{pad}\tEnd Site")
+            lines.append(f"{pad}\t{{")
+            lines.append(f"{pad}\t\tOFFSET {vec(ends[j])}")
+            lines.append(f"{pad}\t}}")
+        lines.append(f"{pad}}}")
+
+    emit(0, 0)
+    n = p64.shape[0]
+    lines += ["MOTION", f"Frames: {n}", f"Frame Time: {1.0 / float(fps):.10g}"]
+    for f in range(n):
+        values = [_number(_POS_FMT, x) for x in root_pos[f]]
+        for j in order:
+            values += [_number(_ANGLE_FMT, a) for a in angles[f, j]]
+        lines.append(" ".join(values))
+    out = Path(path)
+    atomic_write_text(out, "\n".join(lines) + "\n")
+    return out

@@ -68,9 +68,11 @@ def spring_lag(target: torch.Tensor, fps: float, hz: float = SPRING_HZ,
                damping: float = SPRING_DAMPING) -> torch.Tensor:
     """How far a point on a damped spring lags a moving anchor.
 
-    Integrates ``x'' = w^2 (a - x) - 2 zeta w x'`` (semi-implicit Euler,
-    :data:`SUBSTEPS` per frame, anchor linear between frames), starting at rest
-    on the anchor with its velocity.
+    Integrates ``x'' = w^2 (a - x) + 2 zeta w (a' - x')`` (semi-implicit
+    Euler, :data:`SUBSTEPS` per frame, anchor linear between frames), starting
+    on the anchor with its velocity. The point follows an anchor moving at
+    constant velocity exactly and lags when it accelerates: a constant
+    acceleration ``alpha`` settles to a lag of ``-alpha / w^2``.
 
     Args:
         target: Anchor trajectory, shape ``(N, 3)``.
@@ -91,9 +93,10 @@ def spring_lag(target: torch.Tensor, fps: float, hz: float = SPRING_HZ,
     x = a[0].clone()
     v = (a[1] - a[0]) * fps
     for f in range(1, n):
-        for s in range(1, SUBSTEPS + 1):
+        anchor_v = (a[f] - a[f - 1]) * fps
+        for s in range(SUBSTEPS):
             anchor = a[f - 1] + (a[f] - a[f - 1]) * (s / SUBSTEPS)
-            acc = w * w * (anchor - x) - 2.0 * damping * w * v
+            acc = w * w * (anchor - x) + 2.0 * damping * w * (anchor_v - v)
             v = v + h * acc
             x = x + h * v
         out[f] = x - a[f]

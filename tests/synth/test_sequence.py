@@ -1,0 +1,170 @@
+"""``synthesize``: outputs, their consistency, determinism; real BVH and MakeHuman end to end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from helpers import require_shared
+
+from torchcap.camera.camera import Camera
+from torchcap.cli.main import main
+from torchcap.io.masks import pack_masks, unpack_masks
+from torchcap.render.rasterize import rasterize
+from torchcap.rig.joints import JOINT_NAMES, PARAM_NAMES
+from torchcap.rig.template import Template
+from torchcap.synth.cloth import cloth_offsets
+from torchcap.synth.sequence import SynthOptions, synthesize
+
+SMALL = SynthOptions(frames=6, size=(128, 96), motion="jumping_jack", cloth="loose", seed=7)
+
+
+def _frames(path: Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        out.append(frame)
+    cap.release()
+    return out
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("synth") / "seq"
+    return out, synthesize(out, None, SMALL)
+
+
+def test_outputs_and_ground_truth_agree(small: tuple[Path, dict]) -> None:
+    out, summary = small
+    assert sorted(p.name for p in out.iterdir()) == ["camera.json", "gt.npz", "template.npz",
+                                                     "video.mp4"]
+    assert summary["num_frames"] == 6 and summary["size"] == (128, 96)
+    frames = _frames(out / "video.mp4")
+    assert len(frames) == 6 and frames[0].shape == (96, 128, 3)
+    cam = Camera.from_file(out / "camera.json")
+    template = Template.load(out / "template.npz")
+    with np.load(out / "gt.npz") as gt:
+        n, v = 6, template.num_vertices
+        assert gt["params"].shape == (n, 33) and gt["joints3d"].shape == (n, 16, 3)
+        assert gt["joints2d"].shape == (n, 16, 2) and gt["vertices"].shape == (n, v, 3)
+        assert gt["vertices"].dtype == np.float32
+        assert gt["faces"].shape == (template.faces.shape[0], 3)
+        assert tuple(gt["joint_names"]) == JOINT_NAMES and tuple(gt["param_names"]) == PARAM_NAMES
+        assert tuple(gt["image_size"]) == (128, 96) and float(gt["fps"]) == 30.0
+        assert str(gt["cloth"]) == "loose" and str(gt["motion"]) == "procedural:jumping_jack"
+        np.testing.assert_allclose(gt["K"], cam.K.numpy(), atol=1e-6)
+        params = torch.from_numpy(gt["params"])
+        # joints: FK of the template's skeleton, camera frame, and their projection
+        np.testing.assert_allclose(gt["joints3d"], template.skeleton(params).joints.numpy(),
+                                   atol=1e-6)
+        np.testing.assert_allclose(gt["joints2d"], cam.project(torch.from_numpy(
+            gt["joints3d"]).float()).numpy(), atol=1e-3)
+        assert float(gt["joints3d"][..., 2].min()) > 2.0  # metres in front of the camera
+        # vertices: skinning plus the known cloth motion
+        skinned = template.pose(params.float())
+        cloth = cloth_offsets(template, params.float(), 30.0, "loose", 7)
+        np.testing.assert_allclose(gt["vertices"], (skinned + cloth).numpy(), atol=1e-5)
+        rms = cloth.norm(dim=-1).pow(2).mean(-1).sqrt().numpy() * 1000
+        np.testing.assert_allclose(gt["cloth_rms_mm"], rms, rtol=1e-4)
+        assert float(gt["cloth_rms_mm"].min()) > 1.0
+        # masks: the silhouettes of those vertices
+        masks = unpack_masks(gt)
+        assert masks.shape == (n, 96, 128)
+        for f in (0, 5):
+            frags = rasterize(torch.from_numpy(gt["vertices"][f]), template.faces, cam)
+            assert np.array_equal(masks[f], frags.mask.numpy())
+        assert 0.02 < masks.mean() < 0.5
+        # the person is drawn where the mask says: the frame differs from the background there
+        inside = frames[0][masks[0]].astype(float).mean(0)
+        outside = frames[0][~masks[0]].astype(float).mean(0)
+        assert np.abs(inside - outside).max() > 10
+        j2d = gt["joints2d"][0].round().astype(int)
+        assert masks[0][j2d[:, 1].clip(0, 95), j2d[:, 0].clip(0, 127)].mean() > 0.8
+    assert not any(".tmp" in p.name for p in out.iterdir())
+
+
+def test_deterministic_for_a_seed(small: tuple[Path, dict], tmp_path: Path) -> None:
+    out, _ = small
+    again = tmp_path / "again"
+    synthesize(again, None, SMALL)
+    with np.load(out / "gt.npz") as a, np.load(again / "gt.npz") as b:
+        for key in a.files:
+            assert np.array_equal(a[key], b[key]), key
+    for fa, fb in zip(_frames(out / "video.mp4"), _frames(again / "video.mp4"), strict=True):
+        assert np.array_equal(fa, fb)
+    other = tmp_path / "other"
+    synthesize(other, None, SynthOptions(frames=6, size=(128, 96), motion="jumping_jack", seed=8))
+    with np.load(out / "gt.npz") as a, np.load(other / "gt.npz") as b:
+        assert not np.allclose(a["joints2d"], b["joints2d"])
+
+
+def test_motion_blur_and_no_noise(tmp_path: Path) -> None:
+    opts = SynthOptions(frames=3, size=(96, 64), motion="wave", cloth="none", noise=0.0,
+                        motion_blur=3, yaw_deg=0.0, pitch_deg=0.0)
+    synthesize(tmp_path / "blur", None, opts)
+    with np.load(tmp_path / "blur" / "gt.npz") as gt:
+        assert float(np.abs(gt["cloth_rms_mm"]).max()) == 0.0
+        template = Template.load(tmp_path / "blur" / "template.npz")
+        torch.testing.assert_close(torch.from_numpy(gt["vertices"]),
+                                   template.pose(torch.from_numpy(gt["params"]).float()),
+                                   atol=1e-5, rtol=0)
+        cam = Camera.from_file(tmp_path / "blur" / "camera.json")
+        frags = rasterize(torch.from_numpy(gt["vertices"][1]), template.faces, cam)
+        assert np.array_equal(unpack_masks(gt)[1], frags.mask.numpy())
+
+
+def test_bvh_and_makehuman_end_to_end(tmp_path: Path, makehuman_dir: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    bvh = require_shared("bvh", "cmu_131_01_walk.bvh")
+    photo = require_shared("davis", "dance-twirl", "JPEGImages", "00000.jpg")
+    out = tmp_path / "mh"
+    code = main(["synth", "--out", str(out), "--template", str(makehuman_dir), "--bvh", str(bvh),
+                 "--frames", "8", "--fps", "15", "--size", "160x120", "--cloth", "skirt",
+                 "--background", str(photo), "--seed", "2", "--quiet"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "8 frames 160x120 at 15 fps, motion cmu_131_01_walk.bvh, cloth skirt" in printed
+    template = Template.load(out / "template.npz")
+    assert template.num_vertices > 10000  # the MakeHuman body, not the default template
+    with np.load(out / "gt.npz") as gt:
+        assert gt["params"].shape == (8, 33) and str(gt["motion"]) == "cmu_131_01_walk.bvh"
+        params = torch.from_numpy(gt["params"])
+        lo, hi = template.skeleton.lower.double(), template.skeleton.upper.double()
+        assert bool(((params[:, 6:] >= lo[6:] - 1e-6) & (params[:, 6:] <= hi[6:] + 1e-6)).all())
+        # the clip walks: the pelvis moves between the first and last frame
+        step = np.linalg.norm(gt["joints3d"][-1, 0] - gt["joints3d"][0, 0])
+        assert step > 0.05
+        assert unpack_masks(gt).any((1, 2)).all()  # the person is in every frame
+    assert len(_frames(out / "video.mp4")) == 8
+
+
+def test_eval_scores_synthetic_ground_truth(small: tuple[Path, dict], tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """A prediction made from the ground truth plus a known error scores that error."""
+    gt_dir, _ = small
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    with np.load(gt_dir / "gt.npz") as gt:
+        offset = np.array([0.0, 0.0, 0.02])  # 20 mm along the optical axis
+        np.savez(pred / "motion.npz", params=gt["params"], joints3d=gt["joints3d"] + offset,
+                 joints2d=gt["joints2d"] + np.array([3.0, 4.0]), K=gt["K"],
+                 joint_names=gt["joint_names"], fps=gt["fps"], frame=np.array("camera"))
+        np.savez(pred / "surface.npz", vertices=gt["vertices"], faces=gt["faces"])
+        np.savez(pred / "silhouettes.npz", **pack_masks(unpack_masks(gt)))
+    report = tmp_path / "report.json"
+    assert main(["eval", "--pred", str(pred), "--gt", str(gt_dir), "--json", str(report)]) == 0
+    import json
+
+    metrics = json.loads(report.read_text())["metrics"]
+    assert metrics["mpjpe"]["mean"] == pytest.approx(20.0, abs=1e-3)
+    assert metrics["rr_mpjpe"]["mean"] == pytest.approx(0.0, abs=1e-3)
+    assert metrics["err2d"]["mean"] == pytest.approx(5.0, abs=1e-6)
+    assert metrics["iou"]["mean"] == pytest.approx(1.0)
+    assert metrics["v2v"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    assert "mpjpe" in capsys.readouterr().out
