@@ -5,6 +5,10 @@ image height, at 640x480 and 1920x1080. The baseline, measured in the same run,
 is a simple painter's algorithm: faces sorted back to front and filled one by
 one with OpenCV ``fillConvexPoly`` (face indices into an int32 image).
 
+It then times ``torchcap synth`` at 854x480 (30 frames of the default template:
+the CMU walk from ../shared/data when present, and a procedural walk), per
+frame, beside the rasterisation alone and the painter baseline at that size.
+
 Usage:
     python tools/bench_render.py [--repeats 10] [--write]
 """
@@ -14,6 +18,8 @@ from __future__ import annotations
 import argparse
 import datetime
 import sys
+import tempfile
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -21,6 +27,8 @@ import torch
 from benchlib import machine, median_ms, write_section  # tools/ is on sys.path when run as a script
 
 SIZES = ((640, 480), (1920, 1080))
+SYNTH_SIZE = (854, 480)
+SYNTH_FRAMES = 30
 TARGET_MS = {(640, 480): 20.0, (1920, 1080): 80.0}
 
 
@@ -78,6 +86,7 @@ def main() -> int:
             f"| {w}x{h} | {nf} | {ours:.1f} | {TARGET_MS[(w, h)]:.0f} | {base:.1f} | "
             f"{base / ours:.2f} | {agree:.4f} | {cov} |"
         )
+    lines += ["", *synth_rows(t, args.repeats)]
     table = "\n".join(lines)
     print(header)
     print()
@@ -88,6 +97,43 @@ def main() -> int:
         )
         print(f"\nupdated {bench}")
     return 0
+
+
+def synth_rows(template, repeats: int) -> list[str]:
+    """Table rows timing ``torchcap synth`` per frame at 854x480."""
+    from torchcap import Camera
+    from torchcap.paths import shared_data_dir
+    from torchcap.render import rasterize
+    from torchcap.synth import SynthOptions, synthesize
+
+    w, h = SYNTH_SIZE
+    runs = [("procedural walk", SynthOptions(frames=SYNTH_FRAMES, size=SYNTH_SIZE))]
+    bvh = shared_data_dir() / "bvh" / "cmu_131_01_walk.bvh"
+    if bvh.is_file():
+        runs.insert(0, ("CMU walk (BVH, retargeted)",
+                        SynthOptions(bvh=str(bvh), frames=SYNTH_FRAMES, size=SYNTH_SIZE)))
+    rows = [
+        f"`torchcap synth` at {w}x{h}, {SYNTH_FRAMES} frames, default template, loose cloth "
+        "(per frame: rasterise, shade with texture, composite, noise, encode):",
+        "",
+        "| motion | synth total per frame (ms) | of which rendering (ms) | motion set-up (s) | "
+        "rasterisation alone (ms) | painter baseline (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    cam = Camera.from_fov(w, h, 50.0)
+    faces = template.faces
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, opts in runs:
+            summary = synthesize(Path(tmp) / "seq", template, opts)
+            with np.load(Path(tmp) / "seq" / "gt.npz") as gt:
+                verts = torch.from_numpy(gt["vertices"][SYNTH_FRAMES // 2])
+            ras = median_ms(lambda v=verts: rasterize(v, faces, cam), repeats)
+            base = median_ms(lambda v=verts: painter(v, faces, cam), max(3, repeats // 3))
+            tm = summary["timings"]
+            rows.append(f"| {name} | {1000 * tm['total'] / summary['num_frames']:.1f} | "
+                        f"{1000 * tm['render_per_frame']:.1f} | {tm['motion']:.2f} | "
+                        f"{ras:.1f} | {base:.1f} |")
+    return rows
 
 
 if __name__ == "__main__":

@@ -15,6 +15,9 @@ mapping can use them (the top of the head, a toe tip).
 
 Units and axes are the file's own; :func:`bvh_points` returns positions in them.
 
+:func:`write_bvh` writes a motion of torchcap's skeleton (metres, y-up by
+default) that this reader, Blender and other tools read back.
+
 Example:
     >>> text = '''HIERARCHY
     ... ROOT Hips
@@ -148,6 +151,7 @@ class _Tokens:
 def _parse_joint(tok: _Tokens, name: str, parent: int, out: dict[str, list]) -> None:
     index = len(out["names"])
     if name in out["names"]:
+        tok.pos -= 1  # name the line of the repeated name
         raise tok.error(f"joint name {name!r} appears twice")
     out["names"].append(name)
     out["parents"].append(parent)
@@ -159,10 +163,14 @@ def _parse_joint(tok: _Tokens, name: str, parent: int, out: dict[str, list]) -> 
         tok.next("CHANNELS")
         count = tok.number(f"the channel count of {name}")
         if count != int(count) or not 0 <= count <= 6:
+            tok.pos -= 1
             raise tok.error(f"{name} has {count:g} channels; BVH joints have 0 to 6")
+        first = tok.pos
         chans = tuple(tok.next(f"a channel name of {name}") for _ in range(int(count)))
-        bad = [c for c in chans if c not in _POSITION + _ROTATION]
-        if bad or len(set(chans)) != len(chans):
+        bad = [i for i, c in enumerate(chans)
+               if c not in _POSITION + _ROTATION or c in chans[:i]]
+        if bad:
+            tok.pos = first + bad[0]  # name the line of the first bad channel
             raise tok.error(f"{name} has channels {' '.join(chans)}; each must be one of "
                             f"{', '.join(_POSITION + _ROTATION)}, at most once")
     out["channels"].append(chans)
@@ -212,11 +220,13 @@ def parse_bvh(text: str, source: str = "bvh") -> BvhClip:
     tok.expect("Frames:")
     frames = tok.number("the frame count")
     if frames != int(frames) or frames < 1:
+        tok.pos -= 1
         raise tok.error(f"the frame count must be a positive integer, got {frames:g}")
     tok.expect("Frame")
     tok.expect("Time:")
     frame_time = tok.number("the frame time")
     if frame_time <= 0:
+        tok.pos -= 1
         raise tok.error(f"the frame time must be positive, got {frame_time:g}")
     num_channels = sum(len(c) for c in out["channels"])
     rest = tok.items[tok.pos:]
@@ -451,21 +461,22 @@ def write_bvh(
     (no 360-degree jumps, continuous through the two Euler solutions) so that
     interpolation in Blender is smooth.
 
-    Axes of the file:
+    Axes of the file (``P[:, j]`` below is the re-read point named after joint
+    ``j``: ``bvh_points(read_bvh(path))[:, clip.names.index(JOINT_NAMES[j])]``, as
+    the end sites sit between the joints in file order; ``fk`` is
+    ``skeleton.forward_kinematics(params)``):
 
     * ``frame="y_up"`` (default): ``+x`` the actor's left, ``+y`` up, ``+z`` the
       actor's front (right-handed; the actor faces ``+z``), i.e. torchcap's
-      body/camera frame turned by ``S = diag(1, -1, -1)``: positions and offsets
-      ``p' = S p``, rotations ``R' = S R S``. Then
-      ``bvh_points(read_bvh(path))[:, :16] == fk.joints @ S`` (``S`` is symmetric).
+      body/camera frame turned by the half turn ``S = diag(1, -1, -1)``:
+      positions and offsets ``p' = S p``, rotations ``R' = S R S``. Then
+      ``P == fk.joints @ S`` (``S`` is symmetric), within 1e-6 m.
     * ``frame="native"``: torchcap's frame unchanged (``+x`` the actor's left,
-      ``+y`` down, ``+z`` back; right-handed), and
-      ``bvh_points(read_bvh(path))[:, :16] == fk.joints``.
+      ``+y`` down, ``+z`` back; right-handed), and ``P == fk.joints``.
 
-    Here ``fk = skeleton.forward_kinematics(params)``, and the point order of the
-    re-read clip is the joint order (each leaf's ``<joint>_end`` follows it, so
-    index the re-read points by name). Values are written with 8 decimals for
-    positions (0.01 micrometre) and 6 for angles; the file is written atomically.
+    Values are written with 8 decimals for positions (0.01 micrometre) and 6 for
+    angles; the file is written atomically. The configs/rigs/bvh_torchcap.yaml
+    mapping retargets such files (:func:`torchcap.motion.retarget.retarget_bvh`).
 
     Args:
         path: Output file (``.bvh``).

@@ -26,6 +26,7 @@ hip to left hip) and turned into torchcap's body frame (``+x`` the actor's left,
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -44,7 +45,7 @@ from torchcap.io._rigmap import (
     parse_joint_sources,
     read_yaml,
 )
-from torchcap.io.bvh import BvhClip, bvh_points, rest_points
+from torchcap.io.bvh import END_SUFFIX, BvhClip, bvh_points, rest_points
 from torchcap.paths import configs_dir
 from torchcap.rig.joints import JOINT_INDEX, NUM_PARAMS, NUM_ROOT_PARAMS, PARAM_NAMES
 from torchcap.rig.skeleton import Skeleton
@@ -181,7 +182,7 @@ def map_points(clip: BvhClip, points: np.ndarray,
     if missing:
         listed = ", ".join(f"{n!r} (for {j})" for j, n in missing[:4])
         more = f" and {len(missing) - 4} more" if len(missing) > 4 else ""
-        have = ", ".join(n for n in clip.names if not n.endswith("_end"))
+        have = ", ".join(n for n in clip.names if not n.endswith(END_SUFFIX))
         raise RigError(f"{clip.source}: its joints cannot be mapped with {mapping.source}: no "
                        f"{listed}{more}; the clip has {have}; pass a mapping for this skeleton "
                        "with --bvh-map FILE (see configs/rigs/bvh_cmu.yaml)")
@@ -449,6 +450,8 @@ def retarget_bvh(
         ConfigError: If ``fps`` or ``num_frames`` is out of range.
     """
     mapping = mapping or load_bvh_mapping()
+    if skeleton.rest_joints.device.type != "cpu":  # the fit runs on the CPU; leave the caller's
+        skeleton = copy.deepcopy(skeleton).cpu()
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise ConfigError(f"fps must be a positive number, got {fps!r}")
     have = available_frames(clip, fps)
