@@ -189,7 +189,7 @@ def _rasterize_one(
     fbuf = torch.full((h * w,), no_face, dtype=torch.long, device=dev)
     fbuf.scatter_reduce_(0, pix[win], frag_face[win], reduce="amin")
     mask = fbuf != no_face
-    face_index = torch.where(mask, fbuf, torch.full_like(fbuf, -1))
+    face_index = fbuf.masked_fill_(~mask, -1)  # in place: a full-frame copy costs ms at 1080p
 
     depth = torch.full((h * w,), torch.inf, dtype=verts.dtype, device=dev)
     bary = torch.zeros((h * w, 3), dtype=verts.dtype, device=dev)
@@ -200,8 +200,9 @@ def _rasterize_one(
         corner_ids = faces.index_select(0, face_index.index_select(0, fg)).reshape(-1)
         corners = verts.to(_INTERNAL_DTYPE).index_select(0, corner_ids).view(-1, 3, 3)  # grad
         t, b = _ray_triangle(ray_x, ray_y, corners)
-        depth = depth.index_put((fg,), t.to(verts.dtype))  # rays have unit z: t is the depth
-        bary = bary.index_put((fg,), b.to(verts.dtype))
+        # In place (autograd records it): out-of-place puts copy the full frame.
+        depth.index_put_((fg,), t.to(verts.dtype))  # rays have unit z: t is the depth
+        bary.index_put_((fg,), b.to(verts.dtype))
     return Fragments(face_index.view(h, w), depth.view(h, w), bary.view(h, w, 3), mask.view(h, w))
 
 
