@@ -15,14 +15,15 @@ pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)
   dct_k: 8                 # lowest DCT frequencies kept; the rest is penalised (paper)
-  w3d: 10.0                # weight of E3d against E2d (pixels^2 vs metres^2)
-  wd: 1.0                  # weight of the DCT null-space penalty Ed
+  w3d: 10000.0             # weight of E3d (metres^2) against E2d (pixels^2): 1 cm ~ 1 px
+  wd: 10.0                 # weight of the DCT null-space penalty Ed
   lambda_t: 100.0          # Lambda for root translation rows of S_B
   lambda_r: 10.0           # Lambda for root rotation rows
   lambda_theta: 1.0        # Lambda for joint-angle rows
   pck_threshold: 0.5       # a frame's 3D detection is used (w_f = 1) when PCK_f >= this
   pck_radius: 0.1          # PCK radius as a fraction of the 2D bounding-box height
   min_confidence: 0.3      # 2D joints below this confidence carry no data term
+  huber_px: 10.0           # Huber threshold per joint: pixels in 2D, huber_px/sqrt(w3d) m in 3D (0 = off)
   max_iterations: 30
 
 silhouette:                # GrabCut with motion cues (stage 4)

@@ -48,14 +48,15 @@ class PoseConfig:
     window: int = 50
     overlap: int = 10
     dct_k: int = 8
-    w3d: float = 10.0
-    wd: float = 1.0
+    w3d: float = 10000.0
+    wd: float = 10.0
     lambda_t: float = 100.0
     lambda_r: float = 10.0
     lambda_theta: float = 1.0
     pck_threshold: float = 0.5
     pck_radius: float = 0.1
     min_confidence: float = 0.3
+    huber_px: float = 10.0
     max_iterations: int = 30
 
 

@@ -319,6 +319,10 @@ def fit_directions(
     joints: np.ndarray,
     tips: dict[str, np.ndarray],
     tip_vectors: dict[str, np.ndarray],
+    *,
+    starts: tuple[dict[str, float], ...] = START_POSES,
+    rounds: int = PROPAGATION_ROUNDS,
+    max_iterations: int = LM_ITERATIONS,
 ) -> tuple[torch.Tensor, np.ndarray]:
     """Fit root rotation and joint angles to bone directions, frame by frame.
 
@@ -327,6 +331,9 @@ def fit_directions(
         joints: Target joints in the body frame, shape ``(N, 16, 3)``, any units.
         tips: Target tip points, ``{name: (N, 3)}``.
         tip_vectors: Each tip's direction in its joint frame at zero angles.
+        starts: Starting joint angles (degrees by name) tried for every frame.
+        rounds: Rounds of restarts from neighbouring frames' solutions.
+        max_iterations: Levenberg-Marquardt iterations per solve.
 
     Returns:
         ``(params (N, 33) float64 with zero root translation, rms (N,) metres)``.
@@ -372,7 +379,7 @@ def fit_directions(
     def solve(x0: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         result = levenberg_marquardt(residual, x0, lower=lower, upper=upper,
                                      args=(target_dirs[rows], tip_target[rows]),
-                                     config={"max_iterations": LM_ITERATIONS})
+                                     config={"max_iterations": max_iterations})
         return result.x, result.cost
 
     # Several starts per frame (arms at the sides or in the T-pose), the best kept;
@@ -380,20 +387,20 @@ def fit_directions(
     # neighbours' solutions, so that no frame stays in a local minimum its
     # neighbours escaped.
     root = torch.from_numpy(_initial_root(joints)).to(dt)
-    starts = []
-    for start in START_POSES:
+    x0s = []
+    for start in starts:
         x0 = torch.zeros(n, NUM_PARAMS - 3, dtype=dt)
         x0[:, :3] = root
         for name, deg in start.items():
             x0[:, PARAM_NAMES.index(name) - 3] = math.radians(deg)
-        starts.append(x0)
+        x0s.append(x0)
     everything = torch.arange(n)
-    xs, costs = solve(torch.cat(starts), everything.repeat(len(starts)))
-    best = costs.reshape(len(starts), n).argmin(0)
+    xs, costs = solve(torch.cat(x0s), everything.repeat(len(x0s)))
+    best = costs.reshape(len(x0s), n).argmin(0)
     pick = best * n + everything
     x, cost = xs[pick], costs[pick]
     changed = torch.ones(n, dtype=torch.bool)
-    for _ in range(PROPAGATION_ROUNDS):
+    for _ in range(rounds):
         prev = torch.cat([cost[:1], cost[:-1]])
         nxt = torch.cat([cost[1:], cost[-1:]])
         near = changed | torch.cat([changed[:1], changed[:-1]]) | torch.cat([changed[1:],

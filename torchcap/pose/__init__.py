@@ -1,0 +1,30 @@
+"""Batch-based pose estimation: skeleton motion from joint detections (stage 3).
+
+:func:`estimate_motion` solves MonoPerfCap's window energy ``E2d + w3d E3d +
+wd Ed`` with Levenberg-Marquardt over overlapping windows;
+:func:`default_template_for` sizes the default template from the detections.
+"""
+
+from torchcap.pose.actor import default_template_for, estimate_bone_lengths, scale_template
+from torchcap.pose.data import PoseData, prepare, rescale_to_bones, root_translation
+from torchcap.pose.dct import dct_basis, dct_null_space
+from torchcap.pose.estimate import MotionEstimate, estimate_motion, initialise, param_scales
+from torchcap.pose.windows import blend_weights, window_spans
+
+__all__ = [
+    "MotionEstimate",
+    "PoseData",
+    "blend_weights",
+    "dct_basis",
+    "dct_null_space",
+    "default_template_for",
+    "estimate_bone_lengths",
+    "estimate_motion",
+    "initialise",
+    "param_scales",
+    "prepare",
+    "rescale_to_bones",
+    "root_translation",
+    "scale_template",
+    "window_spans",
+]

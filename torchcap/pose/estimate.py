@@ -1,0 +1,283 @@
+"""Batch-based pose estimation (MonoPerfCap stage 1): the skeleton motion of a clip.
+
+For every window ``B`` of frames (:func:`~torchcap.pose.windows.window_spans`)
+the pose parameters ``S_B`` (``|B| x 33``) minimise
+
+``E(B) = E2d + w3d E3d + wd Ed``, ``lower <= theta <= upper``:
+
+* ``E2d = mean_{f, i} c_fi |Pi(J_i(S_f)) - d2d_fi|^2``: the full perspective
+  projection ``Pi`` of the :class:`~torchcap.camera.Camera` (pixels^2),
+  weighted by the detection confidences ``c``;
+* ``E3d = mean_f (w_f / 16) sum_i |J_i(S_f) - (d3d_fi + t_f)|^2`` (metres^2):
+  ``d3d`` the root-relative 3D detections rescaled to the actor's bones, and
+  ``t_f`` eliminated in closed form (the mean offset), so the term compares
+  the two skeletons centred on their joint means; ``w_f`` from
+  :func:`~torchcap.pose.data.prepare`;
+* ``Ed = (1 / |B|) |Lambda S_B Null(DCT)|_F^2`` with ``Lambda = diag(lambda_t,
+  lambda_R, lambda_Theta)``: the part of each parameter's trajectory outside the
+  ``K`` lowest DCT frequencies. The solver works on scaled variables
+  ``y = Lambda s``, so Ed is one :class:`~torchcap.solve.SubspaceResidual`
+  with a constant Jacobian, and the ``block`` linear solver factorises the
+  33 x 33 frame blocks and handles the coupling by Woodbury.
+
+Initialisation: per frame, inverse kinematics of the skeleton onto the rescaled
+3D detections (bone directions, :func:`torchcap.motion.retarget.fit_directions`)
+and the closed-form root translation from the 2D/3D correspondences; frames
+without data are interpolated. The root axis-angle is unwrapped across frames,
+so that the DCT term sees no 2 pi jumps. Each window starts from the previous
+window's solution on the shared frames; overlaps are blended linearly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.config import PoseConfig
+from torchcap.errors import InputFileError, ShapeError
+from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
+from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
+from torchcap.pose.dct import dct_basis
+from torchcap.pose.windows import blend_weights, window_spans
+from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
+from torchcap.rig.skeleton import Skeleton
+from torchcap.solve import LMConfig, Problem, ResidualBlock, SubspaceResidual, levenberg_marquardt
+
+INIT_ROUNDS = 8
+"""Restart rounds of the per-frame IK initialisation (see ``fit_directions``)."""
+
+INIT_ITERATIONS = 25
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionEstimate:
+    """The skeleton motion of a clip.
+
+    Attributes:
+        params: ``(N, 33)`` float64, camera frame.
+        joints3d: ``(N, 16, 3)`` camera frame, metres.
+        joints2d: ``(N, 16, 2)`` pixels, ``joints3d`` projected.
+        valid: ``(N,)`` bool numpy: frames with a detected person.
+        energies: ``{"e2d", "e3d", "ed"}``: per-frame terms, ``(N,)`` numpy
+            (px^2, m^2 and the weighted DCT residual of the frame).
+        use3d: ``(N,)`` bool numpy, ``w_f``.
+        init: ``(N, 33)`` the initialisation (for diagnostics).
+        timings: Seconds: ``prepare``, ``init``, ``solve``, ``total``.
+    """
+
+    params: torch.Tensor
+    joints3d: torch.Tensor
+    joints2d: torch.Tensor
+    valid: np.ndarray
+    energies: dict[str, np.ndarray]
+    use3d: np.ndarray
+    init: torch.Tensor
+    timings: dict[str, float]
+
+
+def param_scales(config: PoseConfig) -> torch.Tensor:
+    """``Lambda`` as a ``(33,)`` vector: ``lambda_t`` x3, ``lambda_R`` x3, ``lambda_Theta`` x27."""
+    lam = torch.full((NUM_PARAMS,), float(config.lambda_theta), dtype=torch.float64)
+    lam[0:3] = float(config.lambda_t)
+    lam[3:6] = float(config.lambda_r)
+    return lam
+
+
+def _interpolate_missing(params: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """Fill frames where ``ok`` is False by linear interpolation (held at the ends)."""
+    if bool(ok.all()):
+        return params
+    idx = torch.nonzero(ok).flatten().numpy()
+    frames = np.arange(params.shape[0])
+    cols = [np.interp(frames, idx, params[idx, c].numpy()) for c in range(params.shape[1])]
+    return torch.from_numpy(np.stack(cols, -1)).to(params)
+
+
+def initialise(data: PoseData, skeleton: Skeleton, camera: Camera) -> torch.Tensor:
+    """Per-frame starting pose ``(N, 33)``: IK onto the 3D detections, closed-form root.
+
+    Raises:
+        InputFileError: If no frame has enough confident joints.
+    """
+    sk = skeleton.double()
+    ok = data.valid & (data.conf2d > 0).sum(-1).ge(3)
+    if not bool(ok.any()):
+        raise InputFileError("no frame has enough confident joints to fit a pose; check that "
+                             "the person is visible")
+    rows = torch.nonzero(ok).flatten()
+    targets = data.joints3d[rows].numpy()
+    angles, _ = fit_directions(sk, targets, {}, {}, starts=(START_POSES[1],), rounds=INIT_ROUNDS,
+                               max_iterations=INIT_ITERATIONS)
+    fk = sk(angles).joints  # root at the origin
+    t, t_ok = root_translation(fk - fk[:, :1], data.joints2d[rows], data.conf2d[rows], camera)
+    good = torch.zeros(data.num_frames, dtype=torch.bool)
+    good[rows[t_ok]] = True
+    if not bool(good.any()):
+        raise InputFileError("the closed-form root translation failed in every frame; check "
+                             "the camera intrinsics")
+    full = torch.zeros(data.num_frames, NUM_PARAMS, dtype=torch.float64)
+    full[rows] = angles
+    full[rows, 0:3] = t.nan_to_num(0.0)
+    full = _interpolate_missing(full, good)
+    full[:, 3:6] = unwrap_axis_angle(full[:, 3:6])
+    return sk.clamp(full)
+
+
+GROUP = 3
+"""Residual entries per joint and term: 3D residuals are ``(x, y, z)``; 2D ones
+``(u, v, 0)``, so that one robust kernel acts on whole joints of either term."""
+
+
+def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor
+                    ) -> Callable[..., torch.Tensor]:
+    """The per-frame residual rows ``(B, R, 96)``: 2D joints (16 x 3, padded) then 3D (16 x 3)."""
+
+    def fn(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
+           sw3d: torch.Tensor) -> torch.Tensor:
+        s = y * inv_scale.to(y)
+        joints = skeleton.forward_kinematics(s, check=False).joints  # (B, R, 16, 3)
+        r2 = (camera.project(joints) - d2d) * sw2d[..., None]
+        r2 = torch.cat([r2, torch.zeros_like(r2[..., :1])], -1)
+        rel = joints - joints.mean(-2, keepdim=True)
+        r3 = (rel - d3d) * sw3d[..., None, None]
+        return torch.cat([r2.flatten(-2), r3.flatten(-2)], -1)
+
+    return fn
+
+
+def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor]
+                    ) -> Problem:
+    basis = dct_basis(num, k)
+    v = torch.kron(basis, torch.eye(NUM_PARAMS, dtype=torch.float64))  # frame-major
+    # The weighted residual of a joint is |e| sqrt(c / (16 |B|)) (2D, pixels) or
+    # |e| sqrt(w3d / (16 |B|)) (3D, metres); one Huber threshold in those units is
+    # huber_px pixels in 2D and huber_px / sqrt(w3d) metres in 3D.
+    robust = config.huber_px > 0
+    blocks = [ResidualBlock(fn, torch.arange(num * NUM_PARAMS).reshape(num, NUM_PARAMS),
+                            kernel="huber" if robust else None,
+                            kernel_scale=config.huber_px / math.sqrt(NUM_JOINTS * num)
+                            if robust else 1.0,
+                            kernel_group=GROUP, name="pose")]
+    linear = []
+    if config.wd > 0 and k < num:
+        linear.append(SubspaceResidual(v, sqrt_weight=math.sqrt(config.wd / num), name="dct"))
+    return Problem(num * NUM_PARAMS, blocks=blocks, linear=linear, block_size=NUM_PARAMS)
+
+
+def estimate_motion(
+    detections: object,
+    skeleton: Skeleton,
+    camera: Camera,
+    config: PoseConfig | None = None,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> MotionEstimate:
+    """Skeleton motion of a clip from its joint detections.
+
+    Args:
+        detections: A :class:`~torchcap.detect.result.DetectionResult` (or any
+            object with ``joints2d (N, 16, 2)``, ``conf2d (N, 16)``,
+            ``joints3d (N, 16, 3)`` root-relative and ``valid (N,)``).
+        skeleton: The actor's skeleton (its bone lengths fix the metric scale).
+        camera: The camera of the video.
+        config: :class:`~torchcap.config.PoseConfig` (default values when ``None``).
+        progress: Called as ``progress(frames_done, total)`` after each window.
+
+    Returns:
+        The :class:`MotionEstimate`.
+
+    Raises:
+        InputFileError: If no frame holds a usable detection.
+        ShapeError: If the detection arrays have the wrong shapes.
+    """
+    cfg = config or PoseConfig()
+    t0 = time.perf_counter()
+    sk = skeleton.double()
+    bones = bone_lengths_of(sk.rest_joints)
+    data = prepare(detections.joints2d, detections.conf2d,  # type: ignore[attr-defined]
+                   detections.joints3d, detections.valid,  # type: ignore[attr-defined]
+                   bones, camera, min_confidence=cfg.min_confidence,
+                   pck_threshold=cfg.pck_threshold, pck_radius=cfg.pck_radius)
+    n = data.num_frames
+    if n < 2:
+        raise ShapeError(f"need at least 2 frames to estimate motion, got {n}")
+    t1 = time.perf_counter()
+    init = initialise(data, sk, camera)
+    t2 = time.perf_counter()
+
+    lam = param_scales(cfg)
+    fn = _frame_residual(sk, camera, 1.0 / lam)
+    sw2d = (data.conf2d / NUM_JOINTS).sqrt()  # mean over the 16 joints; frames below
+    sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
+    d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
+    lower, upper = sk.lower * lam, sk.upper * lam
+    spans = window_spans(n, cfg.window, cfg.overlap)
+    solutions: list[torch.Tensor] = []
+    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations)
+    prev: torch.Tensor | None = None
+    for i, (a, b) in enumerate(spans):
+        m = b - a
+        x0 = init[a:b].clone()
+        if prev is not None:
+            pa, pb = spans[i - 1]
+            shared = pb - a
+            if shared > 0:
+                x0[:shared] = prev[a - pa:]
+        per_frame = 1.0 / math.sqrt(m)  # the mean over the window's frames
+        problem = _window_problem(m, cfg.dct_k, cfg, fn)
+        result = levenberg_marquardt(
+            problem, (x0 * lam).reshape(1, -1),
+            lower=lower.repeat(m), upper=upper.repeat(m),
+            args=(data.joints2d[None, a:b], (sw2d[a:b] * per_frame)[None], d3d[None, a:b],
+                  (sw3d[a:b] * per_frame)[None]),
+            config=lm)
+        sol = result.x.reshape(m, NUM_PARAMS) / lam
+        solutions.append(sol)
+        prev = sol
+        if progress is not None:
+            progress(b, n)
+    weights = torch.from_numpy(blend_weights(spans, n))
+    params = torch.zeros(n, NUM_PARAMS, dtype=torch.float64)
+    for w, (a, b), sol in zip(weights, spans, solutions, strict=True):
+        params[a:b] += w[a:b, None] * sol
+    t3 = time.perf_counter()
+
+    with torch.no_grad():
+        joints = sk(params).joints
+        j2d = camera.project(joints)
+        e2d = ((j2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
+        rel = joints - joints.mean(-2, keepdim=True)
+        e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
+        ed = _dct_energy(params, spans, weights, cfg, lam)
+    bad = ~torch.isfinite(params).all(-1)
+    if bool(bad.any()):
+        raise ShapeError(f"the pose of frame {int(torch.nonzero(bad)[0])} is not finite; "
+                         "check the detections of that frame")
+    return MotionEstimate(
+        params=params, joints3d=joints, joints2d=j2d, valid=data.valid.numpy(),
+        energies={"e2d": e2d.numpy(), "e3d": e3d.numpy(), "ed": ed},
+        use3d=data.use3d.numpy(), init=init,
+        timings={"prepare": t1 - t0, "init": t2 - t1, "solve": t3 - t2,
+                 "total": time.perf_counter() - t0})
+
+
+def _dct_energy(params: torch.Tensor, spans: list[tuple[int, int]], weights: torch.Tensor,
+                cfg: PoseConfig, lam: torch.Tensor) -> np.ndarray:
+    """Per-frame share of ``wd Ed``: the blended high-frequency residual of each frame."""
+    n = params.shape[0]
+    out = torch.zeros(n, dtype=torch.float64)
+    for w, (a, b) in zip(weights, spans, strict=True):
+        m = b - a
+        if m <= cfg.dct_k:
+            continue
+        v = dct_basis(m, cfg.dct_k)
+        y = params[a:b] * lam
+        hf = y - v @ (v.T @ y)
+        out[a:b] += w[a:b] * cfg.wd / m * hf.square().sum(-1)
+    return out.numpy()
