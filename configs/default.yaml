@@ -25,6 +25,7 @@ pose:                      # batch-based pose estimation (stage 3)
   min_confidence: 0.3      # 2D joints below this confidence carry no data term
   huber_px: 10.0           # Huber threshold per joint: pixels in 2D, huber_px/sqrt(w3d) m in 3D (0 = off)
   max_iterations: 30
+  ftol: 1.0e-3             # stop a window when one step lowers its cost by less than this fraction
 
 silhouette:                # GrabCut with motion cues (stage 4)
   bone_radius: 0.025       # skeleton mask R: bone radius, fraction of person height in pixels

@@ -58,6 +58,7 @@ class PoseConfig:
     min_confidence: float = 0.3
     huber_px: float = 10.0
     max_iterations: int = 30
+    ftol: float = 1e-3
 
 
 @dataclass(frozen=True)

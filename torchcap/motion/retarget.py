@@ -323,6 +323,7 @@ def fit_directions(
     starts: tuple[dict[str, float], ...] = START_POSES,
     rounds: int = PROPAGATION_ROUNDS,
     max_iterations: int = LM_ITERATIONS,
+    ftol: float = 1e-6,
 ) -> tuple[torch.Tensor, np.ndarray]:
     """Fit root rotation and joint angles to bone directions, frame by frame.
 
@@ -334,6 +335,7 @@ def fit_directions(
         starts: Starting joint angles (degrees by name) tried for every frame.
         rounds: Rounds of restarts from neighbouring frames' solutions.
         max_iterations: Levenberg-Marquardt iterations per solve.
+        ftol: Relative cost decrease that ends a solve.
 
     Returns:
         ``(params (N, 33) float64 with zero root translation, rms (N,) metres)``.
@@ -379,7 +381,7 @@ def fit_directions(
     def solve(x0: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         result = levenberg_marquardt(residual, x0, lower=lower, upper=upper,
                                      args=(target_dirs[rows], tip_target[rows]),
-                                     config={"max_iterations": max_iterations})
+                                     config={"max_iterations": max_iterations, "ftol": ftol})
         return result.x, result.cost
 
     # Several starts per frame (arms at the sides or in the T-pose), the best kept;

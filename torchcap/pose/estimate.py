@@ -53,6 +53,7 @@ INIT_ROUNDS = 8
 """Restart rounds of the per-frame IK initialisation (see ``fit_directions``)."""
 
 INIT_ITERATIONS = 25
+INIT_FTOL = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,7 +114,7 @@ def initialise(data: PoseData, skeleton: Skeleton, camera: Camera) -> torch.Tens
     rows = torch.nonzero(ok).flatten()
     targets = data.joints3d[rows].numpy()
     angles, _ = fit_directions(sk, targets, {}, {}, starts=(START_POSES[1],), rounds=INIT_ROUNDS,
-                               max_iterations=INIT_ITERATIONS)
+                               max_iterations=INIT_ITERATIONS, ftol=INIT_FTOL)
     fk = sk(angles).joints  # root at the origin
     t, t_ok = root_translation(fk - fk[:, :1], data.joints2d[rows], data.conf2d[rows], camera)
     good = torch.zeros(data.num_frames, dtype=torch.bool)
@@ -219,7 +220,7 @@ def estimate_motion(
     lower, upper = sk.lower * lam, sk.upper * lam
     spans = window_spans(n, cfg.window, cfg.overlap)
     solutions: list[torch.Tensor] = []
-    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations)
+    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
     prev: torch.Tensor | None = None
     for i, (a, b) in enumerate(spans):
         m = b - a
