@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     from torchcap.cli.demo import add_demo_parser
     from torchcap.cli.detect_cmd import add_detect_parser
     from torchcap.cli.eval_cmd import add_eval_parser
+    from torchcap.cli.fit_cmd import add_fit_parser
     from torchcap.cli.models_cmd import add_models_parser
     from torchcap.cli.synth_cmd import add_synth_parser
     from torchcap.cli.template_cmd import add_template_parser
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_models_parser(sub)
     add_synth_parser(sub)
     add_eval_parser(sub)
+    add_fit_parser(sub)
     return parser
 
 

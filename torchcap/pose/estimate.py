@@ -82,6 +82,11 @@ class MotionEstimate:
     timings: dict[str, float]
 
 
+def _float64(skeleton: Skeleton) -> Skeleton:
+    """A float64 CPU copy (``Module.double()`` would convert the caller's skeleton in place)."""
+    return Skeleton(skeleton.rest_joints.detach().to(device="cpu", dtype=torch.float64))
+
+
 def param_scales(config: PoseConfig) -> torch.Tensor:
     """``Lambda`` as a ``(33,)`` vector: ``lambda_t`` x3, ``lambda_R`` x3, ``lambda_Theta`` x27."""
     lam = torch.full((NUM_PARAMS,), float(config.lambda_theta), dtype=torch.float64)
@@ -106,7 +111,7 @@ def initialise(data: PoseData, skeleton: Skeleton, camera: Camera) -> torch.Tens
     Raises:
         InputFileError: If no frame has enough confident joints.
     """
-    sk = skeleton.double()
+    sk = _float64(skeleton)
     ok = data.valid & (data.conf2d > 0).sum(-1).ge(3)
     if not bool(ok.any()):
         raise InputFileError("no frame has enough confident joints to fit a pose; check that "
@@ -152,19 +157,24 @@ def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor
     return fn
 
 
-def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor]
-                    ) -> Problem:
-    basis = dct_basis(num, k)
-    v = torch.kron(basis, torch.eye(NUM_PARAMS, dtype=torch.float64))  # frame-major
+def _pose_block(num: int, config: PoseConfig, fn: Callable[..., torch.Tensor]) -> ResidualBlock:
+    """The data terms of ``num`` frames: one row per frame."""
     # The weighted residual of a joint is |e| sqrt(c / (16 |B|)) (2D, pixels) or
     # |e| sqrt(w3d / (16 |B|)) (3D, metres); one Huber threshold in those units is
     # huber_px pixels in 2D and huber_px / sqrt(w3d) metres in 3D.
     robust = config.huber_px > 0
-    blocks = [ResidualBlock(fn, torch.arange(num * NUM_PARAMS).reshape(num, NUM_PARAMS),
-                            kernel="huber" if robust else None,
-                            kernel_scale=config.huber_px / math.sqrt(NUM_JOINTS * num)
-                            if robust else 1.0,
-                            kernel_group=GROUP, name="pose")]
+    return ResidualBlock(fn, torch.arange(num * NUM_PARAMS).reshape(num, NUM_PARAMS),
+                         kernel="huber" if robust else None,
+                         kernel_scale=config.huber_px / math.sqrt(NUM_JOINTS * num)
+                         if robust else 1.0,
+                         kernel_group=GROUP, name="pose")
+
+
+def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor]
+                    ) -> Problem:
+    basis = dct_basis(num, k)
+    v = torch.kron(basis, torch.eye(NUM_PARAMS, dtype=torch.float64))  # frame-major
+    blocks = [_pose_block(num, config, fn)]
     linear = []
     if config.wd > 0 and k < num:
         linear.append(SubspaceResidual(v, sqrt_weight=math.sqrt(config.wd / num), name="dct"))
@@ -177,6 +187,7 @@ def estimate_motion(
     camera: Camera,
     config: PoseConfig | None = None,
     *,
+    per_frame: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> MotionEstimate:
     """Skeleton motion of a clip from its joint detections.
@@ -188,6 +199,9 @@ def estimate_motion(
         skeleton: The actor's skeleton (its bone lengths fix the metric scale).
         camera: The camera of the video.
         config: :class:`~torchcap.config.PoseConfig` (default values when ``None``).
+        per_frame: Fit every frame alone, ``E2d + w3d E3d`` without ``Ed`` (one
+            batch of independent problems): the baseline without temporal
+            coupling, and the mode for unrelated single images (``N >= 1``).
         progress: Called as ``progress(frames_done, total)`` after each window.
 
     Returns:
@@ -199,14 +213,14 @@ def estimate_motion(
     """
     cfg = config or PoseConfig()
     t0 = time.perf_counter()
-    sk = skeleton.double()
+    sk = _float64(skeleton)
     bones = bone_lengths_of(sk.rest_joints)
     data = prepare(detections.joints2d, detections.conf2d,  # type: ignore[attr-defined]
                    detections.joints3d, detections.valid,  # type: ignore[attr-defined]
                    bones, camera, min_confidence=cfg.min_confidence,
                    pck_threshold=cfg.pck_threshold, pck_radius=cfg.pck_radius)
     n = data.num_frames
-    if n < 2:
+    if n < 2 and not per_frame:
         raise ShapeError(f"need at least 2 frames to estimate motion, got {n}")
     t1 = time.perf_counter()
     init = initialise(data, sk, camera)
@@ -218,9 +232,51 @@ def estimate_motion(
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
     lower, upper = sk.lower * lam, sk.upper * lam
+    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
+    if per_frame:
+        spans = [(f, f + 1) for f in range(n)]
+        problem = Problem(NUM_PARAMS, blocks=[_pose_block(1, cfg, fn)], block_size=NUM_PARAMS)
+        result = levenberg_marquardt(
+            problem, init * lam, lower=lower, upper=upper,
+            args=(data.joints2d[:, None], sw2d[:, None], d3d[:, None], sw3d[:, None]),
+            config=dataclasses.replace(lm, linear_solver="cholesky"))
+        params = result.x / lam
+        if progress is not None:
+            progress(n, n)
+        weights = torch.eye(n, dtype=torch.float64)
+    else:
+        spans, weights, params = _solve_windows(data, init, lam, lower, upper, sw2d, sw3d, d3d,
+                                                fn, cfg, lm, progress)
+    t3 = time.perf_counter()
+
+    with torch.no_grad():
+        joints = sk(params).joints
+        j2d = camera.project(joints)
+        e2d = ((j2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
+        rel = joints - joints.mean(-2, keepdim=True)
+        e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
+        ed = _dct_energy(params, spans, weights, cfg, lam)
+    bad = ~torch.isfinite(params).all(-1)
+    if bool(bad.any()):
+        raise ShapeError(f"the pose of frame {int(torch.nonzero(bad)[0])} is not finite; "
+                         "check the detections of that frame")
+    return MotionEstimate(
+        params=params, joints3d=joints, joints2d=j2d, valid=data.valid.numpy(),
+        energies={"e2d": e2d.numpy(), "e3d": e3d.numpy(), "ed": ed},
+        use3d=data.use3d.numpy(), init=init,
+        timings={"prepare": t1 - t0, "init": t2 - t1, "solve": t3 - t2,
+                 "total": time.perf_counter() - t0})
+
+
+def _solve_windows(data: PoseData, init: torch.Tensor, lam: torch.Tensor, lower: torch.Tensor,
+                   upper: torch.Tensor, sw2d: torch.Tensor, sw3d: torch.Tensor, d3d: torch.Tensor,
+                   fn: Callable[..., torch.Tensor], cfg: PoseConfig, lm: LMConfig,
+                   progress: Callable[[int, int], None] | None
+                   ) -> tuple[list[tuple[int, int]], torch.Tensor, torch.Tensor]:
+    """Solve the overlapping windows in order (warm-started) and blend them."""
+    n = data.num_frames
     spans = window_spans(n, cfg.window, cfg.overlap)
     solutions: list[torch.Tensor] = []
-    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
     prev: torch.Tensor | None = None
     for i, (a, b) in enumerate(spans):
         m = b - a
@@ -247,25 +303,7 @@ def estimate_motion(
     params = torch.zeros(n, NUM_PARAMS, dtype=torch.float64)
     for w, (a, b), sol in zip(weights, spans, solutions, strict=True):
         params[a:b] += w[a:b, None] * sol
-    t3 = time.perf_counter()
-
-    with torch.no_grad():
-        joints = sk(params).joints
-        j2d = camera.project(joints)
-        e2d = ((j2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
-        rel = joints - joints.mean(-2, keepdim=True)
-        e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
-        ed = _dct_energy(params, spans, weights, cfg, lam)
-    bad = ~torch.isfinite(params).all(-1)
-    if bool(bad.any()):
-        raise ShapeError(f"the pose of frame {int(torch.nonzero(bad)[0])} is not finite; "
-                         "check the detections of that frame")
-    return MotionEstimate(
-        params=params, joints3d=joints, joints2d=j2d, valid=data.valid.numpy(),
-        energies={"e2d": e2d.numpy(), "e3d": e3d.numpy(), "ed": ed},
-        use3d=data.use3d.numpy(), init=init,
-        timings={"prepare": t1 - t0, "init": t2 - t1, "solve": t3 - t2,
-                 "total": time.perf_counter() - t0})
+    return spans, weights, params
 
 
 def _dct_energy(params: torch.Tensor, spans: list[tuple[int, int]], weights: torch.Tensor,

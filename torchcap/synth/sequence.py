@@ -16,6 +16,7 @@ colours, background and sensor noise all derive from it.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -38,6 +39,7 @@ from torchcap.motion.retarget import load_bvh_mapping, retarget_bvh
 from torchcap.render.rasterize import rasterize
 from torchcap.render.shading import shade
 from torchcap.rig.joints import JOINT_NAMES, PARAM_NAMES
+from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
 from torchcap.synth.appearance import clothing_appearance
 from torchcap.synth.cloth import CLOTH_LEVELS, cloth_offsets
@@ -159,7 +161,8 @@ def _motion(template: Template, opts: SynthOptions) -> tuple[torch.Tensor, str, 
     if opts.bvh is not None:
         clip = read_bvh(opts.bvh)
         mapping = load_bvh_mapping(opts.bvh_map)
-        result = retarget_bvh(clip, template.skeleton.double(), opts.fps, opts.frames, mapping)
+        skeleton = Skeleton(template.skeleton.rest_joints.detach().double())
+        result = retarget_bvh(clip, skeleton, opts.fps, opts.frames, mapping)
         info = {"retarget_rms_mm": float(result.rms_m.mean() * 1000.0),
                 "retarget_max_mm": float(result.rms_m.max() * 1000.0)}
         return result.params, Path(opts.bvh).name, info
@@ -237,7 +240,8 @@ def synthesize(
     if out.exists() and not out.is_dir():
         raise InputFileError(f"--out {out}: exists and is not a folder; choose another path")
     template = template if template is not None else Template.default()
-    template = template.float()
+    if template.vertices.dtype != torch.float32:  # a float32 copy; .float() works in place
+        template = copy.deepcopy(template).float()
     rng = np.random.default_rng(opts.seed)
 
     params_body, source, info = _motion(template, opts)

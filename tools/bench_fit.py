@@ -1,0 +1,294 @@
+"""Accuracy and speed of the batch pose stage (issue: batch-based pose estimation).
+
+Measured, each beside its baseline in the same run:
+
+1. **Synthetic sequences** from ``torchcap synth`` (real BlazePose detections
+   on the rendered video, then the batch stage): full energy; per-frame fitting
+   without Ed (the baseline for the acceleration error); without E3d.
+2. **Human3.6M frames** (../shared/data/h36m): each frame alone, E2d + E3d,
+   its own camera; the default template sized from the detections.
+3. **Real video** (../shared/data/video/jumping_jacks.mp4, 300 frames):
+   reprojection error against the detections; solve time per frame of the
+   batch stage (detection excluded) beside per-frame independent LM and a
+   generic solver (scipy ``least_squares``) on one 50-frame window.
+
+Usage:
+    python tools/bench_fit.py [--frames 150] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import pickle
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from benchlib import machine, write_section  # tools/ is on sys.path when run as a script
+
+LIMBS = ("left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
+         "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee",
+         "right_ankle")
+
+
+def detect_video(path: Path) -> Any:
+    from torchcap.detect.frames import VideoFrames
+    from torchcap.detect.pipeline import JointDetector
+
+    frames = VideoFrames(path)
+    try:
+        return JointDetector.from_spec(None).run(frames)
+    finally:
+        frames.close()
+
+
+def scores(est: Any, gt: torch.Tensor) -> dict[str, float]:
+    from torchcap.eval import acceleration_error, mpjpe, pa_mpjpe, root_relative_mpjpe
+
+    j = est.joints3d
+    return {"rr": 1000 * float(root_relative_mpjpe(j, gt).mean()),
+            "cam": 1000 * float(mpjpe(j, gt).mean()),
+            "pa": 1000 * float(pa_mpjpe(j, gt).mean()),
+            "accel": 1000 * float(acceleration_error(j, gt).mean()),
+            "reproj": float(np.sqrt(est.energies["e2d"].mean())),
+            "solve_ms": 1000 * est.timings["solve"] / j.shape[0],
+            "init_ms": 1000 * est.timings["init"] / j.shape[0]}
+
+
+def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
+    from torchcap.camera.camera import Camera
+    from torchcap.config import PoseConfig
+    from torchcap.pose import estimate_motion
+    from torchcap.rig.template import Template
+    from torchcap.synth import SynthOptions, synthesize
+
+    bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
+    mh = data / "mesh" / "makehuman_hm08"
+    cases = [
+        ("CMU walk, default template, loose shirt", None,
+         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
+        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40", mh,
+         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=3, yaw_deg=60.0, fov_deg=40.0)),
+        ("procedural jumping jack, default template, pitch 10", None,
+         SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5,
+                      pitch_deg=10.0)),
+    ]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, tpl_path, opts) in enumerate(cases):
+            out = Path(tmp) / f"seq{i}"
+            template = Template.load(tpl_path) if tpl_path is not None else None
+            synthesize(out, template, opts)
+            det = detect_video(out / "video.mp4")
+            cam = Camera.from_file(out / "camera.json")
+            rig = Template.load(out / "template.npz")
+            with np.load(out / "gt.npz") as gt:
+                truth = torch.from_numpy(gt["joints3d"])
+            row: dict[str, Any] = {"name": name, "frames": int(truth.shape[0])}
+            for key, cfg, per_frame in (("full", PoseConfig(), False),
+                                        ("per_frame", PoseConfig(), True),
+                                        ("no_e3d", PoseConfig(w3d=0.0), False)):
+                est = estimate_motion(det, rig.skeleton, cam, cfg, per_frame=per_frame)
+                row[key] = scores(est, truth)
+            rows.append(row)
+            print(name, {k: row[k] for k in ("full", "per_frame", "no_e3d")}, flush=True)
+    return rows
+
+
+def h36m(data: Path) -> dict[str, Any] | None:
+    import cv2
+
+    from torchcap.camera.camera import Camera
+    from torchcap.config import PoseConfig
+    from torchcap.detect.h36m import H36M_INDEX
+    from torchcap.detect.pipeline import JointDetector
+    from torchcap.detect.result import ResultBuilder
+    from torchcap.eval import pa_mpjpe
+    from torchcap.pose import default_template_for, estimate_motion
+    from torchcap.rig.joints import JOINT_INDEX
+
+    root = data / "h36m"
+    if not root.is_dir():
+        return None
+    with np.load(root / "test_h36m_body3d.npz") as z:
+        names, s3d = z["imgname"], z["S"]
+    with open(root / "cameras.pkl", "rb") as fh:
+        cams = pickle.load(fh)  # noqa: S301 - the benchmark's own shared data
+    det = JointDetector.from_spec(None)
+    ours = [JOINT_INDEX[n] for n in LIMBS]
+    theirs = [H36M_INDEX[n] for n in LIMBS]
+    cam_err, rr_err, pa_err = [], [], []
+    for i, name in enumerate(names):
+        subject, rest = str(name).split("/")[0], str(name).split("/")[1]
+        cam_id = rest.split(".")[1]
+        c = cams[(subject, cam_id)]
+        img = cv2.imread(str(root / str(name)))
+        camera = Camera(float(c["f"][0, 0]), float(c["f"][1, 0]), float(c["c"][0, 0]),
+                        float(c["c"][1, 0]), img.shape[1], img.shape[0])
+        b = ResultBuilder(det.mapping, img.shape[1], img.shape[0], 1.0)
+        b.add(det.detect_image(img))
+        r = b.build()
+        template = default_template_for(r)
+        est = estimate_motion(r, template.skeleton, camera, PoseConfig(), per_frame=True)
+        p = est.joints3d[0, ours].numpy()
+        g = s3d[i, theirs, :3]
+        cam_err.append(np.linalg.norm(p - g, axis=-1).mean())
+        hip_p = 0.5 * (p[LIMBS.index("left_hip")] + p[LIMBS.index("right_hip")])
+        hip_g = 0.5 * (g[LIMBS.index("left_hip")] + g[LIMBS.index("right_hip")])
+        rr_err.append(np.linalg.norm((p - hip_p) - (g - hip_g), axis=-1).mean())
+        pa_err.append(float(pa_mpjpe(torch.from_numpy(p), torch.from_numpy(g))))
+    return {"frames": len(names), "cam": 1000 * float(np.mean(cam_err)),
+            "rr": 1000 * float(np.mean(rr_err)), "pa": 1000 * float(np.mean(pa_err))}
+
+
+def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
+    """Seconds for scipy least_squares (trf, autograd Jacobian) on the first 50-frame window."""
+    from scipy.optimize import least_squares
+
+    from torchcap.config import PoseConfig
+    from torchcap.pose import estimate
+    from torchcap.pose.data import bone_lengths_of, prepare
+
+    cfg = PoseConfig()
+    sk = estimate._float64(skeleton)
+    data = prepare(det.joints2d[:50], det.conf2d[:50], det.joints3d[:50], det.valid[:50],
+                   bone_lengths_of(sk.rest_joints), camera, min_confidence=cfg.min_confidence,
+                   pck_threshold=cfg.pck_threshold, pck_radius=cfg.pck_radius)
+    init = estimate.initialise(data, sk, camera)
+    lam = estimate.param_scales(cfg)
+    fn = estimate._frame_residual(sk, camera, 1.0 / lam)
+    m = data.num_frames
+    sw2d = (data.conf2d / 16).sqrt() / math.sqrt(m)
+    sw3d = math.sqrt(cfg.w3d / 16) * data.use3d.double() / math.sqrt(m)
+    d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
+    null = estimate.dct_basis(m, m)[:, cfg.dct_k:]
+    w_d = math.sqrt(cfg.wd / m)
+
+    def residual_t(y: torch.Tensor) -> torch.Tensor:
+        ys = y.reshape(1, m, 33)
+        r = fn(ys, data.joints2d[None], sw2d[None], d3d[None], sw3d[None]).flatten()
+        return torch.cat([r, w_d * (ys[0].T @ null).flatten()])
+
+    def residual(y: np.ndarray) -> np.ndarray:
+        return residual_t(torch.from_numpy(y)).numpy()
+
+    def jac(y: np.ndarray) -> np.ndarray:
+        return torch.func.jacfwd(residual_t)(torch.from_numpy(y)).numpy()
+
+    lo = (sk.lower * lam).repeat(m).numpy()
+    hi = (sk.upper * lam).repeat(m).numpy()
+    y0 = np.clip((init * lam).flatten().numpy(), lo + 1e-9, hi - 1e-9)
+    lo, hi = np.where(np.isfinite(lo), lo, -np.inf), np.where(np.isfinite(hi), hi, np.inf)
+    t0 = time.perf_counter()
+    least_squares(residual, y0, jac=jac, bounds=(lo, hi), method="trf", ftol=cfg.ftol,
+                  max_nfev=cfg.max_iterations)
+    return time.perf_counter() - t0
+
+
+def real_video(data: Path) -> dict[str, Any] | None:
+    from torchcap.camera.camera import Camera
+    from torchcap.config import PoseConfig
+    from torchcap.pose import default_template_for, estimate_motion
+
+    path = data / "video" / "jumping_jacks.mp4"
+    if not path.is_file():
+        return None
+    t0 = time.perf_counter()
+    det = detect_video(path)
+    t_det = time.perf_counter() - t0
+    camera = Camera.from_fov(int(det.width), int(det.height), PoseConfig().window and 55.0)
+    template = default_template_for(det)
+    full = estimate_motion(det, template.skeleton, camera, PoseConfig())
+    single = estimate_motion(det, template.skeleton, camera, PoseConfig(), per_frame=True)
+    n = full.joints3d.shape[0]
+    conf = det.conf2d >= PoseConfig().min_confidence
+    err = np.linalg.norm(full.joints2d.numpy() - det.joints2d, axis=-1)
+    return {"frames": n, "found": int(det.valid.sum()),
+            "reproj_px": float(err[conf & det.valid[:, None]].mean()),
+            "detect_ms": 1000 * t_det / n,
+            "solve_ms": 1000 * full.timings["solve"] / n,
+            "init_ms": 1000 * full.timings["init"] / n,
+            "per_frame_solve_ms": 1000 * single.timings["solve"] / n,
+            "scipy_window_s": scipy_window(det, template.skeleton, camera),
+            "window_s": full.timings["solve"] * 50 / n}
+
+
+def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, Any] | None,
+           frames: int) -> str:
+    lines = [
+        f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
+        f"Command: `python tools/bench_fit.py --frames {frames}`, {datetime.date.today()}.",
+        "",
+        "Synthetic sequences (`torchcap synth`, 854x480, 30 fps; real BlazePose detections of "
+        "the rendered video; errors in mm, acceleration error in mm/frame^2, reprojection "
+        "RMS against the detections in px). Targets: root-relative MPJPE <= 50 mm, camera-"
+        "space MPJPE <= 120 mm, acceleration error at most half of per-frame fitting.",
+        "",
+        "| sequence | fit | root-relative | camera space | PA | accel | reproj (px) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    labels = {"full": "E2d + E3d + Ed (ours)", "per_frame": "per frame, no Ed (baseline)",
+              "no_e3d": "no E3d (ablation)"}
+    for row in syn:
+        for key, label in labels.items():
+            s = row[key]
+            lines.append(f"| {row['name']} ({row['frames']} frames) | {label} | {s['rr']:.1f} | "
+                         f"{s['cam']:.1f} | {s['pa']:.1f} | {s['accel']:.2f} | "
+                         f"{s['reproj']:.2f} |")
+    if syn:
+        ratio = [r["full"]["accel"] / r["per_frame"]["accel"] for r in syn]
+        lines += ["", "Acceleration error, ours / per-frame: "
+                  + ", ".join(f"{x:.2f}" for x in ratio) + " (target <= 0.5)."]
+    if h is not None:
+        lines += ["", f"Human3.6M, {h['frames']} frames fitted one by one (E2d + E3d, no Ed, "
+                  "default template sized from the detections), 12 limb joints: camera space "
+                  f"{h['cam']:.1f} mm, root-relative (mid-hip) {h['rr']:.1f} mm, PA "
+                  f"{h['pa']:.1f} mm."]
+    if real is not None:
+        lines += [
+            "", f"Real video `jumping_jacks.mp4` ({real['frames']} frames 1920x1080, person "
+            f"found in {real['found']}): mean reprojection error against the detections "
+            f"{real['reproj_px']:.2f} px (target <= 8 px).", "",
+            "| batch stage, 300-frame clip | ms per frame |", "|---|---|",
+            f"| torchcap batch LM, 50-frame windows (solve; target <= 15) | "
+            f"{real['solve_ms']:.1f} |",
+            f"| its initialisation (IK + closed-form root) | {real['init_ms']:.1f} |",
+            f"| baseline: per-frame independent LM, no Ed | {real['per_frame_solve_ms']:.1f} |",
+            f"| detection (BlazePose, tracked) | {real['detect_ms']:.1f} |",
+            "", f"One 50-frame window: torchcap {real['window_s']:.2f} s; scipy least_squares "
+            f"(trf, autograd Jacobian, same residuals, same iteration cap) "
+            f"{real['scipy_window_s']:.2f} s."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    parser.add_argument("--skip", default="", help="comma list of synthetic,h36m,real to skip")
+    args = parser.parse_args()
+    from torchcap.paths import shared_data_dir
+
+    data = shared_data_dir()
+    skip = set(filter(None, args.skip.split(",")))
+    syn = synthetic(args.frames, data) if "synthetic" not in skip else []
+    h = h36m(data) if "h36m" not in skip else None
+    print("h36m", h, flush=True)
+    real = real_video(data) if "real" not in skip else None
+    print("real", real, flush=True)
+    body = report(syn, h, real, args.frames)
+    print(body)
+    if args.write:
+        path = write_section("bench_fit", "## Batch pose estimation (`tools/bench_fit.py`)", body)
+        print(f"\nupdated {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

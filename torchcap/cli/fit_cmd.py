@@ -1,0 +1,95 @@
+"""``torchcap fit``: fit the skeleton motion of one person in a video.
+
+Writes ``motion.npz``, ``motion.bvh``, ``overlay.mp4``, ``config.yaml`` and
+``detections.npz`` (the detection cache, reused by later runs on the same
+input) into the output folder; see :mod:`torchcap.fit.pipeline`. Exit status 0
+on success, 2 on a user error (one line, ``torchcap: error: ...``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from torchcap.errors import ConfigError
+
+
+def add_fit_parser(sub: Any) -> None:
+    """Register ``fit`` on the subcommand action ``sub``."""
+    parser = sub.add_parser(
+        "fit",
+        help="fit the skeleton motion of one person in a video",
+        description="Detect one person's joints in every frame (cached in the output folder), "
+        "estimate the skeleton motion in the camera frame and write motion.npz, motion.bvh, "
+        "overlay.mp4, config.yaml and detections.npz into the output folder. Files in that "
+        "folder that torchcap did not write are never modified.",
+    )
+    # Exclusive options are checked by run_fit, so that misuse gets torchcap's one-line error.
+    parser.add_argument("--video", help="video file (anything OpenCV/FFmpeg decodes); this or "
+                        "--images")
+    parser.add_argument("--images", metavar="DIR",
+                        help="folder of images, sorted by name (30 fps); this or --video")
+    parser.add_argument("--template", metavar="T",
+                        help="template: .npz, .glb/.gltf, mesh + .rig.yaml, or a MakeHuman "
+                        "folder (default: the built-in template sized from the detections)")
+    parser.add_argument("--intrinsics", metavar="K.json",
+                        help="camera JSON (fx, fy, cx, cy or K, width, height); excludes --fov")
+    parser.add_argument("--fov", metavar="DEG",
+                        help="horizontal field of view in degrees (default: camera.fov_deg of "
+                        "the config); excludes --intrinsics")
+    parser.add_argument("--out", metavar="DIR",
+                        help="output folder (default: <video stem>_torchcap/ beside the video, "
+                        "or <images folder>_torchcap/)")
+    parser.add_argument("--config", metavar="FILE", help="config YAML (default: "
+                        "configs/default.yaml)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a config value, e.g. "
+                        "pose.window=40 (repeatable)")
+    parser.add_argument("--stages", default="pose",
+                        help="comma list of stages to run (default and only one so far: pose)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a folder holding files torchcap did not write (they are "
+                        "left untouched)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.set_defaults(func=_fit)
+
+
+def parse_fov(text: str | None) -> float | None:
+    """``--fov`` to degrees.
+
+    Raises:
+        ConfigError: If the text is not a number.
+    """
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(f"--fov expects degrees, e.g. 55, got {text!r}") from None
+
+
+def _fit(args: argparse.Namespace) -> int:
+    from torchcap.fit.pipeline import run_fit
+
+    s = run_fit(args.video, args.images, template=args.template, intrinsics=args.intrinsics,
+                fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
+                stages=args.stages, overwrite=args.overwrite, quiet=args.quiet)
+    t = s.timings
+    n = max(s.num_frames, 1)
+    parts = []
+    for k in ("detect", "pose", "overlay", "write"):
+        if k not in t:
+            continue
+        if k == "detect" and s.cache_used:
+            parts.append(f"detect {t[k]:.1f} s (cached)")
+        elif k != "write" and t[k] > 0:
+            parts.append(f"{k} {t[k]:.1f} s ({n / t[k]:.1f} fps)")
+        else:
+            parts.append(f"{k} {t[k]:.1f} s")
+    stage_times = ", ".join(parts)
+    cache = "cached" if s.cache_used else "detected"
+    print(f"{s.out_dir}: {s.num_frames} frames {s.size[0]}x{s.size[1]} at {s.fps:g} fps, person "
+          f"found in {s.valid_frames} ({100.0 * s.valid_frames / n:.1f} %), detections {cache}")
+    print(f"  files: {', '.join(f.name for f in s.files)}")
+    print(f"  time: {stage_times}; {t['total']:.1f} s in all")
+    return 0
