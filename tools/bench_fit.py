@@ -158,11 +158,13 @@ def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
     cfg = PoseConfig()
     sk = estimate._float64(skeleton)
     data = prepare(det.joints2d[:50], det.conf2d[:50], det.joints3d[:50], det.valid[:50],
-                   bone_lengths_of(sk.rest_joints), camera, min_confidence=cfg.min_confidence,
+                   bone_lengths_of(estimate._apply(estimate.model_joints(det), sk.rest_joints)),
+                   camera, min_confidence=cfg.min_confidence,
                    pck_threshold=cfg.pck_threshold, pck_radius=cfg.pck_radius)
-    init = estimate.initialise(data, sk, camera)
+    model = estimate.model_joints(det)
+    init = estimate.initialise(data, sk, camera, model)
     lam = estimate.param_scales(cfg)
-    fn = estimate._frame_residual(sk, camera, 1.0 / lam)
+    fn = estimate._frame_residual(sk, camera, 1.0 / lam, model)
     m = data.num_frames
     sw2d = (data.conf2d / 16).sqrt() / math.sqrt(m)
     sw3d = math.sqrt(cfg.w3d / 16) * data.use3d.double() / math.sqrt(m)
@@ -208,7 +210,7 @@ def real_video(data: Path) -> dict[str, Any] | None:
     single = estimate_motion(det, template.skeleton, camera, PoseConfig(), per_frame=True)
     n = full.joints3d.shape[0]
     conf = det.conf2d >= PoseConfig().min_confidence
-    err = np.linalg.norm(full.joints2d.numpy() - det.joints2d, axis=-1)
+    err = np.linalg.norm(full.detector_joints2d.numpy() - det.joints2d, axis=-1)
     return {"frames": n, "found": int(det.valid.sum()),
             "reproj_px": float(err[conf & det.valid[:, None]].mean()),
             "detect_ms": 1000 * t_det / n,

@@ -32,3 +32,12 @@ joints:
   right_hip: right_hip
   right_knee: right_knee
   right_ankle: right_ankle
+
+# Where the joints above sit on torchcap's own skeleton (the fitting stages compare each
+# detection with this combination of the skeleton's joints; unlisted joints are 1:1).
+# BlazePose's hips and shoulders give a pelvis on the hip line and a neck on the shoulder
+# line, while torchcap's pelvis sits above the hip joints and its neck above the shoulders.
+model_joints:
+  pelvis: {mid: [left_hip, right_hip]}
+  spine: {weighted: {left_hip: 0.24, right_hip: 0.24, left_shoulder: 0.26, right_shoulder: 0.26}}
+  neck: {mid: [left_shoulder, right_shoulder]}

@@ -96,7 +96,22 @@ def test_other_spec_changes_key(tmp_path: Path) -> None:
     v = write_video(tmp_path / "clip.mp4")
     spec = tmp_path / "spec.yaml"
     spec.write_text(default_spec_path().read_text() + "\n# edited\n")
+    mapping = "blazepose_to_torchcap.yaml"
+    (tmp_path / mapping).write_bytes((default_spec_path().parent / mapping).read_bytes())
     assert key_differences(video_key(v), video_key(v, spec)) == ["detector_spec_sha256"]
+
+
+def test_edited_mapping_changes_key(tmp_path: Path) -> None:
+    """The joint mapping named by the spec is part of the key (it changes the detections)."""
+    v = write_video(tmp_path / "clip.mp4")
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(default_spec_path().read_text())
+    mapping = tmp_path / "blazepose_to_torchcap.yaml"
+    mapping.write_text((default_spec_path().parent / mapping.name).read_text())
+    before = video_key(v, spec)
+    assert before["detector_mapping_sha256"] is not None
+    mapping.write_text(mapping.read_text() + "\n# edited\n")
+    assert key_differences(before, video_key(v, spec)) == ["detector_mapping_sha256"]
 
 
 def test_images_key(tmp_path: Path) -> None:

@@ -33,7 +33,7 @@ import numpy as np
 
 from torchcap.detect import _yaml as y
 from torchcap.errors import ConfigError, RigError, ShapeError
-from torchcap.io._rigmap import parse_joint_sources, read_yaml
+from torchcap.io._rigmap import joint_table, parse_joint_source, parse_joint_sources, read_yaml
 from torchcap.rig.joints import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
 MAPPING_FORMAT = "torchcap-detector-mapping"
@@ -50,11 +50,17 @@ class JointMapping:
         weights: ``(16, K)``, each row non-negative and summing to 1.
         confidence: ``"min"`` or ``"mean"``.
         keypoints: The detector's keypoint names, length ``K``.
+        model_joints: ``(16, 16)``: where each of the detector's joints sits in
+            terms of torchcap's own skeleton joints (rows non-negative, summing
+            to 1; identity when ``None``). BlazePose's "pelvis" is the middle of
+            its hips, lower than torchcap's pelvis joint: the fitting stages
+            compare each detection with this combination of the skeleton's joints.
     """
 
     weights: np.ndarray
     confidence: str
     keypoints: tuple[str, ...]
+    model_joints: np.ndarray | None = None
 
     def positions(self, points: np.ndarray) -> np.ndarray:
         """Combine keypoint positions into joint positions.
@@ -127,7 +133,8 @@ def load_mapping(path: str | os.PathLike[str], keypoints: tuple[str, ...]) -> Jo
     p = Path(path)
     data: dict[str, Any] = read_yaml(p, "detector mapping file")
     where = str(p)
-    y.check_keys(data, ("format", "version", "keypoints", "confidence", "joints"), where)
+    y.check_keys(data, ("format", "version", "keypoints", "confidence", "joints",
+                        "model_joints"), where)
     if data.get("format") != MAPPING_FORMAT or data.get("version") != MAPPING_VERSION:
         raise ConfigError(f"{where}: expected 'format: {MAPPING_FORMAT}' and 'version: "
                           f"{MAPPING_VERSION}', got {data.get('format')!r} {data.get('version')!r}")
@@ -146,4 +153,27 @@ def load_mapping(path: str | os.PathLike[str], keypoints: tuple[str, ...]) -> Jo
                                f"the detector has: {', '.join(keypoints)}")
             weights[j, index[name]] += w
     weights.setflags(write=False)
-    return JointMapping(weights=weights, confidence=rule, keypoints=tuple(keypoints))
+    model = _model_joints(data.get("model_joints"), where)
+    return JointMapping(weights=weights, confidence=rule, keypoints=tuple(keypoints),
+                        model_joints=model)
+
+
+def _model_joints(table: object, where: str) -> np.ndarray | None:
+    """The ``model_joints`` section: joint sources over torchcap's own joints (partial)."""
+    if table is None:
+        return None
+    rows = joint_table(table, where, section="model_joints", require_all=False)
+    out = np.eye(NUM_JOINTS)
+    for joint, spec in rows.items():
+        src = parse_joint_source(spec, where, joint)
+        if any(src.offset):
+            raise RigError(f"{where}: model_joints {joint!r}: offsets are not supported")
+        row = np.zeros(NUM_JOINTS)
+        for name, w in zip(src.names, src.weights, strict=True):
+            if name not in JOINT_INDEX:
+                raise RigError(f"{where}: model_joints {joint!r} refers to {name!r}, not a "
+                               f"torchcap joint; valid joints: {', '.join(JOINT_NAMES)}")
+            row[JOINT_INDEX[name]] += w
+        out[JOINT_INDEX[joint]] = row
+    out.setflags(write=False)
+    return out

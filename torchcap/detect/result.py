@@ -18,6 +18,8 @@ key             shape         meaning
 ``fps``         ()            frames per second
 ``width``       ()            frame width, pixels
 ``height``      ()            frame height, pixels
+``model_joints`` (16, 16)    optional: each detector joint as a combination of
+                              torchcap's skeleton joints (identity if absent)
 ``segmentation`` (N, H', W')  optional: person probability, uint8 (0-255 = 0-1),
                               the frame scaled to a long side of at most 256
 ==============  ============  =====================================================
@@ -44,7 +46,7 @@ from torchcap.rig.joints import JOINT_NAMES
 
 KEYS = ("joints2d", "conf2d", "joints3d", "joint_names", "keypoints2d", "world33", "pose_score",
         "valid", "fps", "width", "height")
-OPTIONAL_KEYS = ("segmentation",)
+OPTIONAL_KEYS = ("segmentation", "model_joints")
 
 
 @dataclass
@@ -64,6 +66,8 @@ class DetectionResult:
         width: Frame width.
         height: Frame height.
         segmentation: ``(N, H', W')`` uint8, or ``None``.
+        model_joints: ``(16, 16)`` (see :class:`~torchcap.detect.mapping.JointMapping`),
+            or ``None`` for the identity.
     """
 
     joints2d: np.ndarray
@@ -78,6 +82,7 @@ class DetectionResult:
     width: int
     height: int
     segmentation: np.ndarray | None = None
+    model_joints: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -89,6 +94,8 @@ class DetectionResult:
         arrays = {k: getattr(self, k) for k in KEYS}
         if self.segmentation is not None:
             arrays["segmentation"] = self.segmentation
+        if self.model_joints is not None:
+            arrays["model_joints"] = np.asarray(self.model_joints)
         with atomic_path(path) as tmp, tmp.open("wb") as f:
             np.savez_compressed(f, **arrays)
 
@@ -109,11 +116,14 @@ class DetectionResult:
                                      f"{', '.join(missing)})")
             d = {k: z[k] for k in KEYS}
             seg = z["segmentation"] if "segmentation" in z.files else None
+            model = z["model_joints"] if "model_joints" in z.files else None
+        if model is not None and model.shape != (16, 16):
+            raise InputFileError(f"{p}: model_joints must have shape (16, 16), got {model.shape}")
         return cls(joints2d=d["joints2d"], conf2d=d["conf2d"], joints3d=d["joints3d"],
                    joint_names=d["joint_names"], keypoints2d=d["keypoints2d"],
                    world33=d["world33"], pose_score=d["pose_score"], valid=d["valid"],
                    fps=float(d["fps"]), width=int(d["width"]), height=int(d["height"]),
-                   segmentation=seg)
+                   segmentation=seg, model_joints=model)
 
 
 def _fit_rows(a: np.ndarray | None, k: int, cols: int, fill: float) -> np.ndarray:
@@ -207,7 +217,8 @@ class ResultBuilder:
             joints3d=joints3d.astype(np.float32), joint_names=np.array(JOINT_NAMES),
             keypoints2d=kp.astype(np.float32), world33=world.astype(np.float32),
             pose_score=np.array(self._score, dtype=np.float32), valid=valid,
-            fps=self.fps, width=self.width, height=self.height, segmentation=seg)
+            fps=self.fps, width=self.width, height=self.height, segmentation=seg,
+            model_joints=self.mapping.model_joints)
 
     def close(self) -> None:
         """Drop the temporary segmentation file."""

@@ -31,6 +31,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from torchcap._version import __version__
 from torchcap.detect.frames import IMAGE_SUFFIXES
 from torchcap.detect.result import DetectionResult
@@ -95,7 +97,10 @@ def images_fingerprint(folder: str | os.PathLike[str],
 
 
 def spec_fingerprint(spec: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """The detector spec file (default: the BlazePose spec) and the SHA-256 of its contents.
+    """The detector spec file (default: BlazePose's) and the SHA-256 of it and its mapping.
+
+    The joint mapping file the spec names is hashed too: editing either changes
+    the detections.
 
     Raises:
         InputFileError: If the spec file is missing.
@@ -106,7 +111,19 @@ def spec_fingerprint(spec: str | os.PathLike[str] | None = None) -> dict[str, An
     except OSError:
         raise InputFileError(f"{p}: no such detector spec file; check the --detector path") \
             from None
-    return {"path": str(p.resolve()), "sha256": digest}
+    out: dict[str, Any] = {"path": str(p.resolve()), "sha256": digest}
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        data = None
+    mapping = data.get("mapping") if isinstance(data, dict) else None
+    if isinstance(mapping, str):
+        mp = (p.parent / mapping) if not Path(mapping).is_absolute() else Path(mapping)
+        try:
+            out["mapping_sha256"] = file_sha256(mp)
+        except OSError:
+            out["mapping_sha256"] = None  # the detector reports the missing file itself
+    return out
 
 
 def detection_key(source: dict[str, Any], num_frames: int | None,
@@ -121,8 +138,10 @@ def detection_key(source: dict[str, Any], num_frames: int | None,
     Returns:
         A JSON-serialisable dict; equal keys mean equal detections.
     """
+    fp = spec_fingerprint(spec)
     return {"source": source, "frames": None if num_frames is None else int(num_frames),
-            "detector_spec_sha256": spec_fingerprint(spec)["sha256"], "torchcap": __version__}
+            "detector_spec_sha256": fp["sha256"],
+            "detector_mapping_sha256": fp.get("mapping_sha256"), "torchcap": __version__}
 
 
 def key_differences(old: dict[str, Any] | None, new: dict[str, Any]) -> list[str]:

@@ -64,6 +64,8 @@ class MotionEstimate:
         params: ``(N, 33)`` float64, camera frame.
         joints3d: ``(N, 16, 3)`` camera frame, metres.
         joints2d: ``(N, 16, 2)`` pixels, ``joints3d`` projected.
+        detector_joints2d: ``(N, 16, 2)`` the fit's prediction of the 2D
+            detections (the detector's joints of the skeleton, projected).
         valid: ``(N,)`` bool numpy: frames with a detected person.
         energies: ``{"e2d", "e3d", "ed"}``: per-frame terms, ``(N,)`` numpy
             (px^2, m^2 and the weighted DCT residual of the frame).
@@ -75,6 +77,7 @@ class MotionEstimate:
     params: torch.Tensor
     joints3d: torch.Tensor
     joints2d: torch.Tensor
+    detector_joints2d: torch.Tensor
     valid: np.ndarray
     energies: dict[str, np.ndarray]
     use3d: np.ndarray
@@ -85,6 +88,22 @@ class MotionEstimate:
 def _float64(skeleton: Skeleton) -> Skeleton:
     """A float64 CPU copy (``Module.double()`` would convert the caller's skeleton in place)."""
     return Skeleton(skeleton.rest_joints.detach().to(device="cpu", dtype=torch.float64))
+
+
+def model_joints(detections: object) -> torch.Tensor:
+    """The detections' ``model_joints (16, 16)`` as float64 (identity when absent)."""
+    m = getattr(detections, "model_joints", None)
+    if m is None:
+        return torch.eye(NUM_JOINTS, dtype=torch.float64)
+    t = torch.as_tensor(np.asarray(m), dtype=torch.float64)
+    if t.shape != (NUM_JOINTS, NUM_JOINTS):
+        raise ShapeError(f"model_joints must have shape (16, 16), got {tuple(t.shape)}")
+    return t
+
+
+def _apply(m: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+    """``(..., 16, 3)`` skeleton joints to the detector's joints."""
+    return torch.einsum("ij,...jk->...ik", m.to(joints), joints)
 
 
 def param_scales(config: PoseConfig) -> torch.Tensor:
@@ -105,8 +124,11 @@ def _interpolate_missing(params: torch.Tensor, ok: torch.Tensor) -> torch.Tensor
     return torch.from_numpy(np.stack(cols, -1)).to(params)
 
 
-def initialise(data: PoseData, skeleton: Skeleton, camera: Camera) -> torch.Tensor:
+def initialise(data: PoseData, skeleton: Skeleton, camera: Camera,
+               model: torch.Tensor | None = None) -> torch.Tensor:
     """Per-frame starting pose ``(N, 33)``: IK onto the 3D detections, closed-form root.
+
+    ``model`` is the detections' ``model_joints`` (identity when ``None``).
 
     Raises:
         InputFileError: If no frame has enough confident joints.
@@ -121,7 +143,8 @@ def initialise(data: PoseData, skeleton: Skeleton, camera: Camera) -> torch.Tens
     angles, _ = fit_directions(sk, targets, {}, {}, starts=(START_POSES[1],), rounds=INIT_ROUNDS,
                                max_iterations=INIT_ITERATIONS, ftol=INIT_FTOL)
     fk = sk(angles).joints  # root at the origin
-    t, t_ok = root_translation(fk - fk[:, :1], data.joints2d[rows], data.conf2d[rows], camera)
+    det = fk if model is None else _apply(model, fk)
+    t, t_ok = root_translation(det - fk[:, :1], data.joints2d[rows], data.conf2d[rows], camera)
     good = torch.zeros(data.num_frames, dtype=torch.bool)
     good[rows[t_ok]] = True
     if not bool(good.any()):
@@ -140,14 +163,16 @@ GROUP = 3
 ``(u, v, 0)``, so that one robust kernel acts on whole joints of either term."""
 
 
-def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor
-                    ) -> Callable[..., torch.Tensor]:
+def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
+                    model: torch.Tensor | None = None) -> Callable[..., torch.Tensor]:
     """The per-frame residual rows ``(B, R, 96)``: 2D joints (16 x 3, padded) then 3D (16 x 3)."""
 
     def fn(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
            sw3d: torch.Tensor) -> torch.Tensor:
         s = y * inv_scale.to(y)
         joints = skeleton.forward_kinematics(s, check=False).joints  # (B, R, 16, 3)
+        if model is not None:
+            joints = _apply(model, joints)
         r2 = (camera.project(joints) - d2d) * sw2d[..., None]
         r2 = torch.cat([r2, torch.zeros_like(r2[..., :1])], -1)
         rel = joints - joints.mean(-2, keepdim=True)
@@ -214,7 +239,8 @@ def estimate_motion(
     cfg = config or PoseConfig()
     t0 = time.perf_counter()
     sk = _float64(skeleton)
-    bones = bone_lengths_of(sk.rest_joints)
+    model = model_joints(detections)
+    bones = bone_lengths_of(_apply(model, sk.rest_joints))
     data = prepare(detections.joints2d, detections.conf2d,  # type: ignore[attr-defined]
                    detections.joints3d, detections.valid,  # type: ignore[attr-defined]
                    bones, camera, min_confidence=cfg.min_confidence,
@@ -223,11 +249,11 @@ def estimate_motion(
     if n < 2 and not per_frame:
         raise ShapeError(f"need at least 2 frames to estimate motion, got {n}")
     t1 = time.perf_counter()
-    init = initialise(data, sk, camera)
+    init = initialise(data, sk, camera, model)
     t2 = time.perf_counter()
 
     lam = param_scales(cfg)
-    fn = _frame_residual(sk, camera, 1.0 / lam)
+    fn = _frame_residual(sk, camera, 1.0 / lam, model)
     sw2d = (data.conf2d / NUM_JOINTS).sqrt()  # mean over the 16 joints; frames below
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
@@ -252,8 +278,10 @@ def estimate_motion(
     with torch.no_grad():
         joints = sk(params).joints
         j2d = camera.project(joints)
-        e2d = ((j2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
-        rel = joints - joints.mean(-2, keepdim=True)
+        det = _apply(model, joints)
+        det2d = camera.project(det)
+        e2d = ((det2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
+        rel = det - det.mean(-2, keepdim=True)
         e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
         ed = _dct_energy(params, spans, weights, cfg, lam)
     bad = ~torch.isfinite(params).all(-1)
@@ -261,7 +289,8 @@ def estimate_motion(
         raise ShapeError(f"the pose of frame {int(torch.nonzero(bad)[0])} is not finite; "
                          "check the detections of that frame")
     return MotionEstimate(
-        params=params, joints3d=joints, joints2d=j2d, valid=data.valid.numpy(),
+        params=params, joints3d=joints, joints2d=j2d, detector_joints2d=det2d,
+        valid=data.valid.numpy(),
         energies={"e2d": e2d.numpy(), "e3d": e3d.numpy(), "ed": ed},
         use3d=data.use3d.numpy(), init=init,
         timings={"prepare": t1 - t0, "init": t2 - t1, "solve": t3 - t2,
