@@ -285,6 +285,7 @@ def test_non_finite_motion_is_refused_naming_the_frame() -> None:
                 energies[key][int(frame)] = float("inf")
         return MotionEstimate(valid=np.ones(n, bool), energies=energies,
                               use3d=np.ones(n, bool), init=arrays["params"].clone(),
+                              detector_joints2d=arrays["joints2d"].clone(),
                               timings={}, **arrays)
 
     sk, cam = Skeleton.default(), Camera.from_fov(64, 48, 55.0)
