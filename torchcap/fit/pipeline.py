@@ -238,8 +238,10 @@ def motion_arrays(est: Any, skeleton: Skeleton, camera: Camera, fps: float) -> d
         "params": params,
         "joints3d": _numpy(est.joints3d).astype(np.float64),
         "joints2d": _numpy(est.joints2d).astype(np.float64),
+        "detector_joints2d": _numpy(est.detector_joints2d).astype(np.float64),
     }
-    expect = {"params": (n, 33), "joints3d": (n, 16, 3), "joints2d": (n, 16, 2)}
+    expect = {"params": (n, 33), "joints3d": (n, 16, 3), "joints2d": (n, 16, 2),
+              "detector_joints2d": (n, 16, 2)}
     for name, shape in expect.items():
         if arrays[name].shape != shape:
             raise ShapeError(f"the fitted {name} has shape {arrays[name].shape}, expected {shape}")
