@@ -221,8 +221,24 @@ def real_video(data: Path) -> dict[str, Any] | None:
             "window_s": full.timings["solve"] * 50 / n}
 
 
+def whole_fit(data: Path) -> dict[str, Any] | None:
+    """``torchcap fit --stages pose`` on the real video: wall time per frame and per stage."""
+    from torchcap.fit.pipeline import run_fit
+
+    path = data / "video" / "jumping_jacks.mp4"
+    if not path.is_file():
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        summary = run_fit(path, out=Path(tmp) / "fit", stages="pose", quiet=True)
+        wall = time.perf_counter() - t0
+    n = summary.num_frames
+    return {"frames": n, "wall_ms": 1000 * wall / n,
+            **{f"{k}_ms": 1000 * v / n for k, v in summary.timings.items()}}
+
+
 def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, Any] | None,
-           frames: int) -> str:
+           frames: int, whole: dict[str, Any] | None = None) -> str:
     lines = [
         f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
         f"Command: `python tools/bench_fit.py --frames {frames}`, {datetime.date.today()}.",
@@ -266,6 +282,12 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
             "", f"One 50-frame window: torchcap {real['window_s']:.2f} s; scipy least_squares "
             f"(trf, autograd Jacobian, same residuals, same iteration cap) "
             f"{real['scipy_window_s']:.2f} s."]
+    if whole is not None:
+        lines += ["", "Whole `torchcap fit --stages pose` on `jumping_jacks.mp4` "
+                  f"({whole['frames']} frames, 1080p, nothing cached): "
+                  f"{whole['wall_ms']:.0f} ms per frame in all: "
+                  f"detection {whole.get('detect_ms', 0):.0f}, pose {whole.get('pose_ms', 0):.0f}, "
+                  f"overlay video {whole.get('overlay_ms', 0):.0f} ms per frame."]
     return "\n".join(lines)
 
 
@@ -273,7 +295,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
-    parser.add_argument("--skip", default="", help="comma list of synthetic,h36m,real to skip")
+    parser.add_argument("--skip", default="",
+                        help="comma list of synthetic,h36m,real,whole to skip")
     args = parser.parse_args()
     from torchcap.paths import shared_data_dir
 
@@ -284,7 +307,9 @@ def main() -> int:
     print("h36m", h, flush=True)
     real = real_video(data) if "real" not in skip else None
     print("real", real, flush=True)
-    body = report(syn, h, real, args.frames)
+    whole = whole_fit(data) if "whole" not in skip else None
+    print("whole", whole, flush=True)
+    body = report(syn, h, real, args.frames, whole)
     print(body)
     if args.write:
         path = write_section("bench_fit", "## Batch pose estimation (`tools/bench_fit.py`)", body)

@@ -95,7 +95,7 @@ def model_joints(detections: object) -> torch.Tensor:
     m = getattr(detections, "model_joints", None)
     if m is None:
         return torch.eye(NUM_JOINTS, dtype=torch.float64)
-    t = torch.as_tensor(np.asarray(m), dtype=torch.float64)
+    t = torch.tensor(np.array(m, dtype=np.float64))  # a copy: mapping arrays are read-only
     if t.shape != (NUM_JOINTS, NUM_JOINTS):
         raise ShapeError(f"model_joints must have shape (16, 16), got {tuple(t.shape)}")
     return t

@@ -174,48 +174,73 @@ def _rasterize_one(
         normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         front = (normal * tri[:, 0]).sum(-1) < 0  # normal points back towards the origin
         tri, ids = tri[front], ids[front]
-    tri, ids = _clip_near(tri, ids, near)
+    tri, ids, num_whole = _clip_near(tri, ids, near)
+    whole = torch.arange(ids.shape[0], device=dev) < num_whole  # not a clipped piece
 
     z = tri[..., 2]
     u = fx * tri[..., 0] / z + cx
     v = fy * tri[..., 1] / z + cy
-    pix, frag_z, frag_face = _scan(u, v, z, ids, h, w, max_candidates)
+    pix, frag_z, frag_tri, frag_bary = _scan(u, v, z, h, w, max_candidates)
 
-    # Z-buffer: nearest depth per pixel, then the smallest face index at that depth.
-    zbuf = torch.full((h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
-    zbuf.scatter_reduce_(0, pix, frag_z, reduce="amin")
-    win = frag_z == zbuf[pix]
-    no_face = torch.iinfo(torch.long).max
-    fbuf = torch.full((h * w,), no_face, dtype=torch.long, device=dev)
-    fbuf.scatter_reduce_(0, pix[win], frag_face[win], reduce="amin")
-    mask = fbuf != no_face
-    face_index = fbuf.masked_fill_(~mask, -1)  # in place: a full-frame copy costs ms at 1080p
+    # Z-buffer in one pass: the key packs the depth (float32 bits, monotonic for
+    # positive floats) above the fragment index, so the minimum is the nearest
+    # fragment, ties going to the earlier fragment (the smaller face index).
+    bits = frag_z.to(torch.float32).view(torch.int32).to(torch.long)
+    key = (bits << 32) | torch.arange(pix.shape[0], device=dev)
+    none = torch.iinfo(torch.long).max
+    buf = torch.full((h * w,), none, dtype=torch.long, device=dev)
+    buf.scatter_reduce_(0, pix, key, reduce="amin")
+    mask = buf != none
+    fg = torch.nonzero(mask).squeeze(1)
+    win = buf.index_select(0, fg) & 0xFFFFFFFF  # winning fragment of each covered pixel
+    win_tri = frag_tri.index_select(0, win)
+    face_index = torch.full((h * w,), -1, dtype=torch.long, device=dev)
+    face_index.index_put_((fg,), ids.index_select(0, win_tri))
 
     depth = torch.full((h * w,), torch.inf, dtype=verts.dtype, device=dev)
     bary = torch.zeros((h * w, 3), dtype=verts.dtype, device=dev)
-    fg = torch.nonzero(mask).squeeze(1)
     if fg.numel():
-        ray_x = ((fg % w).to(_INTERNAL_DTYPE) - cx) / fx
-        ray_y = (torch.div(fg, w, rounding_mode="floor").to(_INTERNAL_DTYPE) - cy) / fy
-        corner_ids = faces.index_select(0, face_index.index_select(0, fg)).reshape(-1)
-        corners = verts.to(_INTERNAL_DTYPE).index_select(0, corner_ids).view(-1, 3, 3)  # grad
-        t, b = _ray_triangle(ray_x, ray_y, corners)
-        # In place (autograd records it): out-of-place puts copy the full frame.
-        depth.index_put_((fg,), t.to(verts.dtype))  # rays have unit z: t is the depth
-        bary.index_put_((fg,), b.to(verts.dtype))
+        # The scan's perspective-correct barycentrics and depths are exact for whole
+        # faces; rays are intersected again where gradients must flow to the vertices,
+        # and for pieces of faces clipped at the near plane (their weights refer to the piece).
+        grad = verts.requires_grad and torch.is_grad_enabled()
+        exact = whole.index_select(0, win_tri) & (not grad)
+        if bool(exact.all()):
+            depth.index_put_((fg,), frag_z.index_select(0, win).to(verts.dtype))
+            bary.index_put_((fg,), frag_bary.index_select(0, win).to(verts.dtype))
+        else:
+            redo = torch.nonzero(~exact).squeeze(1)
+            keep = torch.nonzero(exact).squeeze(1)
+            if keep.numel():
+                kw = win.index_select(0, keep)
+                depth.index_put_((fg[keep],), frag_z.index_select(0, kw).to(verts.dtype))
+                bary.index_put_((fg[keep],), frag_bary.index_select(0, kw).to(verts.dtype))
+            px = fg.index_select(0, redo)
+            ray_x = ((px % w).to(_INTERNAL_DTYPE) - cx) / fx
+            ray_y = (torch.div(px, w, rounding_mode="floor").to(_INTERNAL_DTYPE) - cy) / fy
+            corner_ids = faces.index_select(0, face_index.index_select(0, px)).reshape(-1)
+            corners = verts.to(_INTERNAL_DTYPE).index_select(0, corner_ids).view(-1, 3, 3)
+            t, b = _ray_triangle(ray_x, ray_y, corners)  # differentiable in the vertices
+            # In place (autograd records it): out-of-place puts copy the full frame.
+            depth.index_put_((px,), t.to(verts.dtype))  # rays have unit z: t is the depth
+            bary.index_put_((px,), b.to(verts.dtype))
     return Fragments(face_index.view(h, w), depth.view(h, w), bary.view(h, w, 3), mask.view(h, w))
 
 
 def _clip_near(
     tri: torch.Tensor, ids: torch.Tensor, near: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Clip triangles ``(F, 3, 3)`` to ``z > near``; sub-triangles keep their face id."""
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Clip triangles ``(F, 3, 3)`` to ``z > near``; sub-triangles keep their face id.
+
+    Returns ``(triangles, face ids, W)``: the ``W`` unclipped faces first, in order,
+    then the pieces of clipped ones.
+    """
     inside = tri[..., 2] > near
     n_in = inside.sum(1)
     whole = n_in == 3
     one, two = n_in == 1, n_in == 2
     if not bool((one | two).any()):
-        return tri[whole], ids[whole]
+        return tri[whole], ids[whole], int(whole.sum())
     pieces, piece_ids = [tri[whole]], [ids[whole]]
     offsets = torch.arange(3, device=tri.device)
     for sel, special_is_inside in ((one, True), (two, False)):
@@ -234,7 +259,7 @@ def _clip_near(
             pieces.append(torch.stack([ab, b, c], dim=1))
             pieces.append(torch.stack([ab, c, ac], dim=1))
             piece_ids += [ids[sel], ids[sel]]
-    return torch.cat(pieces), torch.cat(piece_ids)
+    return torch.cat(pieces), torch.cat(piece_ids), int(whole.sum())
 
 
 def _cut(p: torch.Tensor, q: torch.Tensor, near: float) -> torch.Tensor:
@@ -249,16 +274,20 @@ def _scan(
     u: torch.Tensor,
     v: torch.Tensor,
     z: torch.Tensor,
-    ids: torch.Tensor,
     h: int,
     w: int,
     max_candidates: int,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Covered pixels of projected triangles ``(F, 3)``: flat pixel index, depth, face id."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Covered pixels of projected triangles ``(T, 3)``.
+
+    Returns, per fragment: flat pixel index, depth, triangle index (into ``T``)
+    and perspective-correct barycentrics ``(M, 3)``.
+    """
     dev = u.device
     empty = (torch.empty(0, dtype=torch.long, device=dev),
              torch.empty(0, dtype=_INTERNAL_DTYPE, device=dev),
-             torch.empty(0, dtype=torch.long, device=dev))
+             torch.empty(0, dtype=torch.long, device=dev),
+             torch.empty(0, 3, dtype=_INTERNAL_DTYPE, device=dev))
     if u.shape[0] == 0:
         return empty
     # Pixel bounding boxes, clamped to the image before the integer conversion.
@@ -284,12 +313,11 @@ def _scan(
     a2, b2 = -e1v[sel] * inv, e1u[sel] * inv
     inv_z = (1.0 / z[sel]).unbind(1)
     base = lo_v[sel] * w + lo_u[sel]
-    face_ids = ids[sel]
 
     cum = torch.cumsum(counts, 0)
     first = cum - counts  # global index of each face's first candidate
     cum_list = cum.tolist()
-    out_pix, out_z, out_face = [], [], []
+    out_pix, out_z, out_face, out_bary = [], [], [], []
     start = 0
     num = int(sel.shape[0])
     while start < num:
@@ -315,14 +343,17 @@ def _scan(
         hit = torch.nonzero(inside).squeeze(1)
         f_hit = lf.index_select(0, hit)
         w0, w1, w2 = w0.index_select(0, hit), w1.index_select(0, hit), w2.index_select(0, hit)
-        denom = (w0 * inv_z[0].index_select(0, f_hit) + w1 * inv_z[1].index_select(0, f_hit)
-                 + w2 * inv_z[2].index_select(0, f_hit))
-        out_z.append(denom.reciprocal_())
+        q0 = w0.mul_(inv_z[0].index_select(0, f_hit))
+        q1 = w1.mul_(inv_z[1].index_select(0, f_hit))
+        q2 = w2.mul_(inv_z[2].index_select(0, f_hit))
+        depth = (q0 + q1 + q2).reciprocal_()
+        out_z.append(depth)
+        out_bary.append(torch.stack([q0, q1, q2], -1).mul_(depth[:, None]))
         out_pix.append(base.index_select(0, f_hit) + row.index_select(0, hit) * w
                        + col.index_select(0, hit))
-        out_face.append(face_ids.index_select(0, f_hit))
+        out_face.append(sel.index_select(0, f_hit))
         start = end
-    return torch.cat(out_pix), torch.cat(out_z), torch.cat(out_face)
+    return torch.cat(out_pix), torch.cat(out_z), torch.cat(out_face), torch.cat(out_bary)
 
 
 def _ray_triangle(
