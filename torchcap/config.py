@@ -48,7 +48,7 @@ class PoseConfig:
     window: int = 50
     overlap: int = 10
     dct_k: int = 8
-    w3d: float = 10000.0
+    w3d: float = 3000.0
     wd: float = 10.0
     lambda_t: float = 100.0
     lambda_r: float = 10.0
