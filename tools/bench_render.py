@@ -50,41 +50,52 @@ def main() -> int:
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
     args = parser.parse_args()
     from torchcap import Camera, Template
+    from torchcap._alloc import keep_large_blocks
     from torchcap.render import rasterize
 
     t = Template.default()
     faces = t.faces
-    rows = []
+    scenes = []
     for w, h in SIZES:
         cam = Camera.from_fov(w, h, 40.0)
         p = torch.zeros(33)
         # distance at which the 1.75 m actor spans ~85 % of the image height
         p[2] = 1.75 / (0.85 * h / float(cam.K[1, 1]))
-        verts = t.pose(p).detach()
+        scenes.append((w, h, cam, t.pose(p).detach()))
+    # First with the default allocator, then as the torchcap command runs (freed frame
+    # buffers kept for reuse, torchcap/_alloc.py); the rest of the run keeps that setting.
+    plain = [median_ms(lambda cam=cam, verts=verts: rasterize(verts, faces, cam), args.repeats)
+             for _, _, cam, verts in scenes]
+    keep_large_blocks()
+    rows = []
+    for (w, h, cam, verts), first in zip(scenes, plain, strict=True):
         ours = median_ms(lambda cam=cam, verts=verts: rasterize(verts, faces, cam), args.repeats)
         base = median_ms(
             lambda cam=cam, verts=verts: painter(verts, faces, cam), max(3, args.repeats // 3)
         )
         frags = rasterize(verts, faces, cam)
         agree = float((frags.face_index.numpy() == painter(verts, faces, cam)).mean())
-        rows.append((w, h, int(faces.shape[0]), ours, base, agree, int(frags.mask.sum())))
+        rows.append((w, h, int(faces.shape[0]), ours, first, base, agree, int(frags.mask.sum())))
     header = (
         f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}."
         f"  \nCommand: `python tools/bench_render.py --repeats {args.repeats}`, "
         f"{datetime.date.today()}.  \nMedian wall time per rasterisation of the default "
         "template framed to ~85 % of the image height; the baseline is a painter's "
         "algorithm with OpenCV fillConvexPoly in the same run. Agreement: fraction of "
-        "pixels with the same face index as the baseline."
+        "pixels with the same face index as the baseline. The torchcap column runs as the "
+        "`torchcap` command does (glibc keeps freed frame buffers for reuse, "
+        "torchcap/_alloc.py); the default-allocator column is the same code without that "
+        "setting, measured first in the same run."
     )
     lines = [
-        "| size | faces | torchcap z-buffer (ms) | target (ms) | painter baseline (ms) | "
-        "baseline / torchcap | agreement | covered pixels |",
-        "|---|---|---|---|---|---|---|---|",
+        "| size | faces | torchcap z-buffer (ms) | target (ms) | default allocator (ms) | "
+        "painter baseline (ms) | baseline / torchcap | agreement | covered pixels |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for w, h, nf, ours, base, agree, cov in rows:
+    for w, h, nf, ours, first, base, agree, cov in rows:
         lines.append(
-            f"| {w}x{h} | {nf} | {ours:.1f} | {TARGET_MS[(w, h)]:.0f} | {base:.1f} | "
-            f"{base / ours:.2f} | {agree:.4f} | {cov} |"
+            f"| {w}x{h} | {nf} | {ours:.1f} | {TARGET_MS[(w, h)]:.0f} | {first:.1f} | "
+            f"{base:.1f} | {base / ours:.2f} | {agree:.4f} | {cov} |"
         )
     lines += ["", *synth_rows(t, args.repeats)]
     table = "\n".join(lines)

@@ -53,6 +53,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         0 on success, 2 on a user error.
     """
+    from torchcap._alloc import keep_large_blocks
+
+    keep_large_blocks()  # reuse freed frame buffers (see torchcap/_alloc.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)
