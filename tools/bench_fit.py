@@ -241,7 +241,8 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
            frames: int, whole: dict[str, Any] | None = None) -> str:
     lines = [
         f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
-        f"Command: `python tools/bench_fit.py --frames {frames}`, {datetime.date.today()}.",
+        f"Command: `python tools/bench_fit.py --frames {frames}`, {datetime.date.today()} "
+        "(allocator as the `torchcap` command sets it).",
         "",
         "Synthetic sequences (`torchcap synth`, 854x480, 30 fps; real BlazePose detections of "
         "the rendered video; errors in mm, acceleration error in mm/frame^2, reprojection "
@@ -298,8 +299,10 @@ def main() -> int:
     parser.add_argument("--skip", default="",
                         help="comma list of synthetic,h36m,real,whole to skip")
     args = parser.parse_args()
+    from torchcap._alloc import keep_large_blocks
     from torchcap.paths import shared_data_dir
 
+    keep_large_blocks()  # as the torchcap command runs (torchcap/_alloc.py)
     data = shared_data_dir()
     skip = set(filter(None, args.skip.split(",")))
     syn = synthetic(args.frames, data) if "synthetic" not in skip else []
