@@ -16,8 +16,8 @@ pose:                      # batch-based pose estimation (stage 3)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)
   dct_k: 8                 # lowest DCT frequencies kept; the rest is penalised (paper)
   w3d: 3000.0              # weight of E3d (metres^2) against E2d (pixels^2): 1.8 cm ~ 1 px
-  wd: 10.0                 # weight of the DCT null-space penalty Ed
-  lambda_t: 100.0          # Lambda for root translation rows of S_B
+  wd: 100.0                # weight of the DCT null-space penalty Ed
+  lambda_t: 10.0           # Lambda for root translation rows of S_B (per metre)
   lambda_r: 10.0           # Lambda for root rotation rows
   lambda_theta: 1.0        # Lambda for joint-angle rows
   pck_threshold: 0.5       # a frame's 3D detection is used (w_f = 1) when PCK_f >= this

@@ -26,3 +26,45 @@ def require_shared(*parts: str) -> Path:
             pytest.fail(msg)
         pytest.skip(msg)
     return path
+
+
+def read_video_frames(path: Path) -> list:
+    """Every decoded frame of a video, BGR ``uint8`` arrays (OpenCV)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            out.append(frame)
+    finally:
+        cap.release()
+    return out
+
+
+def write_npz(folder: Path, name: str, **arrays: object) -> Path:
+    """Write ``arrays`` to ``folder/name`` (created), uncompressed; returns the path."""
+    import numpy as np
+
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(folder / name, **arrays)  # type: ignore[arg-type]
+    return folder / name
+
+
+def require_default_models() -> Path:
+    """Folder of the installed default models; skip (fail when CI=true) if they cannot be had."""
+    from torchcap.errors import TorchcapError
+    from torchcap.models import ensure_model, models_dir
+
+    try:
+        for name in ("pose_landmark_full", "pose_detection"):
+            ensure_model(name, log=lambda _m: None)
+    except TorchcapError as exc:
+        msg = f"default models are not installed and cannot be installed here: {exc}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return models_dir()

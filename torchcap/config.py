@@ -49,8 +49,8 @@ class PoseConfig:
     overlap: int = 10
     dct_k: int = 8
     w3d: float = 3000.0
-    wd: float = 10.0
-    lambda_t: float = 100.0
+    wd: float = 100.0
+    lambda_t: float = 10.0
     lambda_r: float = 10.0
     lambda_theta: float = 1.0
     pck_threshold: float = 0.5

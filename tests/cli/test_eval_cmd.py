@@ -5,6 +5,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+from helpers import write_npz
 
 from torchcap.cli.main import main
 from torchcap.io.masks import pack_masks
@@ -26,20 +27,14 @@ def make_gt(n=N):
     }
 
 
-def write(folder, name, **arrays):
-    folder.mkdir(parents=True, exist_ok=True)
-    np.savez(folder / name, **arrays)
-    return folder / name
-
-
 @pytest.fixture
 def dirs(tmp_path):
     gt = make_gt()
-    write(tmp_path / "gt", "gt.npz", **gt)
-    write(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"] + [0.010, 0.0, 0.0],
+    write_npz(tmp_path / "gt", "gt.npz", **gt)
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"] + [0.010, 0.0, 0.0],
           joints2d=gt["joints2d"] + [3.0, 4.0], params=np.zeros((N, 33)))
-    write(tmp_path / "pred", "silhouettes.npz", **pack_masks(gt_masks(gt)))
-    write(tmp_path / "pred", "surface.npz", vertices=gt["vertices"], faces=gt["faces"])
+    write_npz(tmp_path / "pred", "silhouettes.npz", **pack_masks(gt_masks(gt)))
+    write_npz(tmp_path / "pred", "surface.npz", vertices=gt["vertices"], faces=gt["faces"])
     return tmp_path / "pred", tmp_path / "gt", gt
 
 
@@ -93,8 +88,8 @@ def test_json_and_plots(dirs, tmp_path, capsys):
 
 def test_silhouettes_only_writes_no_per_joint_plot(tmp_path):
     gt = make_gt()
-    write(tmp_path / "gt", "gt.npz", **gt)
-    write(tmp_path / "pred", "silhouettes.npz", **pack_masks(gt_masks(gt)))
+    write_npz(tmp_path / "gt", "gt.npz", **gt)
+    write_npz(tmp_path / "pred", "silhouettes.npz", **pack_masks(gt_masks(gt)))
     assert run_eval(tmp_path / "pred", tmp_path / "gt", "--plots", str(tmp_path / "p")) == 0
     assert [p.name for p in (tmp_path / "p").iterdir()] == ["per_frame.png"]
 
@@ -139,7 +134,7 @@ def test_corrupt_npz(dirs, capsys):
 ])
 def test_npz_missing_key(dirs, capsys, name, arrays, key):
     pred, gt, _ = dirs
-    write(pred, name, **arrays)
+    write_npz(pred, name, **arrays)
     assert run_eval(pred, gt) == 2
     line = one_error_line(capsys)
     assert name in line and repr(key) in line
@@ -147,7 +142,7 @@ def test_npz_missing_key(dirs, capsys, name, arrays, key):
 
 def test_gt_missing_keys(dirs, tmp_path, capsys):
     pred, _, _ = dirs
-    write(tmp_path / "g2", "gt.npz", fps=np.array(30.0))
+    write_npz(tmp_path / "g2", "gt.npz", fps=np.array(30.0))
     assert run_eval(pred, tmp_path / "g2") == 2
     line = one_error_line(capsys)
     assert "gt gt.npz: missing key 'joints3d'" in line and "keys: fps" in line
@@ -159,7 +154,7 @@ def test_gt_missing_keys(dirs, tmp_path, capsys):
 ])
 def test_wrong_joint_shapes(dirs, capsys, key, shape, expected):
     pred, gt, _ = dirs
-    write(pred, "motion.npz", **{key: np.zeros(shape)})
+    write_npz(pred, "motion.npz", **{key: np.zeros(shape)})
     assert run_eval(pred, gt) == 2
     line = one_error_line(capsys)
     assert f"pred motion.npz: {key} has shape {shape}" in line and expected in line
@@ -167,7 +162,7 @@ def test_wrong_joint_shapes(dirs, capsys, key, shape, expected):
 
 def test_frame_count_mismatch(dirs, capsys):
     pred, gt, g = dirs
-    write(pred, "motion.npz", joints3d=g["joints3d"][:3])
+    write_npz(pred, "motion.npz", joints3d=g["joints3d"][:3])
     assert run_eval(pred, gt) == 2
     assert "pred motion.npz has 3 frames but gt gt.npz has 5" in one_error_line(capsys)
 
@@ -176,7 +171,7 @@ def test_mesh_frame_count_mismatch(tmp_path, capsys):
     from torchcap.io.mesh import save_ply
 
     gt = make_gt()
-    write(tmp_path / "gt", "gt.npz", **gt)
+    write_npz(tmp_path / "gt", "gt.npz", **gt)
     for i in range(N + 1):
         save_ply(tmp_path / "pred" / "meshes" / f"frame_{i:04d}.ply", gt["vertices"][0],
                  gt["faces"])
@@ -186,7 +181,7 @@ def test_mesh_frame_count_mismatch(tmp_path, capsys):
 
 def test_silhouette_size_mismatch(dirs, capsys):
     pred, gt, _ = dirs
-    write(pred, "silhouettes.npz", **pack_masks(np.zeros((N, 12, 21), dtype=bool)))
+    write_npz(pred, "silhouettes.npz", **pack_masks(np.zeros((N, 12, 21), dtype=bool)))
     assert run_eval(pred, gt) == 2
     line = one_error_line(capsys)
     assert "silhouettes.npz masks are 21x12 pixels but gt gt.npz masks are 20x12" in line
@@ -196,7 +191,7 @@ def test_non_finite_prediction_names_the_frame(dirs, capsys):
     pred, gt, g = dirs
     j = g["joints3d"].copy()
     j[3, 7, 0] = np.nan
-    write(pred, "motion.npz", joints3d=j)
+    write_npz(pred, "motion.npz", joints3d=j)
     assert run_eval(pred, gt) == 2
     line = one_error_line(capsys)
     assert "pred motion.npz: joints3d holds NaN or infinite values (first at frame 3)" in line
@@ -204,7 +199,7 @@ def test_non_finite_prediction_names_the_frame(dirs, capsys):
 
 def test_nothing_to_score_names_both_sides(dirs, tmp_path, capsys):
     pred, _, g = dirs
-    write(tmp_path / "g2", "gt.npz", joints2d=g["joints2d"])
+    write_npz(tmp_path / "g2", "gt.npz", joints2d=g["joints2d"])
     (pred / "motion.npz").unlink()
     assert run_eval(pred, tmp_path / "g2") == 2
     line = one_error_line(capsys)

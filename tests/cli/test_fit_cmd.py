@@ -4,12 +4,12 @@ synthetic clip with the real BlazePose models."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from helpers import require_default_models
 
 from torchcap.cli.main import main
 from torchcap.fit.outdir import MANIFEST_NAME
@@ -133,19 +133,8 @@ def test_missing_images_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 @pytest.fixture(scope="module")
 def real_models() -> Path:
-    """Folder of the installed default models; skip when they cannot be had."""
-    from torchcap.errors import TorchcapError
-    from torchcap.models import ensure_model, models_dir
-
-    try:
-        for name in ("pose_landmark_full", "pose_detection"):
-            ensure_model(name, log=lambda _m: None)
-    except TorchcapError as exc:
-        msg = f"default models are not installed and cannot be installed here: {exc}"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return models_dir()
+    """Folder of the installed default models (skip, or fail when CI=true, without them)."""
+    return require_default_models()
 
 
 @pytest.mark.slow

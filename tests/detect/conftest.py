@@ -3,12 +3,12 @@ BlazePose models when they are installed (or installable)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from detect.tiny import dot_track, draw_dots, write_tiny_spec, write_video
+from helpers import require_default_models
 
 
 @pytest.fixture(scope="session")
@@ -42,21 +42,7 @@ def dot_video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarra
 @pytest.fixture(scope="session")
 def real_models() -> Path | None:
     """Folder of the installed default models; skip when they cannot be had."""
-    try:
-        from torchcap.models import ensure_model, models_dir
-    except ImportError as exc:
-        pytest.skip(f"torchcap.models is not available: {exc}")
-    from torchcap.errors import TorchcapError
-
-    try:
-        for name in ("pose_landmark_full", "pose_detection"):
-            ensure_model(name, log=lambda _m: None)
-    except TorchcapError as exc:
-        msg = f"default models are not installed and cannot be installed here: {exc}"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return models_dir()
+    return require_default_models()
 
 
 @pytest.fixture(scope="session")

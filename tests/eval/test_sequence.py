@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import write_npz
 
 from torchcap.errors import InputFileError
 from torchcap.eval import EvalReport, evaluate, load_ground_truth, load_prediction
@@ -36,16 +37,10 @@ def make_gt(n=N):
     }
 
 
-def write(folder, name, **arrays):
-    folder.mkdir(parents=True, exist_ok=True)
-    np.savez(folder / name, **arrays)
-    return folder / name
-
-
 @pytest.fixture
 def gt(tmp_path):
     arrays = make_gt()
-    write(tmp_path / "gt", "gt.npz", **arrays)
+    write_npz(tmp_path / "gt", "gt.npz", **arrays)
     return arrays
 
 
@@ -54,7 +49,7 @@ def score(tmp_path, **kw):
 
 
 def test_constant_offset_joints(tmp_path, gt):
-    write(tmp_path / "pred", "motion.npz", params=gt["params"],
+    write_npz(tmp_path / "pred", "motion.npz", params=gt["params"],
           joints3d=gt["joints3d"] + [0.0, 0.0, 0.010], joints2d=gt["joints2d"] + [3.0, 4.0],
           frame=np.array("camera"))
     rep = score(tmp_path)
@@ -74,7 +69,7 @@ def test_constant_offset_joints(tmp_path, gt):
 def test_alternating_offset_gives_known_acceleration(tmp_path, gt):
     sign = (-1.0) ** np.arange(N)
     pred = gt["joints3d"] + sign[:, None, None] * [0.001, 0.0, 0.0]  # +-1 mm, all joints
-    write(tmp_path / "pred", "motion.npz", joints3d=pred)
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=pred)
     rep = score(tmp_path)
     assert rep.summary["mpjpe"]["mean"] == pytest.approx(1.0)
     assert rep.summary["rr_mpjpe"]["mean"] == pytest.approx(0.0, abs=1e-9)
@@ -87,7 +82,7 @@ def test_alternating_offset_gives_known_acceleration(tmp_path, gt):
 def test_similarity_transform_has_zero_pa_mpjpe(tmp_path, gt):
     c, s = math.cos(0.3), math.sin(0.3)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    write(tmp_path / "pred", "motion.npz", joints3d=1.2 * gt["joints3d"] @ rot.T + 0.5)
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=1.2 * gt["joints3d"] @ rot.T + 0.5)
     s_ = score(tmp_path).summary
     assert s_["mpjpe"]["mean"] > 100 and s_["pa_mpjpe"]["mean"] == pytest.approx(0.0, abs=1e-6)
 
@@ -95,7 +90,7 @@ def test_similarity_transform_has_zero_pa_mpjpe(tmp_path, gt):
 def test_per_joint_breakdown_names_the_moved_joint(tmp_path, gt):
     pred = gt["joints3d"].copy()
     pred[:, 5, 1] += 0.016  # left_elbow, 16 mm
-    write(tmp_path / "pred", "motion.npz", joints3d=pred)
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=pred)
     rep = score(tmp_path)
     assert rep.summary["mpjpe"]["mean"] == pytest.approx(1.0)
     expected = np.zeros(16)
@@ -111,7 +106,7 @@ def test_invalid_frames_are_skipped_even_when_nan(tmp_path, gt):
     pred[2] = np.nan
     valid = np.ones(N, dtype=bool)
     valid[2] = False
-    write(tmp_path / "pred", "motion.npz", joints3d=pred, valid=valid)
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=pred, valid=valid)
     rep = score(tmp_path)
     assert rep.summary["mpjpe"] == {"mean": pytest.approx(10.0), "median": pytest.approx(10.0),
                                     "unit": "mm", "count": N - 1}
@@ -125,14 +120,14 @@ def test_silhouette_iou(tmp_path, gt):
     masks = np.zeros((N, 12, 20), dtype=bool)
     masks[:, 2:8, 9:19] = True  # overlaps gt by 30 of 90 pixels
     masks[0] = False
-    write(tmp_path / "pred", "silhouettes.npz", **pack_masks(masks))
+    write_npz(tmp_path / "pred", "silhouettes.npz", **pack_masks(masks))
     rep = score(tmp_path)
     assert list(rep.per_frame) == ["iou"]
     assert rep.per_frame["iou"] == pytest.approx([0.0] + [1 / 3] * (N - 1))
 
 
 def test_vertex_offset_gives_v2v(tmp_path, gt):
-    write(tmp_path / "pred", "surface.npz", vertices=gt["vertices"] + np.float32(0.005),
+    write_npz(tmp_path / "pred", "surface.npz", vertices=gt["vertices"] + np.float32(0.005),
           faces=gt["faces"])
     rep = score(tmp_path)
     assert rep.settings["surface_metric"] == "v2v"
@@ -149,7 +144,7 @@ def test_ply_meshes_give_v2v(tmp_path, gt):
 
 def test_surface_npz_is_preferred_over_meshes(tmp_path, gt):
     save_ply(tmp_path / "pred" / "meshes" / "frame_0000.ply", gt["vertices"][0], gt["faces"])
-    write(tmp_path / "pred", "surface.npz", vertices=gt["vertices"], faces=gt["faces"])
+    write_npz(tmp_path / "pred", "surface.npz", vertices=gt["vertices"], faces=gt["faces"])
     pred = load_prediction(tmp_path / "pred")
     assert list(pred.frames) == ["surface.npz"]
 
@@ -157,7 +152,7 @@ def test_surface_npz_is_preferred_over_meshes(tmp_path, gt):
 def test_other_topology_gives_chamfer(tmp_path, gt):
     moved = gt["vertices"] + np.float32(0.01) * np.array([1, 0, 0], np.float32)
     extra = np.concatenate([moved, moved[:, :3]], axis=1)  # 30 vertices, duplicates
-    write(tmp_path / "pred", "surface.npz", vertices=extra,
+    write_npz(tmp_path / "pred", "surface.npz", vertices=extra,
           faces=np.array([[0, 1, 2]], dtype=np.int32))
     rep = score(tmp_path)
     assert "v2v" not in rep.per_frame and rep.settings["surface_metric"] == "chamfer"
@@ -165,14 +160,14 @@ def test_other_topology_gives_chamfer(tmp_path, gt):
 
 
 def test_same_vertex_count_other_faces_gives_chamfer(tmp_path, gt):
-    write(tmp_path / "pred", "surface.npz", vertices=gt["vertices"][:, ::-1],
+    write_npz(tmp_path / "pred", "surface.npz", vertices=gt["vertices"][:, ::-1],
           faces=np.array([[0, 1, 2]], dtype=np.int32))
     rep = score(tmp_path)
     assert rep.summary["chamfer"]["mean"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_report_json_layout(tmp_path, gt):
-    write(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"], joints2d=gt["joints2d"])
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"], joints2d=gt["joints2d"])
     rep = score(tmp_path, pck_px=7.5)
     out = rep.save_json(tmp_path / "out" / "r.json")
     d = json.loads(out.read_text())
@@ -197,18 +192,18 @@ def test_table_lists_every_metric():
 
 
 def test_motion_npz_file_and_gt_file_paths(tmp_path, gt):
-    f = write(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"])
+    f = write_npz(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"])
     rep = evaluate(load_prediction(f), load_ground_truth(tmp_path / "gt" / "gt.npz"))
     assert rep.summary["mpjpe"]["mean"] == 0.0
 
 
 def test_body_frame_prediction_warns(tmp_path, gt):
-    write(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"], frame=np.array("body"))
+    write_npz(tmp_path / "pred", "motion.npz", joints3d=gt["joints3d"], frame=np.array("body"))
     assert "body-frame" in score(tmp_path).warnings[0]
 
 
 def test_params_alone_cannot_be_scored(tmp_path, gt):
-    write(tmp_path / "pred", "motion.npz", params=gt["params"])
+    write_npz(tmp_path / "pred", "motion.npz", params=gt["params"])
     with pytest.raises(InputFileError, match="nothing to score.*params"):
         score(tmp_path)
 
@@ -216,6 +211,6 @@ def test_params_alone_cannot_be_scored(tmp_path, gt):
 def test_non_finite_vertices_name_the_frame(tmp_path, gt):
     v = gt["vertices"].copy()
     v[4, 3, 1] = np.inf
-    write(tmp_path / "pred", "surface.npz", vertices=v, faces=gt["faces"])
+    write_npz(tmp_path / "pred", "surface.npz", vertices=v, faces=gt["faces"])
     with pytest.raises(InputFileError, match=r"surface.npz: vertices .*first at frame 4"):
         load_prediction(tmp_path / "pred")

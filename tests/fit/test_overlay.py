@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from helpers import read_video_frames
 
 from torchcap.camera.camera import Camera
 from torchcap.detect.frames import VideoFrames
@@ -28,18 +29,6 @@ def write_video(path: Path, frames: int = 3) -> Path:
         vw.write(np.full((H, W, 3), GREY, np.uint8))
     vw.release()
     return path
-
-
-def read_video(path: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    out = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        out.append(frame)
-    cap.release()
-    return out
 
 
 def facing_params(n: int, z: float = 4.0) -> torch.Tensor:
@@ -68,9 +57,9 @@ def test_overlay_video(tmp_path: Path, template: Template) -> None:
     finally:
         frames.close()
     assert n == 3 and calls == [(1, 3), (2, 3), (3, 3)]
-    out = read_video(tmp_path / "overlay.mp4")
+    out = read_video_frames(tmp_path / "overlay.mp4")
     assert len(out) == 3
-    inputs = read_video(video)  # the decoded input (the codec shifts the grey a little)
+    inputs = read_video_frames(video)  # the decoded input (the codec shifts the grey a little)
     assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name] == []
     for i, frame in enumerate(out):
         with torch.no_grad():

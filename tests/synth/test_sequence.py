@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import torch
-from helpers import require_shared
+from helpers import read_video_frames, require_shared
 
 from torchcap.camera.camera import Camera
 from torchcap.cli.main import main
@@ -22,18 +21,6 @@ from torchcap.synth.sequence import SynthOptions, synthesize
 SMALL = SynthOptions(frames=6, size=(128, 96), motion="jumping_jack", cloth="loose", seed=7)
 
 
-def _frames(path: Path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    out = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        out.append(frame)
-    cap.release()
-    return out
-
-
 @pytest.fixture(scope="module")
 def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("synth") / "seq"
@@ -45,7 +32,7 @@ def test_outputs_and_ground_truth_agree(small: tuple[Path, dict]) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["camera.json", "gt.npz", "template.npz",
                                                      "video.mp4"]
     assert summary["num_frames"] == 6 and summary["size"] == (128, 96)
-    frames = _frames(out / "video.mp4")
+    frames = read_video_frames(out / "video.mp4")
     assert len(frames) == 6 and frames[0].shape == (96, 128, 3)
     cam = Camera.from_file(out / "camera.json")
     template = Template.load(out / "template.npz")
@@ -96,7 +83,8 @@ def test_deterministic_for_a_seed(small: tuple[Path, dict], tmp_path: Path) -> N
     with np.load(out / "gt.npz") as a, np.load(again / "gt.npz") as b:
         for key in a.files:
             assert np.array_equal(a[key], b[key]), key
-    for fa, fb in zip(_frames(out / "video.mp4"), _frames(again / "video.mp4"), strict=True):
+    first, second = read_video_frames(out / "video.mp4"), read_video_frames(again / "video.mp4")
+    for fa, fb in zip(first, second, strict=True):
         assert np.array_equal(fa, fb)
     other = tmp_path / "other"
     synthesize(other, None, SynthOptions(frames=6, size=(128, 96), motion="jumping_jack", seed=8))
@@ -141,7 +129,7 @@ def test_bvh_and_makehuman_end_to_end(tmp_path: Path, makehuman_dir: Path,
         step = np.linalg.norm(gt["joints3d"][-1, 0] - gt["joints3d"][0, 0])
         assert step > 0.05
         assert unpack_masks(gt).any((1, 2)).all()  # the person is in every frame
-    assert len(_frames(out / "video.mp4")) == 8
+    assert len(read_video_frames(out / "video.mp4")) == 8
 
 
 def test_eval_scores_synthetic_ground_truth(small: tuple[Path, dict], tmp_path: Path,
