@@ -284,3 +284,27 @@ def test_retarget_unmappable_clip() -> None:
     clip = parse_bvh(OTHER_SKELETON, source="other.bvh")
     with pytest.raises(RigError, match="its joints cannot be mapped"):
         retarget_bvh(clip, Skeleton.default(), 30.0)
+
+
+def test_fit_directions_analytic_jacobian_matches_autograd() -> None:
+    """Without tips fit_directions uses the analytic Jacobian; it must equal autograd's result."""
+    import torchcap.motion.retarget as rt
+
+    sk = Skeleton.default(dtype=torch.float64)
+    params = procedural_motion(6, 30.0, "jumping_jack", dtype=torch.float64)
+    params[:, 3:6] = torch.tensor([0.1, 0.6, -0.05], dtype=torch.float64)
+    joints = sk(params).joints.numpy()
+    fast, rms_fast = rt.fit_directions(sk, joints, {}, {}, rounds=0)
+    original = rt.levenberg_marquardt
+
+    def autograd_only(*args, **kwargs):  # the same solve with the Jacobian by autograd
+        kwargs["jacobian"] = None
+        return original(*args, **kwargs)
+
+    rt.levenberg_marquardt = autograd_only
+    try:
+        slow, rms_slow = rt.fit_directions(sk, joints, {}, {}, rounds=0)
+    finally:
+        rt.levenberg_marquardt = original
+    torch.testing.assert_close(fast, slow, atol=1e-6, rtol=0)
+    assert float(rms_fast.max()) < 2e-3

@@ -137,3 +137,28 @@ def test_prepare_weights_and_pck_sense() -> None:
     with pytest.raises(ShapeError, match="detections must be"):
         prepare(pix[:, :3], conf, rel, valid, bone_lengths_of(sk.rest_joints), CAM,
                 min_confidence=0.3, pck_threshold=0.5, pck_radius=0.1)
+
+
+def test_frame_jacobian_matches_autograd() -> None:
+    from torchcap.pose import estimate as est
+    from torchcap.solve.jacobians import block_jacobian
+
+    sk = Skeleton.default(dtype=torch.float64)
+    lam = param_scales(PoseConfig())
+    model = torch.eye(16, dtype=torch.float64)
+    model[0] = 0.0
+    model[0, 10] = model[0, 13] = 0.5  # a detector pelvis between the hips
+    fn = est._frame_residual(sk, CAM, 1.0 / lam, model)
+    jac = est._frame_jacobian(sk, CAM, 1.0 / lam, model)
+    assert jac is not None
+    gen = torch.Generator().manual_seed(2)
+    y = 0.3 * torch.randn(2, 5, 33, generator=gen, dtype=torch.float64) * lam
+    y[..., 2] = 4.0 * lam[2]
+    args = (300 + 50 * torch.randn(2, 5, 16, 2, generator=gen, dtype=torch.float64),
+            torch.rand(2, 5, 16, generator=gen, dtype=torch.float64),
+            0.2 * torch.randn(2, 5, 16, 3, generator=gen, dtype=torch.float64),
+            torch.rand(2, 5, generator=gen, dtype=torch.float64))
+    ref = block_jacobian(lambda z: fn(z, *args), y, "forward")[1]
+    torch.testing.assert_close(jac(y, *args), ref, atol=1e-9, rtol=1e-9)
+    distorted = Camera(500.0, 500.0, 320.0, 240.0, 640, 480, distortion=[0.1, 0, 0, 0, 0])
+    assert est._frame_jacobian(sk, distorted, 1.0 / lam) is None  # autograd then

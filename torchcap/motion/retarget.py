@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from torchcap.errors import ConfigError, RigError
+from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.geometry.rotations import matrix_to_axis_angle
 from torchcap.io._rigmap import (
     JointSource,
@@ -375,13 +376,30 @@ def fit_directions(
         res.append(PRIOR_WEIGHT * x[:, 3:])
         return torch.cat(res, -1)
 
+    def jacobian(x: torch.Tensor, dirs: torch.Tensor, tip_t: torch.Tensor) -> torch.Tensor:
+        """Analytic Jacobian of ``residual`` without tips: d unit(v) = (I - u u^T) dv / |v|."""
+        params = torch.cat([x.new_zeros(x.shape[0], 3), x], -1)
+        joints, dj = joints_jacobian(params, skeleton.rest_joints.to(x), skeleton._parents,
+                                     skeleton.dof_axes, skeleton._dof_joint)
+        dj = dj[..., 3:]  # (N, 16, 3, 30): the translation is not a variable here
+        v = joints[:, b_idx] - joints[:, a_idx]
+        norm = v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        u = v / norm
+        dv = dj[:, b_idx] - dj[:, a_idx]  # (N, P, 3, 30)
+        du = (dv - u[..., None] * (u[..., None] * dv).sum(-2, keepdim=True)) / norm[..., None]
+        rows = (du * w_pairs[..., None]).flatten(1, 2)
+        prior = torch.zeros(x.shape[0], x.shape[1] - 3, x.shape[1], dtype=x.dtype)
+        prior[:, :, 3:] = PRIOR_WEIGHT * torch.eye(x.shape[1] - 3, dtype=x.dtype)
+        return torch.cat([rows, prior], 1)
+
     lower = skeleton.lower.to(dt)[3:]
     upper = skeleton.upper.to(dt)[3:]
 
     def solve(x0: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         result = levenberg_marquardt(residual, x0, lower=lower, upper=upper,
                                      args=(target_dirs[rows], tip_target[rows]),
-                                     config={"max_iterations": max_iterations, "ftol": ftol})
+                                     config={"max_iterations": max_iterations, "ftol": ftol},
+                                     jacobian=None if tip_names else jacobian)
         return result.x, result.cost
 
     # Several starts per frame (arms at the sides or in the T-pose), the best kept;

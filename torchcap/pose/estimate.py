@@ -41,6 +41,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import PoseConfig
 from torchcap.errors import InputFileError, ShapeError
+from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
 from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
 from torchcap.pose.dct import dct_basis
@@ -182,7 +183,42 @@ def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
     return fn
 
 
-def _pose_block(num: int, config: PoseConfig, fn: Callable[..., torch.Tensor]) -> ResidualBlock:
+def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
+                    model: torch.Tensor | None = None) -> Callable[..., torch.Tensor] | None:
+    """Analytic Jacobian ``(B, R, 96, 33)`` of :func:`_frame_residual` (pinhole cameras).
+
+    ``None`` for a camera with lens distortion (autograd then differentiates the
+    projection).
+    """
+    if camera.has_distortion:
+        return None
+    k = camera.K.double()
+    fx, fy = float(k[0, 0]), float(k[1, 1])
+
+    def jac(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
+            sw3d: torch.Tensor) -> torch.Tensor:
+        inv = inv_scale.to(y)
+        joints, dj = joints_jacobian(y * inv, skeleton.rest_joints.to(y), skeleton._parents,
+                                     skeleton.dof_axes, skeleton._dof_joint)
+        if model is not None:
+            m = model.to(y)
+            joints = torch.einsum("ij,...jk->...ik", m, joints)
+            dj = torch.einsum("ij,...jkp->...ikp", m, dj)
+        x, yy, z = joints.unbind(-1)
+        iz = 1.0 / z
+        du = fx * (dj[..., 0, :] - (x * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
+        dv = fy * (dj[..., 1, :] - (yy * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
+        w2 = sw2d[..., None]
+        j2 = torch.stack([du * w2, dv * w2, torch.zeros_like(du)], -2)  # (B, R, 16, 3, P)
+        j3 = (dj - dj.mean(-3, keepdim=True)) * sw3d[..., None, None, None]
+        out = torch.cat([j2.flatten(-3, -2), j3.flatten(-3, -2)], -2)  # (B, R, 96, P)
+        return out * inv
+
+    return jac
+
+
+def _pose_block(num: int, config: PoseConfig, fn: Callable[..., torch.Tensor],
+                jacobian: Callable[..., torch.Tensor] | None = None) -> ResidualBlock:
     """The data terms of ``num`` frames: one row per frame."""
     # The weighted residual of a joint is |e| sqrt(c / (16 |B|)) (2D, pixels) or
     # |e| sqrt(w3d / (16 |B|)) (3D, metres); one Huber threshold in those units is
@@ -192,14 +228,14 @@ def _pose_block(num: int, config: PoseConfig, fn: Callable[..., torch.Tensor]) -
                          kernel="huber" if robust else None,
                          kernel_scale=config.huber_px / math.sqrt(NUM_JOINTS * num)
                          if robust else 1.0,
-                         kernel_group=GROUP, name="pose")
+                         kernel_group=GROUP, jacobian=jacobian, name="pose")
 
 
-def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor]
-                    ) -> Problem:
+def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor],
+                    jacobian: Callable[..., torch.Tensor] | None = None) -> Problem:
     basis = dct_basis(num, k)
     v = torch.kron(basis, torch.eye(NUM_PARAMS, dtype=torch.float64))  # frame-major
-    blocks = [_pose_block(num, config, fn)]
+    blocks = [_pose_block(num, config, fn, jacobian)]
     linear = []
     if config.wd > 0 and k < num:
         linear.append(SubspaceResidual(v, sqrt_weight=math.sqrt(config.wd / num), name="dct"))
@@ -254,6 +290,7 @@ def estimate_motion(
 
     lam = param_scales(cfg)
     fn = _frame_residual(sk, camera, 1.0 / lam, model)
+    jac = _frame_jacobian(sk, camera, 1.0 / lam, model)
     sw2d = (data.conf2d / NUM_JOINTS).sqrt()  # mean over the 16 joints; frames below
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
@@ -261,7 +298,7 @@ def estimate_motion(
     lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
     if per_frame:
         spans = [(f, f + 1) for f in range(n)]
-        problem = Problem(NUM_PARAMS, blocks=[_pose_block(1, cfg, fn)], block_size=NUM_PARAMS)
+        problem = Problem(NUM_PARAMS, blocks=[_pose_block(1, cfg, fn, jac)], block_size=NUM_PARAMS)
         result = levenberg_marquardt(
             problem, init * lam, lower=lower, upper=upper,
             args=(data.joints2d[:, None], sw2d[:, None], d3d[:, None], sw3d[:, None]),
@@ -272,7 +309,7 @@ def estimate_motion(
         weights = torch.eye(n, dtype=torch.float64)
     else:
         spans, weights, params = _solve_windows(data, init, lam, lower, upper, sw2d, sw3d, d3d,
-                                                fn, cfg, lm, progress)
+                                                fn, jac, cfg, lm, progress)
     t3 = time.perf_counter()
 
     with torch.no_grad():
@@ -299,7 +336,8 @@ def estimate_motion(
 
 def _solve_windows(data: PoseData, init: torch.Tensor, lam: torch.Tensor, lower: torch.Tensor,
                    upper: torch.Tensor, sw2d: torch.Tensor, sw3d: torch.Tensor, d3d: torch.Tensor,
-                   fn: Callable[..., torch.Tensor], cfg: PoseConfig, lm: LMConfig,
+                   fn: Callable[..., torch.Tensor], jac: Callable[..., torch.Tensor] | None,
+                   cfg: PoseConfig, lm: LMConfig,
                    progress: Callable[[int, int], None] | None
                    ) -> tuple[list[tuple[int, int]], torch.Tensor, torch.Tensor]:
     """Solve the overlapping windows in order (warm-started) and blend them."""
@@ -316,7 +354,7 @@ def _solve_windows(data: PoseData, init: torch.Tensor, lam: torch.Tensor, lower:
             if shared > 0:
                 x0[:shared] = prev[a - pa:]
         per_frame = 1.0 / math.sqrt(m)  # the mean over the window's frames
-        problem = _window_problem(m, cfg.dct_k, cfg, fn)
+        problem = _window_problem(m, cfg.dct_k, cfg, fn, jac)
         result = levenberg_marquardt(
             problem, (x0 * lam).reshape(1, -1),
             lower=lower.repeat(m), upper=upper.repeat(m),
