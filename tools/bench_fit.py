@@ -148,7 +148,10 @@ def h36m(data: Path) -> dict[str, Any] | None:
 
 
 def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
-    """Seconds for scipy least_squares (trf, autograd Jacobian) on the first 50-frame window."""
+    """Seconds for scipy least_squares (trf with LSMR, autograd Jacobian) on one 50-frame window.
+
+    (The dense-SVD variant of trf fails to converge on this problem's Jacobian.)
+    """
     from scipy.optimize import least_squares
 
     from torchcap.config import PoseConfig
@@ -188,8 +191,8 @@ def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
     y0 = np.clip((init * lam).flatten().numpy(), lo + 1e-9, hi - 1e-9)
     lo, hi = np.where(np.isfinite(lo), lo, -np.inf), np.where(np.isfinite(hi), hi, np.inf)
     t0 = time.perf_counter()
-    least_squares(residual, y0, jac=jac, bounds=(lo, hi), method="trf", ftol=cfg.ftol,
-                  max_nfev=cfg.max_iterations)
+    least_squares(residual, y0, jac=jac, bounds=(lo, hi), method="trf", tr_solver="lsmr",
+                  ftol=cfg.ftol, max_nfev=cfg.max_iterations)
     return time.perf_counter() - t0
 
 
@@ -281,7 +284,7 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
             f"| baseline: per-frame independent LM, no Ed | {real['per_frame_solve_ms']:.1f} |",
             f"| detection (BlazePose, tracked) | {real['detect_ms']:.1f} |",
             "", f"One 50-frame window: torchcap {real['window_s']:.2f} s; scipy least_squares "
-            f"(trf, autograd Jacobian, same residuals, same iteration cap) "
+            f"(trf + LSMR, autograd Jacobian, same residuals, same iteration cap) "
             f"{real['scipy_window_s']:.2f} s."]
     if whole is not None:
         lines += ["", "Whole `torchcap fit --stages pose` on `jumping_jacks.mp4` "
