@@ -39,6 +39,38 @@ def confidence_colour(conf: float) -> tuple[int, int, int]:
     return (0, int(green), int(red))
 
 
+def draw_bones(frame: np.ndarray, joints2d: np.ndarray,
+               joint_colours: list[tuple[int, int, int]], thick: int, radius: int) -> np.ndarray:
+    """Draw the 16 joints as dots and the bones between them, sub-pixel, in place.
+
+    Bones take the actor's side colours (left orange, right blue, centre white);
+    joint ``j`` is a dot of ``joint_colours[j]``. Non-finite (or absurdly far)
+    joints and the bones touching them are skipped.
+
+    Args:
+        frame: ``(H, W, 3)`` BGR uint8.
+        joints2d: ``(16, 2)`` pixels.
+        joint_colours: 16 BGR colours.
+        thick: Bone thickness, pixels.
+        radius: Dot radius, pixels.
+
+    Returns:
+        ``frame``.
+    """
+    shift = 4  # sub-pixel drawing: coordinates in 1/16 pixel
+    finite = np.isfinite(joints2d).all(axis=1) & (np.abs(np.nan_to_num(joints2d)) < 1e6).all(1)
+    pts = np.rint(np.where(finite[:, None], joints2d, 0.0) * (1 << shift)).astype(np.int64)
+    for j, p in enumerate(PARENTS):
+        if p >= 0 and finite[j] and finite[p]:
+            cv2.line(frame, (int(pts[p, 0]), int(pts[p, 1])), (int(pts[j, 0]), int(pts[j, 1])),
+                     _side_colour(JOINT_NAMES[j]), thick, cv2.LINE_AA, shift)
+    for j in range(len(JOINT_NAMES)):
+        if finite[j]:
+            cv2.circle(frame, (int(pts[j, 0]), int(pts[j, 1])), radius * (1 << shift),
+                       joint_colours[j], -1, cv2.LINE_AA, shift)
+    return frame
+
+
 def draw_pose(frame: np.ndarray, joints2d: np.ndarray, conf2d: np.ndarray, score: float,
               valid: bool, index: int | None = None) -> np.ndarray:
     """Draw one frame's skeleton and confidences (in place).
@@ -61,16 +93,9 @@ def draw_pose(frame: np.ndarray, joints2d: np.ndarray, conf2d: np.ndarray, score
     font = 0.4 * unit
     head = f"frame {index}  " if index is not None else ""
     if valid:
-        shift = 4  # sub-pixel drawing: coordinates in 1/16 pixel
-        pts = np.rint(np.nan_to_num(joints2d, nan=-1e4) * (1 << shift)).astype(np.int64)
-        for j, p in enumerate(PARENTS):
-            if p >= 0:
-                cv2.line(frame, tuple(int(v) for v in pts[p]), tuple(int(v) for v in pts[j]),
-                         _side_colour(JOINT_NAMES[j]), thick, cv2.LINE_AA, shift)
+        draw_bones(frame, joints2d, [confidence_colour(float(c)) for c in conf2d], thick, radius)
         for j in range(len(JOINT_NAMES)):
             c = float(conf2d[j])
-            cv2.circle(frame, tuple(int(v) for v in pts[j]), radius * (1 << shift),
-                       confidence_colour(c), -1, cv2.LINE_AA, shift)
             x, y = joints2d[j]
             if np.isfinite(x) and np.isfinite(y):
                 cv2.putText(frame, f"{c:.2f}", (int(x) + radius + 2, int(y) - radius),

@@ -23,11 +23,11 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.detect.frames import FrameSource
-from torchcap.detect.overlay import _side_colour
+from torchcap.detect.overlay import draw_bones
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.io.atomic import atomic_path
 from torchcap.render import overlay, rasterize, shade
-from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS, PARENTS
+from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template
 
 OVERLAY_ALPHA = 0.5
@@ -117,17 +117,7 @@ def draw_skeleton(frame: np.ndarray, joints2d: np.ndarray, label: str | None = N
     unit = max(1.0, h / 540.0)
     thick = max(1, round(2 * unit))
     radius = max(2, round(3 * unit))
-    shift = 4  # sub-pixel drawing: coordinates in 1/16 pixel
-    finite = np.isfinite(joints2d).all(axis=1) & (np.abs(joints2d) < 1e6).all(axis=1)
-    pts = np.rint(np.where(finite[:, None], joints2d, 0.0) * (1 << shift)).astype(np.int64)
-    for j, p in enumerate(PARENTS):
-        if p >= 0 and finite[j] and finite[p]:
-            cv2.line(frame, (int(pts[p, 0]), int(pts[p, 1])), (int(pts[j, 0]), int(pts[j, 1])),
-                     _side_colour(JOINT_NAMES[j]), thick, cv2.LINE_AA, shift)
-    for j in range(len(JOINT_NAMES)):
-        if finite[j]:
-            cv2.circle(frame, (int(pts[j, 0]), int(pts[j, 1])), radius * (1 << shift),
-                       _JOINT_COLOUR, -1, cv2.LINE_AA, shift)
+    draw_bones(frame, joints2d, [_JOINT_COLOUR] * len(JOINT_NAMES), thick, radius)
     if label:
         org = (round(10 * unit), round(24 * unit))
         font = 0.6 * unit
