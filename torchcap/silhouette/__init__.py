@@ -4,9 +4,16 @@
   skeleton mask ``R``, its pixel radii and crop box.
 * :mod:`torchcap.silhouette.grabcut`: the OpenCV GrabCut baseline and mask
   post-processing.
+* :mod:`torchcap.silhouette.segment`: torchcap's own GrabCut with the motion cue.
 """
 
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
+from torchcap.silhouette.segment import (
+    NEIGHBOUR_OFFSETS,
+    pairwise_weights,
+    segment_frame,
+    temporal_gradient,
+)
 from torchcap.silhouette.trimap import (
     BG,
     FG,
@@ -25,6 +32,7 @@ __all__ = [
     "BG",
     "DEFAULT_MARGIN_PX",
     "FG",
+    "NEIGHBOUR_OFFSETS",
     "PROB_BG",
     "PROB_FG",
     "Box",
@@ -33,7 +41,10 @@ __all__ = [
     "grabcut_opencv",
     "has_foreground",
     "make_trimap",
+    "pairwise_weights",
     "person_height_px",
     "postprocess",
     "radii_for",
+    "segment_frame",
+    "temporal_gradient",
 ]

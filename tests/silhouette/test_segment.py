@@ -1,0 +1,258 @@
+"""torchcap's own GrabCut with the motion cue (torchcap.silhouette.segment)."""
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+from helpers import require_shared
+
+from torchcap.config import SilhouetteConfig
+from torchcap.errors import ConfigError, ShapeError
+from torchcap.silhouette import (
+    BG,
+    FG,
+    NEIGHBOUR_OFFSETS,
+    PROB_BG,
+    make_trimap,
+    pairwise_weights,
+    radii_for,
+    segment_frame,
+    temporal_gradient,
+)
+
+DAVIS_TEST_FRAMES = (0, 20, 40, 60, 80)
+RED = np.array([30.0, 30.0, 200.0])  # BGR
+
+
+def disc(h: int, w: int, cy: float, cx: float, r: float) -> np.ndarray:
+    yy, xx = np.mgrid[:h, :w]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(1, (a | b).sum()))
+
+
+def to_u8(a: np.ndarray) -> np.ndarray:
+    return np.clip(a, 0, 255).astype(np.uint8)
+
+
+def textured_background(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    tiles = rng.integers(0, 3, size=(h // 8 + 1, w // 8 + 1))
+    palette = np.array([[40, 160, 60], [180, 90, 30], [120, 120, 120]], np.float64)  # BGR
+    bg = palette[np.kron(tiles, np.ones((8, 8), int))[:h, :w]]
+    return bg + rng.normal(0.0, 12.0, size=(h, w, 3))
+
+
+def red_disc_scene(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A noisy red disc on a textured green/blue/grey background, BGR uint8."""
+    rng = np.random.default_rng(seed)
+    h, w = 96, 112
+    truth = disc(h, w, 48, 56, 25)
+    bg = textured_background(rng, h, w)
+    fg = RED + rng.normal(0.0, 12.0, size=(h, w, 3))
+    return to_u8(np.where(truth[..., None], fg, bg)), truth
+
+
+def moving_disc_with_static_bump() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two frames: a red disc moving 4 px right over a static background holding a static red
+    bump (3x7 px) that touches the disc's right edge; returns (current, previous, truth, bump)."""
+    rng = np.random.default_rng(0)
+    h, w = 96, 112
+    bg = textured_background(rng, h, w)
+    truth = disc(h, w, 48, 56, 25)
+    prev_disc = disc(h, w, 48, 52, 25)
+    cur = np.where(truth[..., None], RED + rng.normal(0, 12, (h, w, 3)), bg)
+    prev = np.where(prev_disc[..., None], RED + rng.normal(0, 12, (h, w, 3)), bg)
+    bump = np.zeros((h, w), bool)
+    bump[47:50, 81:88] = True
+    bump &= ~truth
+    bump_colour = RED + rng.normal(0, 12, (h, w, 3))
+    cur = np.where(bump[..., None], bump_colour, cur)
+    prev = np.where(bump[..., None], bump_colour, prev)
+    return to_u8(cur), to_u8(prev), truth, bump
+
+
+def test_segment_recovers_disc_from_wrong_trimap():
+    img, truth = red_disc_scene()
+    m = disc(*truth.shape, 50, 58, 27)  # the "model": 2 px off in x and y, 2 px too big
+    tri = make_trimap(m, np.zeros_like(m), erode_px=4, dilate_px=8)
+    out = segment_frame(img, tri)
+    assert out.dtype == bool and out.shape == truth.shape
+    assert iou(out, truth) > 0.9
+    assert iou(m, truth) < iou(out, truth)
+
+
+def test_segment_is_repeatable_with_seed():
+    img, truth = red_disc_scene(1)
+    tri = make_trimap(disc(*truth.shape, 47, 55, 26), np.zeros_like(truth), 3, 8)
+    np.testing.assert_array_equal(segment_frame(img, tri, seed=3), segment_frame(img, tri, seed=3))
+
+
+def test_segment_respects_hard_constraints():
+    # Hard regions whose colours contradict them: a red T_b patch and a green T_f patch.
+    img, truth = red_disc_scene(2)
+    tri = make_trimap(truth, np.zeros_like(truth), 4, 8)
+    tri[44:52, 52:60] = BG  # inside the red disc
+    tri[10:14, 20:90] = PROB_BG
+    tri[2:6, 2:8] = FG  # far out on the textured background, with PROB_BG around it
+    tri[1:7, 1:9][tri[1:7, 1:9] == BG] = PROB_BG
+    out = segment_frame(img, tri)
+    assert out[tri == FG].all()
+    assert not out[tri == BG].any()
+    # Nothing outside the crop box (the non-BG pixels plus the margin) is foreground.
+    assert not segment_frame(img, tri, margin_px=0)[tri == BG].any()
+
+
+def test_pairwise_weights_match_grabcut_formula():
+    img = np.zeros((3, 4, 3), np.uint8)
+    img[:, 2:] = (0, 0, 30)  # a vertical edge between columns 1 and 2
+    w = pairwise_weights(img, 50.0)
+    assert w.shape == (4, 3, 4)
+    # Squared colour differences of all 8-neighbour pairs: only pairs crossing the edge differ.
+    sq = []
+    for dy, dx in NEIGHBOUR_OFFSETS:
+        for y in range(3):
+            for x in range(4):
+                yy, xx = y + dy, x + dx
+                if 0 <= yy < 3 and 0 <= xx < 4:
+                    d = img[y, x].astype(float) - img[yy, xx].astype(float)
+                    sq.append(float(d @ d))
+    beta = 1.0 / (2.0 * np.mean(sq))
+    k_right, k_down, k_dr, k_dl = range(4)
+    assert w[k_right, 0, 0] == pytest.approx(50.0)
+    assert w[k_right, 0, 1] == pytest.approx(50.0 * np.exp(-beta * 900.0))
+    assert w[k_down, 1, 2] == pytest.approx(50.0)
+    assert w[k_dr, 0, 1] == pytest.approx(50.0 * np.exp(-beta * 900.0) / np.sqrt(2.0))
+    assert w[k_dl, 0, 2] == pytest.approx(50.0 * np.exp(-beta * 900.0) / np.sqrt(2.0))
+    assert w[k_dl, 0, 1] == pytest.approx(50.0 / np.sqrt(2.0))
+    # Edges leaving the image have weight 0.
+    assert (w[k_right, :, -1] == 0).all() and (w[k_down, -1] == 0).all()
+    assert (w[k_dr, :, -1] == 0).all() and (w[k_dl, :, 0] == 0).all()
+
+
+def test_pairwise_weights_motion_term_adds_to_static_pairs_only():
+    cur, prev, _, _ = moving_disc_with_static_bump()
+    g = temporal_gradient(cur, prev)
+    assert g.shape == cur.shape[:2] and g.min() >= 0 and g.max() <= 255
+    base = pairwise_weights(cur, 50.0)
+    moved = pairwise_weights(cur, 50.0, gradient=g, motion_weight=25.0, motion_threshold=8.0)
+    static = g < 8.0
+    assert (moved >= base).all() and (moved > base).any()
+    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
+        h, w = static.shape
+        both = np.zeros_like(static)
+        both[: h - dy, max(0, -dx) : w - max(0, dx)] = (
+            static[: h - dy, max(0, -dx) : w - max(0, dx)]
+            & static[dy:, max(0, dx) : w - max(0, -dx)]
+        )
+        np.testing.assert_allclose(moved[k] - base[k], np.where(both, 25.0, 0.0))
+    # No gradient or zero motion weight: no motion term.
+    np.testing.assert_array_equal(pairwise_weights(cur, 50.0, gradient=g), base)
+
+
+def test_motion_cue_keeps_static_lookalike_background():
+    cur, prev, truth, bump = moving_disc_with_static_bump()
+    tri = make_trimap(truth, np.zeros_like(truth), 4, 9)
+    assert (tri[bump] == PROB_BG).all()
+    still = segment_frame(cur, tri)  # colour alone: the red bump joins the disc
+    moving = segment_frame(cur, tri, prev_image=prev)
+    assert still[bump].mean() > 0.9
+    assert not moving[bump].any()
+    assert iou(moving, truth) > 0.98 and iou(moving, truth) > iou(still, truth)
+    # With the motion weight switched off the previous frame makes no difference.
+    off = replace(SilhouetteConfig(), motion_weight=0.0)
+    np.testing.assert_array_equal(segment_frame(cur, tri, prev_image=prev, config=off), still)
+
+
+def test_person_prob_weight_changes_borderline_pixels():
+    img, truth = red_disc_scene()
+    tri = make_trimap(truth, np.zeros_like(truth), 4, 8)
+    patch = np.zeros_like(truth)
+    patch[40:56, 82:90] = True  # textured background next to the disc's right edge
+    patch &= tri == PROB_BG
+    prob = np.where(patch, 1.0, 0.5)
+    base = segment_frame(img, tri, prob=prob)  # weight 0 (default): prob is ignored
+    np.testing.assert_array_equal(base, segment_frame(img, tri))
+    assert not base[patch].any()
+    weak = replace(SilhouetteConfig(), person_prob_weight=1.0)  # too weak against the colours
+    np.testing.assert_array_equal(segment_frame(img, tri, prob=prob, config=weak), base)
+    strong = replace(SilhouetteConfig(), person_prob_weight=30.0)
+    out = segment_frame(img, tri, prob=prob, config=strong)
+    assert out[patch].all()
+    assert (out & ~patch & ~base).sum() < 0.2 * patch.sum()  # the change stays at the patch
+    assert not out[tri == BG].any() and out[tri == FG].all()
+
+
+def test_segment_without_foreground_is_empty():
+    img, _ = red_disc_scene()
+    tri = np.full(img.shape[:2], BG, np.uint8)
+    assert not segment_frame(img, tri).any()
+    tri[10:20, 10:20] = PROB_BG
+    out = segment_frame(img, tri, prev_image=img)
+    assert out.dtype == bool and not out.any()
+
+
+def test_segment_too_few_samples_returns_trimap_foreground():
+    img, _ = red_disc_scene()
+    tri = np.full(img.shape[:2], FG, np.uint8)  # no background to model
+    tri[0, 0] = BG
+    np.testing.assert_array_equal(segment_frame(img, tri), tri == FG)
+
+
+def test_segment_shape_and_config_errors():
+    img, truth = red_disc_scene()
+    tri = make_trimap(truth, np.zeros_like(truth), 2, 4)
+    cases = [
+        (ShapeError, "same", dict(image_bgr=img, trimap=tri[:-1])),
+        (ShapeError, r"\(H, W, 3\)", dict(image_bgr=img[..., 0], trimap=tri)),
+        (ShapeError, r"\(H, W, 3\)", dict(image_bgr=img.astype(np.float32), trimap=tri)),
+        (ShapeError, "uint8", dict(image_bgr=img, trimap=tri.astype(np.int64))),
+        (ShapeError, "prev_image", dict(image_bgr=img, trimap=tri, prev_image=img[:-1])),
+        (ShapeError, "prob", dict(image_bgr=img, trimap=tri, prob=np.zeros((3, 3)))),
+        (ShapeError, "prob", dict(image_bgr=img, trimap=tri, prob=np.full(tri.shape, 1.5))),
+        (
+            ConfigError,
+            "iterations",
+            dict(image_bgr=img, trimap=tri, config=replace(SilhouetteConfig(), iterations=0)),
+        ),
+        (
+            ConfigError,
+            "gmm_components",
+            dict(image_bgr=img, trimap=tri, config=replace(SilhouetteConfig(), gmm_components=0)),
+        ),
+        (
+            ConfigError,
+            "smoothness",
+            dict(image_bgr=img, trimap=tri, config=replace(SilhouetteConfig(), smoothness=-1.0)),
+        ),
+    ]
+    for error, match, kwargs in cases:
+        with pytest.raises(error, match=match) as info:
+            segment_frame(**kwargs)  # type: ignore[arg-type]
+        assert "\n" not in str(info.value)
+    with pytest.raises(ShapeError, match="gradient"):
+        pairwise_weights(img, 50.0, gradient=np.zeros((2, 2)))
+    with pytest.raises(ConfigError, match="smoothness"):
+        pairwise_weights(img, -1.0)
+
+
+@pytest.mark.slow
+def test_davis_dance_twirl_ground_truth_trimap_with_motion():
+    root = require_shared("davis", "dance-twirl")
+
+    def load(i: int) -> np.ndarray:
+        return cv2.imread(str(root / "JPEGImages" / f"{i:05d}.jpg"))
+
+    scores = []
+    for i in DAVIS_TEST_FRAMES:
+        img = load(i)
+        prev = load(i - 1) if i > 0 else None
+        gt = cv2.imread(str(root / "Annotations" / f"{i:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+        _, erode_px, dilate_px = radii_for(gt, SilhouetteConfig())
+        tri = make_trimap(gt, np.zeros_like(gt), erode_px, dilate_px)
+        scores.append(iou(segment_frame(img, tri, prev_image=prev), gt))
+    # Measured with the defaults (margin 16 px, seed 0): mean 0.823 on these frames, against
+    # 0.820 for grabcut_opencv (5 iterations) on the same trimaps; 0.822 without the motion cue.
+    assert np.mean(scores) > 0.81, scores
