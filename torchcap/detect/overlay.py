@@ -11,13 +11,11 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from torchcap.errors import InputFileError
-from torchcap.io.atomic import atomic_path
+from torchcap.io.video import open_video_writer
 from torchcap.rig.joints import JOINT_NAMES, PARENTS
 
 _LEFT, _RIGHT, _CENTRE = (0, 140, 255), (255, 120, 0), (235, 235, 235)  # BGR
@@ -143,13 +141,5 @@ def open_overlay(path: str | os.PathLike[str], width: int, height: int,
     Raises:
         InputFileError: If OpenCV cannot write that file.
     """
-    with atomic_path(path) as tmp:
-        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-        vw = cv2.VideoWriter(str(tmp), fourcc, float(fps), (int(width), int(height)))
-        if not vw.isOpened():
-            raise InputFileError(f"{Path(path)}: OpenCV cannot write a video here; use a .mp4 "
-                                 "name in a writable folder")
-        try:
-            yield OverlayWriter(vw)
-        finally:
-            vw.release()
+    with open_video_writer(path, width, height, fps) as vw:
+        yield OverlayWriter(vw)

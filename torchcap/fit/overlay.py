@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,8 +23,8 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.detect.frames import FrameSource
 from torchcap.detect.overlay import draw_bones
-from torchcap.errors import InputFileError, ShapeError
-from torchcap.io.atomic import atomic_path
+from torchcap.errors import ShapeError
+from torchcap.io.video import open_video_writer
 from torchcap.render import overlay, rasterize, shade
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template
@@ -174,38 +173,30 @@ def write_fit_overlay(
     faces = template.faces
     colors = template.vertex_colors
     written = 0
-    with atomic_path(path) as tmp:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), float(fps),
-                                 (int(camera.width), int(camera.height)))
-        if not writer.isOpened():
-            raise InputFileError(f"{Path(path)}: OpenCV cannot write a video here; use a .mp4 "
-                                 "name in a writable folder")
-        try:
-            verts_chunk: torch.Tensor | None = None
-            normals_chunk: torch.Tensor | None = None
-            joints_chunk: np.ndarray | None = None
-            for i, frame in enumerate(frames):
-                if i >= n:
-                    break
-                c = i % POSE_CHUNK
-                if c == 0:
-                    chunk = params[i : i + POSE_CHUNK].to(dtype)
-                    with torch.no_grad():
-                        verts_chunk, normals_chunk = template.pose_with_normals(chunk)
-                        joints = template.skeleton(chunk).joints
-                        joints_chunk = camera.project(joints.to(camera.K.dtype)).cpu().numpy()
-                assert verts_chunk is not None and normals_chunk is not None
-                assert joints_chunk is not None
-                out = np.ascontiguousarray(frame.copy())
+    with open_video_writer(path, camera.width, camera.height, fps) as writer:
+        verts_chunk: torch.Tensor | None = None
+        normals_chunk: torch.Tensor | None = None
+        joints_chunk: np.ndarray | None = None
+        for i, frame in enumerate(frames):
+            if i >= n:
+                break
+            c = i % POSE_CHUNK
+            if c == 0:
+                chunk = params[i : i + POSE_CHUNK].to(dtype)
                 with torch.no_grad():
-                    render_template_over(out, verts_chunk[c], faces, camera, colors,
-                                         normals=normals_chunk[c])
-                note = "" if valid is None or bool(valid[i]) else "  no detection"
-                draw_skeleton(out, joints_chunk[c], f"frame {i}{note}")
-                writer.write(out)
-                written += 1
-                if progress is not None:
-                    progress(written, n)
-        finally:
-            writer.release()
+                    verts_chunk, normals_chunk = template.pose_with_normals(chunk)
+                    joints = template.skeleton(chunk).joints
+                    joints_chunk = camera.project(joints.to(camera.K.dtype)).cpu().numpy()
+            assert verts_chunk is not None and normals_chunk is not None
+            assert joints_chunk is not None
+            out = np.ascontiguousarray(frame.copy())
+            with torch.no_grad():
+                render_template_over(out, verts_chunk[c], faces, camera, colors,
+                                     normals=normals_chunk[c])
+            note = "" if valid is None or bool(valid[i]) else "  no detection"
+            draw_skeleton(out, joints_chunk[c], f"frame {i}{note}")
+            writer.write(out)
+            written += 1
+            if progress is not None:
+                progress(written, n)
     return written

@@ -34,6 +34,7 @@ from torchcap.errors import ConfigError, InputFileError
 from torchcap.io.atomic import atomic_path
 from torchcap.io.bvh import read_bvh
 from torchcap.io.masks import pack_masks
+from torchcap.io.video import open_video_writer
 from torchcap.motion.procedural import MOTION_KINDS, procedural_motion
 from torchcap.motion.retarget import load_bvh_mapping, retarget_bvh
 from torchcap.render.rasterize import rasterize
@@ -184,30 +185,6 @@ def _blur_vertices(vertices: torch.Tensor, f: int, k: int) -> list[torch.Tensor]
     return out
 
 
-class _VideoOut:
-    """An mp4v video written to a temporary file beside its target."""
-
-    def __init__(self, path: Path, width: int, height: int, fps: float) -> None:
-        self._ctx = atomic_path(path)
-        tmp = self._ctx.__enter__()
-        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-        self.writer = cv2.VideoWriter(str(tmp), fourcc, float(fps), (width, height))
-        if not self.writer.isOpened():
-            self._ctx.__exit__(None, None, None)
-            raise InputFileError(f"{path}: OpenCV cannot write a video here; check the folder")
-
-    def write(self, rgb_u8: np.ndarray) -> None:
-        self.writer.write(cv2.cvtColor(rgb_u8, cv2.COLOR_RGB2BGR))
-
-    def close(self, ok: bool) -> None:
-        self.writer.release()
-        if ok:
-            self._ctx.__exit__(None, None, None)
-        else:
-            err = RuntimeError("synth aborted")
-            self._ctx.__exit__(type(err), err, None)
-
-
 def synthesize(
     out_dir: str | os.PathLike[str],
     template: Template | None = None,
@@ -273,37 +250,32 @@ def synthesize(
 
     out.mkdir(parents=True, exist_ok=True)
     masks = np.zeros((n, h, w), dtype=bool)
-    video = _VideoOut(out / "video.mp4", w, h, opts.fps)
-    ok = False
     t_render0 = time.perf_counter()
     if progress is not None:
         progress(0, n)
-    try:
-        with torch.no_grad():
-            for f in range(n):
-                instants = ([vertices[f]] if opts.motion_blur == 1
-                            else _blur_vertices(vertices, f, opts.motion_blur))
-                acc = torch.zeros(h, w, 3)
-                for k, verts in enumerate(instants):
-                    frags = rasterize(verts, faces, camera)
-                    acc += shade(frags, verts, faces, look.colors, light_dir=light.direction,
-                                 ambient=light.ambient, diffuse=light.diffuse, background=bg,
-                                 texcoords=look.texcoords, texture=look.texture)
-                    if opts.motion_blur == 1 or k == len(instants) // 2:
-                        masks[f] = frags.mask.numpy()
-                if opts.motion_blur > 1 and len(instants) % 2 == 0:
-                    masks[f] = rasterize(vertices[f], faces, camera).mask.numpy()
-                image = (acc / len(instants)).numpy()
-                if opts.noise > 0:
-                    noise_rng = np.random.default_rng([opts.seed, f])
-                    image = image + noise_rng.normal(0.0, opts.noise, image.shape).astype(
-                        np.float32)
-                video.write(np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8))
-                if progress is not None:
-                    progress(f + 1, n)
-        ok = True
-    finally:
-        video.close(ok)
+    with open_video_writer(out / "video.mp4", w, h, opts.fps) as video, torch.no_grad():
+        for f in range(n):
+            instants = ([vertices[f]] if opts.motion_blur == 1
+                        else _blur_vertices(vertices, f, opts.motion_blur))
+            acc = torch.zeros(h, w, 3)
+            for k, verts in enumerate(instants):
+                frags = rasterize(verts, faces, camera)
+                acc += shade(frags, verts, faces, look.colors, light_dir=light.direction,
+                             ambient=light.ambient, diffuse=light.diffuse, background=bg,
+                             texcoords=look.texcoords, texture=look.texture)
+                if opts.motion_blur == 1 or k == len(instants) // 2:
+                    masks[f] = frags.mask.numpy()
+            if opts.motion_blur > 1 and len(instants) % 2 == 0:
+                masks[f] = rasterize(vertices[f], faces, camera).mask.numpy()
+            image = (acc / len(instants)).numpy()
+            if opts.noise > 0:
+                noise_rng = np.random.default_rng([opts.seed, f])
+                image = image + noise_rng.normal(0.0, opts.noise, image.shape).astype(
+                    np.float32)
+            rgb = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            video.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            if progress is not None:
+                progress(f + 1, n)
     t_render = time.perf_counter() - t_render0
 
     template.save(out / "template.npz")
