@@ -227,23 +227,49 @@ def joint_positions(
         known: A short hint on the valid names, appended to the error.
 
     Returns:
-        Joint positions, shape ``(16, 3)``, metres, source axes.
+        Joint positions, shape ``(..., 16, 3)`` (the lookup's leading dims, e.g.
+        frames), metres, source axes.
 
     Raises:
         RigError: If a source name is unknown.
     """
-    out = np.zeros((NUM_JOINTS, 3))
-    for j, name in enumerate(JOINT_NAMES):
-        src = sources[name]
-        acc = np.zeros(3)
-        for sname, w in zip(src.names, src.weights, strict=True):
-            pos = lookup(sname)
-            if pos is None:
-                hint = f"; {known}" if known else ""
-                raise RigError(f"{where}: joint {name!r} refers to unknown source {sname!r}{hint}")
-            acc += w * np.asarray(pos, dtype=np.float64)
-        out[j] = acc * scale + np.asarray(src.offset)
-    return out
+    return np.stack([source_position(sources[name], lookup, where, name, scale=scale,
+                                     known=known) for name in JOINT_NAMES], axis=-2)
+
+
+def source_position(
+    src: JointSource,
+    lookup: Callable[[str], np.ndarray | None],
+    where: str,
+    joint: str,
+    *,
+    scale: float = 1.0,
+    known: str = "",
+) -> np.ndarray:
+    """Evaluate one joint source: the weighted mean of its points, scaled, plus its offset.
+
+    Args:
+        src: The source.
+        lookup: Position ``(..., 3)`` of a named point, or ``None`` when unknown.
+        where: File name for messages.
+        joint: The joint it is for, for messages.
+        scale: Metres per file unit.
+        known: A short hint on the valid names, appended to the error.
+
+    Returns:
+        ``(..., 3)``.
+
+    Raises:
+        RigError: If a source name is unknown.
+    """
+    acc: np.ndarray | float = 0.0
+    for sname, w in zip(src.names, src.weights, strict=True):
+        pos = lookup(sname)
+        if pos is None:
+            hint = f"; {known}" if known else ""
+            raise RigError(f"{where}: joint {joint!r} refers to unknown source {sname!r}{hint}")
+        acc = acc + w * np.asarray(pos, dtype=np.float64)
+    return np.asarray(acc) * scale + np.asarray(src.offset)
 
 
 def parse_bone_rules(table: object, where: str, section: str = "weights") -> list[tuple[str, str]]:

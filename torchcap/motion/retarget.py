@@ -42,9 +42,11 @@ from torchcap.io._rigmap import (
     JointSource,
     check_format,
     check_keys,
+    joint_positions,
     parse_joint_source,
     parse_joint_sources,
     read_yaml,
+    source_position,
 )
 from torchcap.io.bvh import END_SUFFIX, BvhClip, bvh_points, rest_points
 from torchcap.paths import configs_dir
@@ -154,13 +156,6 @@ def load_bvh_mapping(path: str | os.PathLike[str] | None = None) -> BvhMapping:
     return BvhMapping(joints=joints, tips=tips, source=where)
 
 
-def _evaluate(src: JointSource, index: dict[str, int], points: np.ndarray) -> np.ndarray:
-    acc = np.zeros(points.shape[:-2] + (3,))
-    for name, w in zip(src.names, src.weights, strict=True):
-        acc = acc + w * points[..., index[name], :]
-    return acc
-
-
 def map_points(clip: BvhClip, points: np.ndarray,
                mapping: BvhMapping) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The 16 torchcap joints and the tips from a clip's named points.
@@ -187,8 +182,11 @@ def map_points(clip: BvhClip, points: np.ndarray,
         raise RigError(f"{clip.source}: its joints cannot be mapped with {mapping.source}: no "
                        f"{listed}{more}; the clip has {have}; pass a mapping for this skeleton "
                        "with --bvh-map FILE (see configs/rigs/bvh_cmu.yaml)")
-    joints = np.stack([_evaluate(mapping.joints[n], index, points) for n in JOINT_INDEX], -2)
-    tips = {n: _evaluate(s, index, points) for n, s in mapping.tips.items()}
+    def lookup(name: str) -> np.ndarray | None:
+        return points[..., index[name], :] if name in index else None
+
+    joints = joint_positions(mapping.joints, lookup, clip.source)
+    tips = {n: source_position(s, lookup, clip.source, n) for n, s in mapping.tips.items()}
     return joints, tips
 
 
