@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from torchcap.errors import ShapeError
@@ -59,3 +60,15 @@ def check_finite(x: torch.Tensor, name: str) -> None:
             f"{name} contains non-finite values (first {value} at index {tuple(bad)}); "
             "check the upstream stage or the input file"
         )
+
+
+def nonfinite_frames(values: torch.Tensor | np.ndarray) -> np.ndarray:
+    """Which frames of a per-frame array ``(N, ...)`` hold NaN or inf: ``(N,)`` bool.
+
+    A 0-d array counts as one frame.
+    """
+    arr = values.detach().cpu().numpy() if isinstance(values, torch.Tensor) else np.asarray(values)
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = arr[None]
+    return ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1)

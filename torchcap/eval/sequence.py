@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchcap._checks import nonfinite_frames
 from torchcap._version import __version__
 from torchcap.errors import ConfigError, InputFileError
 from torchcap.eval.metrics import (
@@ -247,7 +248,7 @@ def _float_array(data: dict[str, np.ndarray], key: str, label: str,
 
 
 def _check_finite(a: np.ndarray, key: str, label: str, frames: np.ndarray | None = None) -> None:
-    bad = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+    bad = nonfinite_frames(a)
     if frames is not None:
         bad &= frames
     if bad.any():

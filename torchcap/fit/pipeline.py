@@ -36,6 +36,7 @@ import numpy as np
 import torch
 import yaml
 
+from torchcap._checks import nonfinite_frames
 from torchcap._version import __version__
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, load_config
@@ -211,9 +212,7 @@ def check_finite_frames(name: str, values: np.ndarray) -> None:
     Example:
         >>> check_finite_frames("params", np.zeros((2, 33)))
     """
-    arr = np.asarray(values, dtype=np.float64)
-    bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)).all(axis=1) if arr.ndim else \
-        ~np.isfinite(arr[None])
+    bad = nonfinite_frames(values)
     if bool(bad.any()):
         frame = int(np.flatnonzero(bad)[0])
         raise ShapeError(f"the fitted {name} of frame {frame} is not finite (NaN or inf; "

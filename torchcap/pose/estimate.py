@@ -38,6 +38,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from torchcap._checks import nonfinite_frames
 from torchcap.camera.camera import Camera
 from torchcap.config import PoseConfig
 from torchcap.errors import InputFileError, ShapeError
@@ -321,9 +322,9 @@ def estimate_motion(
         rel = det - det.mean(-2, keepdim=True)
         e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
         ed = _dct_energy(params, spans, weights, cfg, lam)
-    bad = ~torch.isfinite(params).all(-1)
+    bad = nonfinite_frames(params)
     if bool(bad.any()):
-        raise ShapeError(f"the pose of frame {int(torch.nonzero(bad)[0])} is not finite; "
+        raise ShapeError(f"the pose of frame {int(np.flatnonzero(bad)[0])} is not finite; "
                          "check the detections of that frame")
     return MotionEstimate(
         params=params, joints3d=joints, joints2d=j2d, detector_joints2d=det2d,
