@@ -121,3 +121,37 @@ def forward_kinematics(
     joints = torch.stack(pos, dim=-2)
     transforms = make_rigid(torch.stack(rot, dim=-3), joints)
     return FKResult(joints=joints, transforms=transforms)
+
+
+def bone_lengths(joints: torch.Tensor, parents: Sequence[int]) -> torch.Tensor:
+    """Length of the bone from each joint's parent to it, ``(..., J)``; 0 for the root.
+
+    Args:
+        joints: ``(..., J, 3)``.
+        parents: Parent per joint, ``-1`` for the root.
+    """
+    index = torch.tensor([max(p, 0) for p in parents], device=joints.device)
+    return (joints - joints[..., index, :]).norm(dim=-1)
+
+
+def rescale_bones(joints: torch.Tensor, lengths: torch.Tensor, parents: Sequence[int]
+                  ) -> torch.Tensor:
+    """Give a skeleton other bone lengths, keeping each bone's direction.
+
+    Args:
+        joints: ``(..., J, 3)`` joints.
+        lengths: ``(J,)`` length of the bone from each joint's parent (entry of the
+            root unused).
+        parents: Parent per joint, ``-1`` for the root; parents precede children.
+
+    Returns:
+        ``(..., J, 3)``, the root where it was; a zero-length bone stays zero.
+    """
+    out = [joints[..., 0, :]]
+    for j in range(1, joints.shape[-2]):
+        p = parents[j]
+        d = joints[..., j, :] - joints[..., p, :]
+        unit = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        out.append(out[p] + lengths[j].to(joints) * unit)
+    return torch.stack(out, dim=-2)
+

@@ -24,6 +24,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
+from torchcap.functional.kinematics import bone_lengths, rescale_bones
 from torchcap.rig.joints import NUM_JOINTS, PARENTS
 
 MIN_JOINTS_FOR_TRANSLATION = 3
@@ -58,7 +59,7 @@ class PoseData:
 
 
 def rescale_to_bones(joints: torch.Tensor, bone_lengths: torch.Tensor) -> torch.Tensor:
-    """Give a skeleton other bone lengths, keeping each bone's direction.
+    """Give a 16-joint skeleton other bone lengths, keeping each bone's direction.
 
     Args:
         joints: ``(..., 16, 3)`` joints (root-relative or not).
@@ -68,20 +69,12 @@ def rescale_to_bones(joints: torch.Tensor, bone_lengths: torch.Tensor) -> torch.
     Returns:
         ``(..., 16, 3)``, the root where it was.
     """
-    out = [joints[..., 0, :]]
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        d = joints[..., j, :] - joints[..., p, :]
-        n = d.norm(dim=-1, keepdim=True)
-        unit = d / n.clamp_min(1e-9)
-        out.append(out[p] + bone_lengths[j].to(joints) * unit)
-    return torch.stack(out, dim=-2)
+    return rescale_bones(joints, bone_lengths, PARENTS)
 
 
 def bone_lengths_of(joints: torch.Tensor) -> torch.Tensor:
     """Length of the bone from each joint's parent, ``(..., 16)`` (0 for the root)."""
-    parents = torch.tensor([max(p, 0) for p in PARENTS])
-    return (joints - joints[..., parents, :]).norm(dim=-1)
+    return bone_lengths(joints, PARENTS)
 
 
 def normalized_rays(camera: Camera, pixels: torch.Tensor) -> torch.Tensor:

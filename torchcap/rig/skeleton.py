@@ -10,7 +10,7 @@ from torch import nn
 
 from torchcap._checks import check_finite
 from torchcap.errors import RigError, ShapeError
-from torchcap.functional.kinematics import FKResult, forward_kinematics
+from torchcap.functional.kinematics import FKResult, bone_lengths, forward_kinematics, rescale_bones
 from torchcap.rig import joints as J
 
 
@@ -108,13 +108,7 @@ class Skeleton(nn.Module):
     @property
     def bone_lengths(self) -> torch.Tensor:
         """Length of the bone from each joint's parent to it, shape ``(16,)``; 0 for the root."""
-        out = torch.zeros(
-            J.NUM_JOINTS, dtype=self.rest_joints.dtype, device=self.rest_joints.device
-        )
-        for j, p in enumerate(self._parents):
-            if p >= 0:
-                out[j] = (self.rest_joints[j] - self.rest_joints[p]).norm()
-        return out
+        return bone_lengths(self.rest_joints, self._parents)
 
     def scaled(self, bone_lengths: torch.Tensor | Sequence[float]) -> Skeleton:
         """A copy with other bone lengths and the same bone directions.
@@ -139,15 +133,7 @@ class Skeleton(nn.Module):
         check_finite(lengths, "bone_lengths")
         if bool((lengths[1:] < 0).any()):
             raise ShapeError("bone_lengths must be non-negative")
-        old = self.rest_joints
-        new = [old[0]]
-        for j in range(1, J.NUM_JOINTS):
-            p = self._parents[j]
-            d = old[j] - old[p]
-            n = d.norm()
-            direction = d / n if bool(n > 0) else torch.zeros_like(d)
-            new.append(new[p] + direction * lengths[j])
-        return Skeleton(torch.stack(new))
+        return Skeleton(rescale_bones(self.rest_joints, lengths, self._parents))
 
     def forward_kinematics(self, params: torch.Tensor, *, check: bool = True) -> FKResult:
         """Pose the skeleton.
