@@ -292,7 +292,9 @@ def estimate_motion(
     lam = param_scales(cfg)
     fn = _frame_residual(sk, camera, 1.0 / lam, model)
     jac = _frame_jacobian(sk, camera, 1.0 / lam, model)
-    sw2d = (data.conf2d / NUM_JOINTS).sqrt()  # mean over the 16 joints; frames below
+    # Square-root weights: the mean over the 16 joints here, the mean over a window's
+    # frames (1 / sqrt(|B|)) where each window is solved.
+    sw2d = (data.conf2d / NUM_JOINTS).sqrt()
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
     lower, upper = sk.lower * lam, sk.upper * lam

@@ -138,6 +138,7 @@ def _regions(template: Template) -> dict[str, torch.Tensor]:
     legs = w["left_hip"] + w["right_hip"] + w["pelvis"] * (1.0 - above_hips)
     skirt = legs * (1.0 - _smoothstep((depth - 1.0) / 0.15))
     return {"shirt": shirt.clamp(0.0, 1.0), "hem": hem, "sleeve": sleeve, "along": along,
+            "left_sleeve": w["left_shoulder"], "right_sleeve": w["right_shoulder"],
             "skirt": skirt.clamp(0.0, 1.0), "depth": depth.clamp(0.0, 1.0), "y": y}
 
 
@@ -205,10 +206,9 @@ def cloth_offsets(
         offset = offset + normals * (TRUNK_WRINKLE_M * bend[:, None, None] * trunk[None, :, None])
         rings = torch.sin(2.0 * math.pi * reg["along"] / (0.8 * WRINKLE_PERIOD_M) + phase)
         elbow = torch.zeros(n, v, dtype=params.dtype)
-        dense = template.skin_weights.to_dense(NUM_JOINTS)
         for side in ("left", "right"):
             flex = (_param(params, f"{side}_elbow_flex") / math.radians(120.0)).clamp(0.0, 1.0)
-            elbow = elbow + flex[:, None] * dense[None, :, JOINT_INDEX[f"{side}_shoulder"]]
+            elbow = elbow + flex[:, None] * reg[f"{side}_sleeve"][None, :]
         return offset + normals * (SLEEVE_WRINKLE_M * elbow * rings[None, :])[..., None]
     # skirt
     skirt = reg["skirt"][None, :, None]

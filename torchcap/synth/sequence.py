@@ -31,6 +31,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.errors import ConfigError, InputFileError
+from torchcap.geometry.rotations import axis_angle_to_matrix
 from torchcap.io.atomic import atomic_path
 from torchcap.io.bvh import read_bvh
 from torchcap.io.masks import pack_masks
@@ -151,8 +152,6 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def _facing_yaw(params: torch.Tensor) -> float:
     """Yaw (degrees) of the actor's front in the first frame (0: facing ``-z``)."""
-    from torchcap.geometry.rotations import axis_angle_to_matrix
-
     front = axis_angle_to_matrix(params[0, 3:6].double()) @ torch.tensor(
         [0.0, 0.0, -1.0], dtype=torch.float64)
     return math.degrees(math.atan2(-float(front[0]), -float(front[2])))
