@@ -205,14 +205,16 @@ def _rasterize_one(
         # and for pieces of faces clipped at the near plane (their weights refer to the piece).
         grad = verts.requires_grad and torch.is_grad_enabled()
         exact = whole.index_select(0, win_tri) & (not grad)
-        keep = torch.nonzero(exact).squeeze(1)
-        redo = torch.nonzero(~exact).squeeze(1)
-        if keep.numel():
-            kw = win.index_select(0, keep)
-            at = fg.index_select(0, keep)
-            depth.index_put_((at,), frag_z.index_select(0, kw).to(verts.dtype))
-            bary.index_put_((at,), frag_bary.index_select(0, kw).to(verts.dtype))
-        if redo.numel():
+        if bool(exact.all()):
+            depth.index_put_((fg,), frag_z.index_select(0, win).to(verts.dtype))
+            bary.index_put_((fg,), frag_bary.index_select(0, win).to(verts.dtype))
+        else:
+            redo = torch.nonzero(~exact).squeeze(1)
+            keep = torch.nonzero(exact).squeeze(1)
+            if keep.numel():
+                kw = win.index_select(0, keep)
+                depth.index_put_((fg[keep],), frag_z.index_select(0, kw).to(verts.dtype))
+                bary.index_put_((fg[keep],), frag_bary.index_select(0, kw).to(verts.dtype))
             px = fg.index_select(0, redo)
             ray_x = ((px % w).to(_INTERNAL_DTYPE) - cx) / fx
             ray_y = (torch.div(px, w, rounding_mode="floor").to(_INTERNAL_DTYPE) - cy) / fy
