@@ -28,15 +28,15 @@ pose:                      # batch-based pose estimation (stage 3)
   ftol: 1.0e-3             # stop a window when one step lowers its cost by less than this fraction
 
 silhouette:                # GrabCut with motion cues (stage 4)
-  bone_radius: 0.025       # skeleton mask R: bone radius, fraction of person height in pixels
+  bone_radius: 0.012       # skeleton mask R: bone radius, fraction of person height in pixels
   erode: 0.02              # erosion of M for T_f, fraction of person height in pixels
-  dilate: 0.04             # dilation of M for T_ub, fraction of person height in pixels
+  dilate: 0.08             # dilation of M for T_ub (room for loose clothing), fraction of height
   gmm_components: 5        # colour GMM components, foreground and background (paper)
   iterations: 3            # GrabCut iterations
   smoothness: 50.0         # contrast-sensitive pairwise weight (GrabCut's gamma)
-  motion_weight: 25.0      # pairwise weight of the temporal-gradient motion cue
+  motion_weight: 50.0      # pairwise weight of the temporal-gradient motion cue
   motion_threshold: 8.0    # temporal colour gradient below this (0-255 scale) counts as small
-  person_prob_weight: 0.0  # weak unary from the detector's person probability (0 = off)
+  person_prob_weight: 3.0  # weak unary -w log p from the detector's person probability (0 = off)
 
 refine:                    # silhouette pose refinement (stage 5)
   w_stab: 1.0              # stabilisation towards the batch pose

@@ -65,15 +65,15 @@ class PoseConfig:
 class SilhouetteConfig:
     """Silhouette extraction (stage 4); sizes are fractions of the person's height in pixels."""
 
-    bone_radius: float = 0.025
+    bone_radius: float = 0.012
     erode: float = 0.02
-    dilate: float = 0.04
+    dilate: float = 0.08
     gmm_components: int = 5
     iterations: int = 3
     smoothness: float = 50.0
-    motion_weight: float = 25.0
+    motion_weight: float = 50.0
     motion_threshold: float = 8.0
-    person_prob_weight: float = 0.0
+    person_prob_weight: float = 3.0
 
 
 @dataclass(frozen=True)

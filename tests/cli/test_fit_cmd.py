@@ -247,8 +247,9 @@ def test_default_out_dir_and_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     monkeypatch.chdir(tmp_path)
     assert default_out_dir(images=".") == tmp_path.parent / f"{tmp_path.name}_torchcap"
     assert parse_stages(" Pose ") == ("pose",) and parse_stages(["pose", "pose"]) == ("pose",)
-    with pytest.raises(ConfigError, match="valid stages: pose"):
-        parse_stages("silhouette")
+    assert parse_stages("silhouette") == ("pose", "silhouette")
+    with pytest.raises(ConfigError, match="valid stages: pose, silhouette"):
+        parse_stages("refine")
 
 
 def test_non_finite_motion_is_refused_naming_the_frame() -> None:

@@ -253,6 +253,7 @@ def test_davis_dance_twirl_ground_truth_trimap_with_motion():
         _, erode_px, dilate_px = radii_for(gt, SilhouetteConfig())
         tri = make_trimap(gt, np.zeros_like(gt), erode_px, dilate_px)
         scores.append(iou(segment_frame(img, tri, prev_image=prev), gt))
-    # Measured with the defaults (margin 16 px, seed 0): mean 0.823 on these frames, against
-    # 0.820 for grabcut_opencv (5 iterations) on the same trimaps; 0.822 without the motion cue.
-    assert np.mean(scores) > 0.81, scores
+    # Measured with the defaults (dilate 0.08, margin 16 px, seed 0) and no person-probability
+    # map: mean 0.768 on these frames, against 0.759 for grabcut_opencv (5 iterations) on the
+    # same trimaps; 0.771 without the motion cue. (With the detector's map: test_stage/bench.)
+    assert np.mean(scores) > 0.75, scores

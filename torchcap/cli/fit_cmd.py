@@ -2,7 +2,8 @@
 
 Writes ``motion.npz``, ``motion.bvh``, ``overlay.mp4``, ``config.yaml`` and
 ``detections.npz`` (the detection cache, reused by later runs on the same
-input) into the output folder; see :mod:`torchcap.fit.pipeline`. Exit status 0
+input) into the output folder, and with ``--stages pose,silhouette`` also
+``silhouettes.npz`` and ``silhouettes.mp4``; see :mod:`torchcap.fit.pipeline`. Exit status 0
 on success, 2 on a user error (one line, ``torchcap: error: ...``).
 """
 
@@ -21,7 +22,8 @@ def add_fit_parser(sub: Any) -> None:
         help="fit the skeleton motion of one person in a video",
         description="Detect one person's joints in every frame (cached in the output folder), "
         "estimate the skeleton motion in the camera frame and write motion.npz, motion.bvh, "
-        "overlay.mp4, config.yaml and detections.npz into the output folder. Files in that "
+        "overlay.mp4, config.yaml and detections.npz into the output folder (with --stages "
+        "pose,silhouette also silhouettes.npz and silhouettes.mp4). Files in that "
         "folder that torchcap did not write are never modified.",
     )
     # Exclusive options are checked by run_fit, so that misuse gets torchcap's one-line error.
@@ -46,7 +48,11 @@ def add_fit_parser(sub: Any) -> None:
                         metavar="KEY=VALUE", help="override a config value, e.g. "
                         "pose.window=40 (repeatable)")
     parser.add_argument("--stages", default="pose",
-                        help="comma list of stages to run (default and only one so far: pose)")
+                        help="comma list of stages to run: pose (default), silhouette (GrabCut "
+                        "silhouettes from the fitted model; runs pose too)")
+    parser.add_argument("--segmenter", default="torchcap",
+                        help="silhouette segmenter: torchcap (GrabCut with the motion cue, "
+                        "default) or opencv (cv2.grabCut)")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a folder holding files torchcap did not write (they are "
                         "left untouched)")
@@ -73,11 +79,12 @@ def _fit(args: argparse.Namespace) -> int:
 
     s = run_fit(args.video, args.images, template=args.template, intrinsics=args.intrinsics,
                 fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
-                stages=args.stages, overwrite=args.overwrite, quiet=args.quiet)
+                stages=args.stages, segmenter=args.segmenter, overwrite=args.overwrite,
+                quiet=args.quiet)
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []
-    for k in ("detect", "pose", "overlay", "write"):
+    for k in ("detect", "pose", "overlay", "silhouette", "write"):
         if k not in t:
             continue
         if k == "detect" and s.cache_used:

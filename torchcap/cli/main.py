@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     from torchcap.cli.eval_cmd import add_eval_parser
     from torchcap.cli.fit_cmd import add_fit_parser
     from torchcap.cli.models_cmd import add_models_parser
+    from torchcap.cli.segment_cmd import add_segment_parser
     from torchcap.cli.synth_cmd import add_synth_parser
     from torchcap.cli.template_cmd import add_template_parser
 
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_synth_parser(sub)
     add_eval_parser(sub)
     add_fit_parser(sub)
+    add_segment_parser(sub)
     return parser
 
 

@@ -17,6 +17,10 @@ file                what
 ``overlay.mp4``     :func:`~torchcap.fit.overlay.write_fit_overlay`
 ``config.yaml``     the resolved configuration (every section)
 ``detections.npz``  the detection cache (with ``detections.key.json``)
+``silhouettes.npz`` with ``--stages pose,silhouette``: docs/formats.md
+                    ``silhouettes.npz`` (:mod:`torchcap.fit.silhouettes`)
+``silhouettes.mp4`` with the silhouette stage: the silhouette contours over
+                    the frames
 ==================  =========================================================
 """
 
@@ -55,19 +59,24 @@ from torchcap.fit.cache import (
 )
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.overlay import write_fit_overlay
+from torchcap.fit.silhouettes import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, silhouette_step
 from torchcap.rig.template import Template
 
 if TYPE_CHECKING:
     from torchcap.rig.skeleton import Skeleton
 
-STAGES = ("pose",)
+STAGES = ("pose", "silhouette")
 """The stages ``--stages`` accepts, in pipeline order."""
+
+STAGE_REQUIRES: dict[str, tuple[str, ...]] = {"silhouette": ("pose",)}
+"""Stages each stage needs; :func:`parse_stages` adds them."""
 
 MOTION_NAME = "motion.npz"
 BVH_NAME = "motion.bvh"
 OVERLAY_NAME = "overlay.mp4"
 CONFIG_NAME = "config.yaml"
-OUTPUT_NAMES = (MOTION_NAME, BVH_NAME, OVERLAY_NAME, CONFIG_NAME, CACHE_NAME, KEY_NAME)
+OUTPUT_NAMES = (MOTION_NAME, BVH_NAME, OVERLAY_NAME, CONFIG_NAME, CACHE_NAME, KEY_NAME,
+                SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME)
 """Every file ``torchcap fit`` writes into its output folder (besides the manifest)."""
 
 MIN_FRAMES = 2
@@ -87,7 +96,8 @@ class FitSummary:
         size: ``(width, height)`` of the frames.
         cache_used: Whether the detections came from the cache.
         cache_reason: Why the cache was (not) used.
-        timings: Seconds per stage (``detect``, ``pose``, ``overlay``, ``write``, ``total``).
+        timings: Seconds per stage (``detect``, ``pose``, ``overlay``, ``silhouette``,
+            ``silhouette_video``, ``write``, ``total``; the silhouette ones only when run).
         stages: The stages run.
     """
 
@@ -104,7 +114,10 @@ class FitSummary:
 
 
 def parse_stages(value: str | Sequence[str]) -> tuple[str, ...]:
-    """``"pose"`` (a comma list) to the stage names, in pipeline order.
+    """``"pose,silhouette"`` (a comma list) to the stage names, in pipeline order.
+
+    A stage's prerequisites (:data:`STAGE_REQUIRES`) are added: ``silhouette``
+    runs ``pose`` too.
 
     Raises:
         ConfigError: If a name is unknown (the message lists the valid ones) or none is given.
@@ -112,6 +125,8 @@ def parse_stages(value: str | Sequence[str]) -> tuple[str, ...]:
     Example:
         >>> parse_stages("pose")
         ('pose',)
+        >>> parse_stages("silhouette")
+        ('pose', 'silhouette')
     """
     parts = value.split(",") if isinstance(value, str) else list(value)
     names = [p.strip().lower() for p in parts if p.strip()]
@@ -121,6 +136,25 @@ def parse_stages(value: str | Sequence[str]) -> tuple[str, ...]:
         if name not in STAGES:
             raise ConfigError(f"unknown stage {name!r} in --stages; valid stages: "
                               f"{', '.join(STAGES)}")
+    wanted = set(names)
+    for name in names:
+        wanted.update(STAGE_REQUIRES.get(name, ()))
+    return tuple(s for s in STAGES if s in wanted)
+
+
+def parse_stages_raw(value: str | Sequence[str]) -> tuple[str, ...]:
+    """The stage names as given (checked, in pipeline order), without prerequisites.
+
+    Raises:
+        ConfigError: As :func:`parse_stages`.
+
+    Example:
+        >>> parse_stages_raw("silhouette")
+        ('silhouette',)
+    """
+    parse_stages(value)
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    names = {p.strip().lower() for p in parts if p.strip()}
     return tuple(s for s in STAGES if s in names)
 
 
@@ -284,6 +318,7 @@ def run_fit(
     config: str | os.PathLike[str] | None = None,
     overrides: Sequence[str] = (),
     stages: str | Sequence[str] = "pose",
+    segmenter: str = "torchcap",
     overwrite: bool = False,
     quiet: bool = False,
     detector: str | os.PathLike[str] | None = None,
@@ -302,7 +337,9 @@ def run_fit(
         out: Output folder (default :func:`default_out_dir`).
         config: Config YAML (default configs/default.yaml).
         overrides: ``section.key=value`` overrides (``--set``).
-        stages: Stages to run (:data:`STAGES`), a comma list or a sequence.
+        stages: Stages to run (:data:`STAGES`), a comma list or a sequence;
+            ``silhouette`` runs ``pose`` too.
+        segmenter: The silhouette stage's segmenter, ``"torchcap"`` or ``"opencv"``.
         overwrite: Write into a folder holding files torchcap did not write
             (they are left untouched).
         quiet: No progress bars and no messages on stderr (unless ``log`` is given).
@@ -326,6 +363,11 @@ def run_fit(
             print(msg, file=sys.stderr)
 
     stage_names = parse_stages(stages)
+    asked = parse_stages_raw(stages)
+    added = [s for s in stage_names if s not in asked]
+    from torchcap.silhouette.stage import check_segmenter
+
+    seg_name = check_segmenter(segmenter)
     cfg = load_config(config, list(overrides))
     if intrinsics is not None and fov is not None:
         raise ConfigError("pass --intrinsics or --fov, not both")
@@ -342,6 +384,9 @@ def run_fit(
                              f"{MIN_FRAMES} frames")
     out_dir = OutputDir.open(out if out is not None else default_out_dir(video, images),
                              overwrite=overwrite, outputs=OUTPUT_NAMES)
+    if added:
+        say(f"fit: the {', '.join(asked)} stage needs {', '.join(added)}; running "
+            f"{', '.join(stage_names)}")
     if out_dir.foreign:
         say(f"fit: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not write; "
             "they are left untouched")
@@ -353,6 +398,11 @@ def run_fit(
     t0 = time.perf_counter()
     key = detection_key(source, count, detector)
     detections, reason = load_cached(out_dir.path, key)
+    # The silhouette stage's person-probability cue needs the detector's segmentation maps.
+    need_seg = "silhouette" in stage_names and cfg.silhouette.person_prob_weight > 0
+    if detections is not None and need_seg and detections.segmentation is None:
+        detections, reason = None, ("the cached detections hold no person-probability maps, "
+                                    "which silhouette.person_prob_weight > 0 uses")
     cache_used = detections is not None
     if detections is not None:
         say(f"detect: reusing the cached detections {out_dir.file(CACHE_NAME)} ({reason})")
@@ -360,11 +410,11 @@ def run_fit(
         say(f"detect: running the detector ({reason})")
         from torchcap.detect.pipeline import JointDetector
 
-        det = JointDetector.from_spec(detector, models_dir, log=say)
+        det = JointDetector.from_spec(detector, models_dir, segmentation=need_seg, log=say)
         frames = open_frames(video, images)
         try:
             bar = Progress(frames.count, "detect", enabled=not quiet)
-            detections = det.run(frames, progress=bar)
+            detections = det.run(frames, progress=bar, segmentation=need_seg)
             bar.close()
         finally:
             frames.close()
@@ -427,6 +477,16 @@ def run_fit(
     files.append(out_dir.file(OVERLAY_NAME))
     timings["overlay"] = time.perf_counter() - t0
 
+    # ---- silhouettes
+    if "silhouette" in stage_names:
+        from torchcap.silhouette.stage import model_masks
+
+        _, sil_files = silhouette_step(
+            out_dir, lambda: open_frames(video, images),
+            model_masks(tmpl, params, camera, cfg.silhouette), n, fps, cfg.silhouette, seg_name,
+            prob=detections.segmentation, quiet=quiet, timings=timings)
+        files.extend(sil_files)
+
     t0 = time.perf_counter()
     files.append(out_dir.write_text(CONFIG_NAME, config_yaml(cfg)))
     out_dir.prune()
@@ -441,6 +501,7 @@ __all__ = [
     "MIN_FRAMES",
     "OUTPUT_NAMES",
     "STAGES",
+    "STAGE_REQUIRES",
     "FitSummary",
     "check_finite_frames",
     "config_yaml",
@@ -449,6 +510,7 @@ __all__ = [
     "motion_arrays",
     "open_frames",
     "parse_stages",
+    "parse_stages_raw",
     "resolve_camera",
     "run_fit",
 ]

@@ -18,9 +18,12 @@ Example:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from torchcap.errors import InputFileError, ShapeError
@@ -81,3 +84,64 @@ def unpack_masks(arrays: Mapping[str, Any], key: str = "masks", where: str = "fi
         raise InputFileError(f"{where}: {key!r} has shape {data.shape} {data.dtype}, expected "
                              f"uint8 {(n, h, (w + 7) // 8)} for masks of shape {shape}")
     return np.unpackbits(data, axis=-1, count=w).astype(bool)
+
+
+MASK_IMAGE_SUFFIXES = (".png", ".bmp", ".tif", ".tiff")
+"""Lossless image files :func:`load_masks` reads from a folder."""
+
+MASK_THRESHOLD = 127
+"""A mask image's pixel is foreground when its value is above this (0-255)."""
+
+
+def load_masks(path: str | os.PathLike[str], key: str = "masks",
+               what: str = "masks") -> np.ndarray:
+    """Read a mask sequence: an ``.npz`` (:func:`pack_masks`) or a folder of mask images.
+
+    In a folder, the images (:data:`MASK_IMAGE_SUFFIXES`) are read sorted by
+    name, one per frame; a pixel whose value (the maximum over the colour
+    channels) is above :data:`MASK_THRESHOLD` is foreground.
+
+    Args:
+        path: The ``.npz`` file or the folder.
+        key: Array name in an ``.npz``.
+        what: What the masks are, for error messages (e.g. ``"--gt-masks"``).
+
+    Returns:
+        Boolean masks ``(N, H, W)``.
+
+    Raises:
+        InputFileError: If the path is missing or unreadable, the folder holds
+            no mask images, or the images differ in size.
+    """
+    p = Path(path)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() in MASK_IMAGE_SUFFIXES)
+        if not files:
+            raise InputFileError(f"{what} {p}: no mask images ({', '.join(MASK_IMAGE_SUFFIXES)}) "
+                                 "in this folder")
+        out: list[np.ndarray] = []
+        for f in files:
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise InputFileError(f"{what} {f}: cannot read this image")
+            if img.ndim == 3:
+                img = img[..., :3].max(axis=2)
+            m = np.asarray(img) > MASK_THRESHOLD
+            if out and m.shape != out[0].shape:
+                raise InputFileError(f"{what} {f} is {m.shape[1]}x{m.shape[0]} but {files[0].name} "
+                                     f"is {out[0].shape[1]}x{out[0].shape[0]}; every mask must "
+                                     "have one size")
+            out.append(m)
+        return np.stack(out)
+    if not p.is_file():
+        raise InputFileError(f"{what} {p}: no such .npz file or folder of mask images")
+    if p.suffix.lower() != ".npz":
+        raise InputFileError(f"{what} {p}: expected an .npz of packed masks or a folder of mask "
+                             "images")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return unpack_masks(z, key=key, where=f"{what} {p}")
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, InputFileError):
+            raise
+        raise InputFileError(f"{what} {p}: not a readable .npz of masks ({exc})") from None

@@ -5,6 +5,8 @@
 * :mod:`torchcap.silhouette.grabcut`: the OpenCV GrabCut baseline and mask
   post-processing.
 * :mod:`torchcap.silhouette.segment`: torchcap's own GrabCut with the motion cue.
+* :mod:`torchcap.silhouette.stage`: the whole stage over a clip: model masks,
+  segmentation with either segmenter, ``silhouettes.npz`` arrays and the contour video.
 """
 
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
@@ -13,6 +15,22 @@ from torchcap.silhouette.segment import (
     pairwise_weights,
     segment_frame,
     temporal_gradient,
+)
+from torchcap.silhouette.stage import (
+    SEGMENTERS,
+    STATUS_EMPTY,
+    STATUS_REUSED,
+    STATUS_SEGMENTED,
+    SilhouetteResult,
+    check_result,
+    check_segmenter,
+    draw_contour,
+    extract_silhouettes,
+    mask_iou,
+    model_mask,
+    model_masks,
+    silhouette_arrays,
+    write_silhouette_video,
 )
 from torchcap.silhouette.trimap import (
     BG,
@@ -35,16 +53,30 @@ __all__ = [
     "NEIGHBOUR_OFFSETS",
     "PROB_BG",
     "PROB_FG",
+    "SEGMENTERS",
+    "STATUS_EMPTY",
+    "STATUS_REUSED",
+    "STATUS_SEGMENTED",
     "Box",
+    "SilhouetteResult",
+    "check_result",
+    "check_segmenter",
     "check_trimap",
     "crop_box",
+    "draw_contour",
+    "extract_silhouettes",
     "grabcut_opencv",
     "has_foreground",
     "make_trimap",
+    "mask_iou",
+    "model_mask",
+    "model_masks",
     "pairwise_weights",
     "person_height_px",
     "postprocess",
     "radii_for",
     "segment_frame",
+    "silhouette_arrays",
     "temporal_gradient",
+    "write_silhouette_video",
 ]

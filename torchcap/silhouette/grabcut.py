@@ -96,11 +96,12 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
        at least one ``FG`` (``T_f``) pixel of the trimap; drop the rest (blobs
        GrabCut found in the probable regions, away from the body). When the
        trimap has no ``FG`` pixel at all, components touching ``PROB_FG`` are kept.
-    2. **Holes.** Fill every hole, i.e. a 4-connected background component not
-       connected to the image border, that holds no ``BG`` (``T_b``) pixel of
-       the trimap: certain background is never turned into foreground, so a
-       real gap (e.g. between an arm and the body) that the model also sees as
-       background stays open.
+    2. **Holes.** Fill a hole, i.e. a 4-connected background component not
+       connected to the image border, when it holds no ``BG`` (``T_b``) pixel
+       of the trimap and at least half of its pixels lie inside the model mask
+       ``M`` (``FG`` or ``PROB_FG``): certain background is never turned into
+       foreground, and a real gap the model also sees as background (between
+       raised arms and the head, or an arm and the body) stays open.
 
     Args:
         mask: Bool ``(H, W)`` segmentation.
@@ -133,7 +134,12 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
     nb, blabels = cv2.connectedComponents(inv, connectivity=4)
     outside = blabels[0, 0]
     blabels = blabels[1:-1, 1:-1]
-    fill = np.ones(nb, dtype=bool)
+    # A hole is filled when it holds no T_b pixel and lies mostly inside M (T_f or T_uf):
+    # a gap the model sees as background (between raised arms and the head, say) stays open.
+    inside = ((t == FG) | (t == PROB_FG)).ravel()
+    area = np.bincount(blabels.ravel(), minlength=nb)
+    in_model = np.bincount(blabels.ravel(), weights=inside, minlength=nb)
+    fill = 2.0 * in_model >= area
     fill[0] = False  # the foreground itself
     fill[outside] = False
     fill[np.unique(blabels[t == BG])] = False

@@ -27,6 +27,8 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
 
 from __future__ import annotations
 
+import time
+
 import cv2
 import maxflow
 import numpy as np
@@ -44,6 +46,9 @@ COV_RIDGE = 0.01
 
 HARD = 1e9
 """Terminal capacity of the hard constraints (``T_f``, ``T_b``): never cut in practice."""
+
+MAX_GMM_SAMPLES = 4000
+"""Colour samples per side the mixtures are fitted to (a random subset of larger regions)."""
 
 PROB_EPS = 1e-4
 """Person probabilities are clipped to ``[PROB_EPS, 1 - PROB_EPS]`` before the log."""
@@ -136,7 +141,8 @@ def pairwise_weights(
     valid = np.zeros((len(NEIGHBOUR_OFFSETS), h, w), dtype=bool)
     for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
         sl, q = _shifted_pairs(img, dy, dx)
-        sq[k][sl] = ((img[sl] - q) ** 2).sum(axis=2)
+        d = img[sl] - q
+        sq[k][sl] = np.einsum("yxc,yxc->yx", d, d)
         valid[k][sl] = True
     n_pairs = int(valid.sum())
     mean_sq = float(sq[valid].sum() / n_pairs) if n_pairs else 0.0
@@ -169,29 +175,38 @@ class _GMM:
         means = np.empty((used.size, 3))
         cov = np.empty((used.size, 3, 3))
         for j, c in enumerate(used):  # over the K components, not pixels
-            xk = x[labels == c]
+            xk = x[labels == c].astype(np.float64)
             means[j] = xk.mean(axis=0)
             xc = xk - means[j]
-            cov[j] = xc.T @ xc / xk.shape[0] + COV_RIDGE * np.eye(3)
+            cov[j] = np.einsum("ni,nj->ij", xc, xc) / xk.shape[0] + COV_RIDGE * np.eye(3)
         counts = counts[used].astype(np.float64)
         self.weights = counts / counts.sum()
         self.means = means
-        self.inv = np.linalg.inv(cov)
-        self.log_norm = -0.5 * (np.linalg.slogdet(cov)[1] + 3.0 * np.log(2.0 * np.pi))
+        # Mahalanobis distances of all components at once: with inv(Sigma_k) = L_k L_k^T,
+        # |(x - mu_k) L_k|^2 = |x L_k - mu_k L_k|^2, in float32 (colours are 0-255).
+        chol = np.linalg.cholesky(np.linalg.inv(cov))  # (K, 3, 3), lower
+        self.proj = np.concatenate(list(chol), axis=1).astype(np.float32)  # (3, 3K)
+        self.offset = np.einsum("ki,kij->kj", means, chol).reshape(-1).astype(np.float32)
+        log_norm = -0.5 * (np.linalg.slogdet(cov)[1] + 3.0 * np.log(2.0 * np.pi))
+        self.const = (np.log(self.weights) + log_norm).astype(np.float32)
 
     def component_log_likelihood(self, x: np.ndarray) -> np.ndarray:
-        """``log(w_k · N(x; mu_k, Sigma_k))`` for every sample and component, ``(N, K)``."""
-        maha = np.empty((x.shape[0], self.weights.size))
-        for j in range(self.weights.size):  # over the K components, not pixels
-            xc = x - self.means[j]
-            maha[:, j] = ((xc @ self.inv[j]) * xc).sum(axis=1)
-        return np.log(self.weights)[None] + self.log_norm[None] - 0.5 * maha
+        """``log(w_k · N(x; mu_k, Sigma_k))`` for every sample and component, ``(N, K)`` float32."""
+        # Broadcast products, not matmul: (N, 3) products are too thin for BLAS, whose
+        # threads slow them down tenfold when they compete with torch's OpenMP threads.
+        x32 = np.asarray(x, dtype=np.float32)
+        p = self.proj
+        y = x32[:, 0:1] * p[0] + x32[:, 1:2] * p[1] + x32[:, 2:3] * p[2] - self.offset
+        y *= y
+        z = y.reshape(x32.shape[0], -1, 3)
+        return np.asarray(self.const[None] - 0.5 * (z[:, :, 0] + z[:, :, 1] + z[:, :, 2]))
 
     def log_likelihood(self, x: np.ndarray) -> np.ndarray:
         """``log p(x)`` of the mixture, ``(N,)``."""
         c = self.component_log_likelihood(x)
         m = c.max(axis=1)
-        return np.asarray(m + np.log(np.exp(c - m[:, None]).sum(axis=1)))
+        e = np.exp(c - m[:, None])
+        return np.asarray(m + np.log(e.sum(axis=1)), dtype=np.float64)
 
     def assign(self, x: np.ndarray) -> np.ndarray:
         """Most likely component of each sample, ``(N,)``."""
@@ -203,6 +218,14 @@ def _kmeans_gmm(x: np.ndarray, k: int) -> _GMM:
     criteria = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 10, 0.0)
     _, labels, _ = cv2.kmeans(x.astype(np.float32), k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
     return _GMM(x, np.asarray(labels).ravel().astype(np.int64), k)
+
+
+def _sample(x: np.ndarray, where: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """At most :data:`MAX_GMM_SAMPLES` rows of ``x[where]``, drawn without replacement."""
+    idx = np.flatnonzero(where)
+    if idx.size > MAX_GMM_SAMPLES:
+        idx = idx[rng.choice(idx.size, MAX_GMM_SAMPLES, replace=False)]
+    return x[idx]
 
 
 def _check_config(config: SilhouetteConfig) -> None:
@@ -226,6 +249,7 @@ def segment_frame(
     config: SilhouetteConfig = SilhouetteConfig(),  # noqa: B008 (frozen dataclass)
     seed: int = 0,
     margin_px: int = DEFAULT_MARGIN_PX,
+    timings: dict[str, float] | None = None,
 ) -> np.ndarray:
     """Segment the person with torchcap's GrabCut and the motion cue (module doc).
 
@@ -244,6 +268,10 @@ def segment_frame(
         config: GMM components, iterations, smoothness and motion parameters.
         seed: Seed of OpenCV's RNG for the k-means initialisation.
         margin_px: Margin of the crop box in pixels (``>= 0``).
+        timings: When given, seconds spent are added to its keys ``"gmm"``
+            (colour models and unaries), ``"graph"`` (pairwise weights, motion
+            cue and graph construction), ``"maxflow"`` and ``"post"``
+            (post-processing).
 
     Returns:
         Foreground mask, bool ``(H, W)``, after
@@ -258,7 +286,12 @@ def segment_frame(
     if t.shape != img.shape[:2]:
         raise ShapeError(f"trimap {t.shape} and image {img.shape[:2]} must have the same (H, W)")
     _check_config(config)
-    gradient_full = None if prev_image is None else temporal_gradient(img, prev_image)
+    if prev_image is not None:
+        prev = _check_image(prev_image, "prev_image")
+        if prev.shape != img.shape:
+            raise ShapeError(
+                f"prev_image {prev.shape} and image {img.shape} must have the same shape"
+            )
     use_prob = prob is not None and config.person_prob_weight > 0
     p_full = None
     if prob is not None:
@@ -283,13 +316,15 @@ def segment_frame(
 
     crop = np.ascontiguousarray(img[y0:y1, x0:x1])
     h, w = sub.shape
-    x = crop.reshape(-1, 3).astype(np.float64)
+    x = crop.reshape(-1, 3).astype(np.float32)
     hard_fg = (sub == FG).ravel()
-    hard_bg = (sub == BG).ravel()
     uncertain = (sub == PROB_FG) | (sub == PROB_BG)
     unc = uncertain.ravel()
 
-    grad = None if gradient_full is None else gradient_full[y0:y1, x0:x1]
+    clock = _Clock(timings)
+    grad = None
+    if prev_image is not None:
+        grad = temporal_gradient(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
     weights = pairwise_weights(
         crop,
         config.smoothness,
@@ -304,38 +339,137 @@ def segment_frame(
         prior_fg = -config.person_prob_weight * np.log(p)
         prior_bg = -config.person_prob_weight * np.log(1.0 - p)
 
+    _, ei, ej, ew, extra_bg, extra_fg = _band_graph(weights, sub == FG, sub == BG)
+    graph = _BandCut(int(unc.sum()), ei, ej, ew)
+    clock.lap("graph")
+
     k = int(config.gmm_components)
     cv2.setRNGSeed(int(seed))
+    rng = np.random.default_rng(seed)
     fg = fg0.ravel()
-    fg_gmm = _kmeans_gmm(x[fg], k)
-    bg_gmm = _kmeans_gmm(x[~fg], k)
+    fg_gmm = _kmeans_gmm(_sample(x, fg, rng), k)
+    bg_gmm = _kmeans_gmm(_sample(x, ~fg, rng), k)
+    xu = x[unc]
     for _ in range(int(config.iterations)):
         if fg.sum() >= 1 and (~fg).sum() >= 1:
-            fg_gmm.fit(x[fg], fg_gmm.assign(x[fg]), fg_gmm.weights.size)
-            bg_gmm.fit(x[~fg], bg_gmm.assign(x[~fg]), bg_gmm.weights.size)
-        d_fg = np.where(hard_bg, HARD, 0.0)
-        d_bg = np.where(hard_fg, HARD, 0.0)
-        d_fg[unc] = prior_fg[unc] - fg_gmm.log_likelihood(x[unc])
-        d_bg[unc] = prior_bg[unc] - bg_gmm.log_likelihood(x[unc])
-        low = np.minimum(d_fg, d_bg)  # non-negative capacities; the cut is unchanged
-        d_fg, d_bg = d_fg - low, d_bg - low
-        fg = _cut(weights, d_fg.reshape(h, w), d_bg.reshape(h, w)).ravel()
+            xf, xb = _sample(x, fg, rng), _sample(x, ~fg, rng)
+            fg_gmm.fit(xf, fg_gmm.assign(xf), fg_gmm.weights.size)
+            bg_gmm.fit(xb, bg_gmm.assign(xb), bg_gmm.weights.size)
+        d_fg = prior_fg[unc] - fg_gmm.log_likelihood(xu) + extra_fg
+        d_bg = prior_bg[unc] - bg_gmm.log_likelihood(xu) + extra_bg
+        clock.lap("gmm")
+        fg = hard_fg.copy()
+        fg[unc] = graph.cut(d_fg, d_bg)
+        clock.lap("maxflow")
 
     mask = fg.reshape(h, w)
     mask = np.where(uncertain, mask, sub == FG)
     out[y0:y1, x0:x1] = mask
-    return postprocess(out, t)
+    out = postprocess(out, t)
+    clock.lap("post")
+    return out
 
 
-def _cut(weights: np.ndarray, cost_fg: np.ndarray, cost_bg: np.ndarray) -> np.ndarray:
-    """Min-cut labelling: ``True`` = foreground; the terminals are source = fg, sink = bg."""
-    g = maxflow.Graph[float]()
-    nodes = g.add_grid_nodes(cost_fg.shape)
+class _Clock:
+    """Adds the seconds since the previous lap to ``timings[name]`` (a no-op without a dict)."""
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - self.last
+        self.last = now
+
+
+def _band_graph(
+    weights: np.ndarray, hard_fg: np.ndarray, hard_bg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The min-cut graph restricted to the uncertain pixels.
+
+    Hard-constrained pixels are not nodes: an edge from an uncertain pixel ``p``
+    to a hard foreground pixel becomes part of ``p``'s cost of being background
+    (and to a hard background pixel, of being foreground), which leaves the
+    minimum cut of the full grid unchanged.
+
+    Args:
+        weights: ``(4, H, W)`` pairwise weights (:func:`pairwise_weights`).
+        hard_fg: Bool ``(H, W)``, pixels fixed to foreground.
+        hard_bg: Bool ``(H, W)``, pixels fixed to background.
+
+    Returns:
+        ``(index, i, j, w, extra_bg, extra_fg)``: ``index (H, W)`` the node id
+        of each uncertain pixel (``-1`` elsewhere, ids in row-major order), the
+        node pairs ``i, j (E,)`` and weights ``w (E,)`` of the edges between
+        uncertain pixels, and per node ``(n,)`` the extra costs ``extra_bg``
+        and ``extra_fg`` of labelling it background and foreground.
+    """
+    h, w = hard_fg.shape
+    band = ~(hard_fg | hard_bg)
+    index = np.full((h, w), -1, dtype=np.int64)
+    n = int(band.sum())
+    index[band] = np.arange(n)
+    extra_bg = np.zeros(n)
+    extra_fg = np.zeros(n)
+    ii, jj, ww = [], [], []
     for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
-        structure = np.zeros((3, 3))
-        structure[1 + dy, 1 + dx] = 1.0
-        g.add_grid_edges(nodes, weights=weights[k], structure=structure, symmetric=True)
-    # A node left on the source (fg) side cuts its sink edge: the sink capacity is the fg cost.
-    g.add_grid_tedges(nodes, cost_bg, cost_fg)
-    g.maxflow()
-    return ~np.asarray(g.get_grid_segments(nodes), dtype=bool)
+        sl, q_index = _shifted_pairs(index, dy, dx)
+        p_index = index[sl]
+        wk = weights[k][sl]
+        _, q_fg = _shifted_pairs(hard_fg, dy, dx)
+        _, q_bg = _shifted_pairs(hard_bg, dy, dx)
+        p_fg, p_bg = hard_fg[sl], hard_bg[sl]
+        pb, qb = p_index >= 0, q_index >= 0
+        both = pb & qb & (wk > 0)
+        ii.append(p_index[both])
+        jj.append(q_index[both])
+        ww.append(wk[both])
+        # One end uncertain, the other fixed: a unary cost of disagreeing with it.
+        np.add.at(extra_bg, p_index[pb & q_fg], wk[pb & q_fg])
+        np.add.at(extra_fg, p_index[pb & q_bg], wk[pb & q_bg])
+        np.add.at(extra_bg, q_index[qb & p_fg], wk[qb & p_fg])
+        np.add.at(extra_fg, q_index[qb & p_bg], wk[qb & p_bg])
+    return index, np.concatenate(ii), np.concatenate(jj), np.concatenate(ww), extra_bg, extra_fg
+
+
+class _BandCut:
+    """Min-cut over a fixed graph whose terminal costs change between GrabCut iterations.
+
+    The graph (nodes and pairwise edges) is built once; every later cut only
+    adds the change of each node's terminal costs and reuses the search trees
+    and the flow of the previous cut (Kohli and Torr, ICCV 2005), which is
+    exact and several times faster than cutting a new graph.
+
+    Args:
+        n: Number of nodes.
+        i, j: Node pairs of the (undirected) edges, ``(E,)`` each.
+        w: Edge weights ``(E,)``.
+    """
+
+    def __init__(self, n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> None:
+        self.graph = maxflow.Graph[float](n, i.size)
+        self.nodes = self.graph.add_nodes(n)
+        self.graph.add_edges(self.nodes[i], self.nodes[j], w, w)
+        self.margin: np.ndarray | None = None
+
+    def cut(self, cost_fg: np.ndarray, cost_bg: np.ndarray) -> np.ndarray:
+        """Labelling minimising the energy, ``True`` = foreground, ``(n,)``.
+
+        Args:
+            cost_fg: ``(n,)`` cost of labelling each node foreground.
+            cost_bg: ``(n,)`` cost of labelling each node background.
+        """
+        # Only the difference of a node's two terminal costs matters for the cut. Source =
+        # foreground: a node that ends on the sink (background) side cuts its source edge.
+        margin = cost_bg - cost_fg
+        reuse = self.margin is not None
+        delta = margin if self.margin is None else margin - self.margin
+        self.margin = margin
+        self.graph.add_grid_tedges(self.nodes, np.maximum(delta, 0.0), np.maximum(-delta, 0.0))
+        if reuse:
+            self.graph.mark_grid_nodes(self.nodes)
+        self.graph.maxflow(reuse_trees=reuse)
+        return ~np.asarray(self.graph.get_grid_segments(self.nodes), dtype=bool)

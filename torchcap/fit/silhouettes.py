@@ -1,0 +1,398 @@
+"""The silhouette stage as a step of ``torchcap fit`` and as ``torchcap segment``.
+
+:func:`silhouette_step` runs :func:`~torchcap.silhouette.stage.extract_silhouettes`
+over a frame source with a progress bar and writes ``silhouettes.npz`` and
+``silhouettes.mp4`` through an :class:`~torchcap.fit.outdir.OutputDir`;
+:func:`run_segment` is ``torchcap segment``: the model masks come from a
+``motion.npz`` (plus a template), from detections (the batch pose estimation
+runs first) or from a mask file (``--model-masks``), and ``--gt-masks``
+scores the result (``segment.json``).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.config import Config, SilhouetteConfig, load_config
+from torchcap.detect.frames import FrameSource
+from torchcap.detect.progress import Progress
+from torchcap.errors import ConfigError, InputFileError, ShapeError
+from torchcap.fit.outdir import OutputDir
+from torchcap.silhouette.stage import (
+    FrameMasks,
+    SilhouetteResult,
+    check_segmenter,
+    extract_silhouettes,
+    mask_iou,
+    model_masks,
+    silhouette_arrays,
+    write_silhouette_video,
+)
+
+SILHOUETTES_NAME = "silhouettes.npz"
+SILHOUETTE_VIDEO_NAME = "silhouettes.mp4"
+SEGMENT_JSON_NAME = "segment.json"
+SEGMENT_OUTPUT_NAMES = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SEGMENT_JSON_NAME)
+"""Every file ``torchcap segment`` writes into its output folder (besides the manifest)."""
+
+
+@dataclass
+class SegmentSummary:
+    """What :func:`run_segment` did.
+
+    Attributes:
+        out_dir: The output folder.
+        files: The files written, in order.
+        result: The silhouettes.
+        fps: Frame rate.
+        size: ``(width, height)`` of the frames.
+        source: Where the model masks came from (``motion``, ``detections`` or ``model-masks``).
+        iou: Per-frame IoU against ``--gt-masks`` ``(N,)``, or ``None``.
+        timings: Seconds per step (``pose``, ``silhouette``, ``video``, ``total``).
+    """
+
+    out_dir: Path
+    files: list[Path]
+    result: SilhouetteResult
+    fps: float
+    size: tuple[int, int]
+    source: str
+    iou: np.ndarray | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def silhouette_step(
+    out_dir: OutputDir,
+    open_source: Callable[[], FrameSource],
+    masks: Iterable[FrameMasks],
+    num_frames: int,
+    fps: float,
+    config: SilhouetteConfig,
+    segmenter: str,
+    *,
+    prob: np.ndarray | None = None,
+    quiet: bool = False,
+    timings: dict[str, float] | None = None,
+) -> tuple[SilhouetteResult, list[Path]]:
+    """Segment every frame, then write ``silhouettes.npz`` and ``silhouettes.mp4``.
+
+    The frames are read twice (segmentation, then the contour video), so a long
+    video is never held in memory; the masks are.
+
+    Args:
+        out_dir: The output folder.
+        open_source: Opens the frame source (called twice; each source is closed).
+        masks: ``num_frames`` pairs ``(M, R)`` (:func:`~torchcap.silhouette.stage.model_masks`).
+        num_frames: ``N``, for the progress bars and the count check.
+        fps: Frame rate of the video written.
+        config: The silhouette configuration.
+        segmenter: ``"torchcap"`` or ``"opencv"``.
+        prob: Optional ``(N, H', W')`` uint8 person probabilities.
+        quiet: No progress bars.
+        timings: Receives ``silhouette`` (segmentation and ``silhouettes.npz``)
+            and ``silhouette_video`` seconds.
+
+    Returns:
+        The :class:`~torchcap.silhouette.stage.SilhouetteResult` and the files written.
+
+    Raises:
+        TorchcapError: On a count or shape mismatch, a bad config value, an unwritable file.
+    """
+    t0 = time.perf_counter()
+    bar = Progress(num_frames, "silhouette", enabled=not quiet)
+    frames = open_source()
+    try:
+        result = extract_silhouettes(frames, masks, config, segmenter, prob=prob,
+                                     progress=lambda done, _t: bar.update(done - bar.done))
+    finally:
+        frames.close()
+        bar.close()
+    if result.num_frames != num_frames:
+        raise ShapeError(f"{num_frames} frames expected but {result.num_frames} were "
+                         "segmented; the video decodes to another frame count")
+    arrays: dict[str, Any] = silhouette_arrays(result, fps)
+    with out_dir.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    files = [out_dir.file(SILHOUETTES_NAME)]
+    t1 = time.perf_counter()
+    video_bar = Progress(num_frames, "silhouette video", enabled=not quiet)
+    frames = open_source()
+    try:
+        write_silhouette_video(out_dir.claim(SILHOUETTE_VIDEO_NAME), frames, result.masks, fps,
+                               lambda done, _n: video_bar.update(done - video_bar.done))
+    finally:
+        frames.close()
+        video_bar.close()
+    files.append(out_dir.file(SILHOUETTE_VIDEO_NAME))
+    if timings is not None:
+        timings["silhouette"] = t1 - t0
+        timings["silhouette_video"] = time.perf_counter() - t1
+    return result, files
+
+
+def _read_motion(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(f"--motion {p}: no such file; pass the motion.npz of torchcap fit")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputFileError(f"--motion {p}: not a readable .npz ({exc})") from None
+    if "params" not in arrays:
+        raise InputFileError(f"--motion {p}: no 'params' array; pass the motion.npz of "
+                             "torchcap fit")
+    params = arrays["params"]
+    if params.ndim != 2 or params.shape[1] != 33:
+        raise InputFileError(f"--motion {p}: params has shape {params.shape}, expected (N, 33)")
+    if "frame" in arrays and str(arrays["frame"]) != "camera":
+        raise InputFileError(f"--motion {p}: the motion is in the {str(arrays['frame'])!r} frame; "
+                             "segmenting needs a camera-frame motion (torchcap fit's)")
+    return arrays
+
+
+def _camera_for(width: int, height: int, motion: dict[str, np.ndarray] | None,
+                intrinsics: str | os.PathLike[str] | None, fov: float | None,
+                cfg: Config) -> Camera:
+    from torchcap.fit.pipeline import resolve_camera
+
+    if intrinsics is None and fov is None and motion is not None and "K" in motion:
+        k = np.asarray(motion["K"], dtype=np.float64)
+        if k.shape != (3, 3) or not np.isfinite(k).all():
+            raise InputFileError(f"--motion: K has shape {k.shape} or is not finite; pass "
+                                 "--intrinsics or --fov")
+        return Camera(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), width,
+                      height)
+    return resolve_camera(width, height, intrinsics=intrinsics, fov=fov, config=cfg)
+
+
+def _check_count(what: str, n: int, frames: int | None, name: str) -> None:
+    if frames is not None and n != frames:
+        raise InputFileError(f"{what} has {n} frames but {name} has {frames}; give the "
+                             "file of this video")
+
+
+def run_segment(
+    video: str | os.PathLike[str] | None = None,
+    images: str | os.PathLike[str] | None = None,
+    *,
+    motion: str | os.PathLike[str] | None = None,
+    detections: str | os.PathLike[str] | None = None,
+    template: str | os.PathLike[str] | None = None,
+    intrinsics: str | os.PathLike[str] | None = None,
+    fov: float | None = None,
+    out: str | os.PathLike[str] | None = None,
+    segmenter: str = "torchcap",
+    model_masks_path: str | os.PathLike[str] | None = None,
+    gt_masks: str | os.PathLike[str] | None = None,
+    config: str | os.PathLike[str] | None = None,
+    overrides: Sequence[str] = (),
+    overwrite: bool = False,
+    quiet: bool = False,
+    log: Callable[[str], Any] | None = None,
+) -> SegmentSummary:
+    """Extract the person's silhouette in every frame (``torchcap segment``).
+
+    The model masks ``M`` (and skeleton masks ``R``) come from, in order of
+    precedence: ``model_masks_path`` (``R`` empty; no pose needed), ``motion``
+    (its ``params`` and ``K``; the template is ``template``, else the default
+    template sized from the detections, else from the motion's ``joints3d``),
+    or ``detections`` (the batch pose estimation runs first). Person
+    probabilities of the detections are passed to the segmenter when present.
+
+    Args:
+        video: The video file; exactly one of ``video`` and ``images``.
+        images: A folder of images, sorted by name.
+        motion: ``motion.npz`` of ``torchcap fit`` (camera frame).
+        detections: ``detections.npz`` of ``torchcap detect`` / ``torchcap fit``.
+        template: Template file or folder (default: the default template, sized).
+        intrinsics: Camera JSON; excludes ``fov`` (default: the motion's ``K``,
+            else ``camera.fov_deg``).
+        fov: Horizontal field of view in degrees.
+        out: Output folder (required).
+        segmenter: ``"torchcap"`` or ``"opencv"``.
+        model_masks_path: Masks replacing ``M`` (``.npz`` or a folder of PNGs).
+        gt_masks: Ground-truth masks (same formats) to score the silhouettes.
+        config: Config YAML (default configs/default.yaml).
+        overrides: ``section.key=value`` overrides.
+        overwrite: Write into a folder holding files torchcap did not write.
+        quiet: No progress bars and no messages (unless ``log`` is given).
+        log: Receives one-line messages (default: print to stderr).
+
+    Returns:
+        A :class:`SegmentSummary`.
+
+    Raises:
+        TorchcapError: On bad input, with a one-line message (missing inputs,
+            frame counts that differ, a bad segmenter name, ...).
+    """
+    from torchcap.fit.pipeline import load_template, open_frames
+    from torchcap.io.masks import load_masks
+
+    t_start = time.perf_counter()
+
+    def say(msg: str) -> None:
+        if log is not None:
+            log(msg)
+        elif not quiet:
+            print(msg, file=sys.stderr)
+
+    seg_name = check_segmenter(segmenter)
+    cfg = load_config(config, list(overrides))
+    if out is None:
+        raise ConfigError("pass --out DIR, the folder for silhouettes.npz and silhouettes.mp4")
+    if model_masks_path is None and motion is None and detections is None:
+        raise ConfigError("pass --motion motion.npz, --detections detections.npz or "
+                          "--model-masks M to give the model masks")
+    if model_masks_path is not None and motion is not None:
+        raise ConfigError("pass --model-masks or --motion, not both (--model-masks replaces "
+                          "the model masks of the motion)")
+    if intrinsics is not None and fov is not None:
+        raise ConfigError("pass --intrinsics or --fov, not both")
+    frames = open_frames(video, images)
+    try:
+        name, width, height, fps, count = (frames.name, frames.width, frames.height, frames.fps,
+                                           frames.count)
+    finally:
+        frames.close()
+    exact = count if images is not None else None  # a video's count is only an estimate
+
+    def open_source() -> FrameSource:
+        return open_frames(video, images)
+
+    det = None
+    if detections is not None:
+        from torchcap.detect.result import DetectionResult
+
+        det = DetectionResult.load(detections)
+        _check_count(f"--detections {detections}", det.num_frames, exact, name)
+        if (det.width, det.height) != (width, height):
+            raise InputFileError(f"--detections {detections} are for {det.width}x{det.height} "
+                                 f"frames but {name} is {width}x{height}; give the detections "
+                                 "of this video")
+        if det.fps > 0:
+            fps = float(det.fps)
+    gt = None
+    if gt_masks is not None:
+        gt = load_masks(gt_masks, what="--gt-masks")
+        _check_count(f"--gt-masks {gt_masks}", len(gt), exact, name)
+        if gt.shape[1:] != (height, width):
+            raise InputFileError(f"--gt-masks {gt_masks} are {gt.shape[2]}x{gt.shape[1]} but "
+                                 f"{name} is {width}x{height}; give masks at the video's size")
+
+    out_dir = OutputDir.open(out, overwrite=overwrite, outputs=SEGMENT_OUTPUT_NAMES)
+    if out_dir.foreign:
+        say(f"segment: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
+            "write; they are left untouched")
+    timings: dict[str, float] = {}
+    masks: Iterable[FrameMasks]
+    if model_masks_path is not None:
+        given = load_masks(model_masks_path, what="--model-masks")
+        _check_count(f"--model-masks {model_masks_path}", len(given), exact, name)
+        if given.shape[1:] != (height, width):
+            raise InputFileError(f"--model-masks {model_masks_path} are {given.shape[2]}x"
+                                 f"{given.shape[1]} but {name} is {width}x{height}; give masks "
+                                 "at the video's size")
+        masks = [(m, None) for m in given]
+        n, source = len(given), "model-masks"
+    else:
+        mot = _read_motion(motion) if motion is not None else None
+        camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
+        tmpl = None
+        if template is not None:
+            tmpl = load_template(template)
+        else:
+            from torchcap.pose import default_template_for
+
+            if det is not None:
+                tmpl = default_template_for(det)
+            elif mot is not None and "joints3d" in mot:
+                valid = mot.get("valid", np.ones(len(mot["params"]), dtype=bool))
+                tmpl = default_template_for(SimpleNamespace(joints3d=mot["joints3d"],
+                                                            valid=valid))
+            else:
+                raise InputFileError(f"--motion {motion} has no joints3d to size the default "
+                                     "template from; pass --template or --detections")
+            say(f"segment: no --template; using the default template ({tmpl.name})")
+        if mot is not None:
+            params = torch.as_tensor(mot["params"], dtype=torch.float64)
+            _check_count(f"--motion {motion}", int(params.shape[0]), exact, name)
+            if det is not None and det.num_frames != int(params.shape[0]):
+                raise InputFileError(f"--motion {motion} has {int(params.shape[0])} frames but "
+                                     f"--detections {detections} has {det.num_frames}")
+            if "fps" in mot and float(mot["fps"]) > 0 and det is None:
+                fps = float(mot["fps"])
+            source = "motion"
+        else:
+            assert det is not None  # checked above: motion, detections or model masks
+            from torchcap.pose import estimate_motion
+
+            t0 = time.perf_counter()
+            if not bool(np.asarray(det.valid).any()):
+                raise InputFileError(f"--detections {detections}: no person was found in any of "
+                                     f"its {det.num_frames} frames")
+            pose_bar = Progress(det.num_frames, "pose", enabled=not quiet)
+
+            def pose_step(done: int, total: int) -> None:
+                pose_bar.total = total
+                pose_bar.update(done - pose_bar.done)
+
+            est = estimate_motion(det, copy.deepcopy(tmpl.skeleton), camera, cfg.pose,
+                                  progress=pose_step)
+            pose_bar.close()
+            params = torch.as_tensor(np.asarray(est.params.detach().cpu()), dtype=torch.float64)
+            timings["pose"] = time.perf_counter() - t0
+            source = "detections"
+        n = int(params.shape[0])
+        masks = model_masks(tmpl, params, camera, cfg.silhouette)
+
+    if gt is not None:
+        _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
+    prob = det.segmentation if det is not None else None
+    if prob is not None and len(prob) != n:
+        raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps but "
+                             f"{n} frames")
+    result, files = silhouette_step(out_dir, open_source, masks, n, fps, cfg.silhouette, seg_name,
+                                    prob=prob, quiet=quiet, timings=timings)
+    iou = None
+    if gt is not None:
+        iou = mask_iou(result.masks, gt)
+        report = {
+            "num_frames": int(n),
+            "segmenter": seg_name,
+            "source": source,
+            "mean_iou": float(iou.mean()),
+            "per_frame_iou": [float(v) for v in iou],
+            "status": [int(s) for s in result.status],
+            "pred": str(out_dir.file(SILHOUETTES_NAME)),
+            "gt": str(gt_masks),
+        }
+        files.append(out_dir.write_text(SEGMENT_JSON_NAME, json.dumps(report, indent=2) + "\n"))
+    out_dir.prune()
+    timings["total"] = time.perf_counter() - t_start
+    return SegmentSummary(out_dir=out_dir.path, files=files, result=result, fps=fps,
+                          size=(width, height), source=source, iou=iou, timings=timings)
+
+
+__all__ = [
+    "SEGMENT_JSON_NAME",
+    "SEGMENT_OUTPUT_NAMES",
+    "SILHOUETTES_NAME",
+    "SILHOUETTE_VIDEO_NAME",
+    "SegmentSummary",
+    "run_segment",
+    "silhouette_step",
+]
