@@ -174,6 +174,35 @@ def test_segment_davis_with_ground_truth_model_masks(tmp_path: Path,
     assert len(video) == 4 and video[0].shape == (480, 854, 3)
 
 
+@pytest.mark.slow
+def test_segment_davis_full_chain_from_real_detections(tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Real BlazePose detections (with person-probability maps) -> batch pose -> trimap ->
+    torchcap's GrabCut, scored against DAVIS's masks."""
+    require_default_models()
+    davis = require_shared(*DAVIS)
+    imgs, anns = tmp_path / "img", tmp_path / "ann"
+    imgs.mkdir()
+    anns.mkdir()
+    for i in range(12):
+        (imgs / f"{i:05d}.jpg").symlink_to(davis / "JPEGImages" / f"{i:05d}.jpg")
+        (anns / f"{i:05d}.png").symlink_to(davis / "Annotations" / f"{i:05d}.png")
+    det = tmp_path / "det.npz"
+    assert main(["detect", "--images", str(imgs), "--out", str(det), "--segmentation",
+                 "--fps", "24", "--quiet"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "out"
+    scores = {}
+    for seg in ("torchcap", "opencv"):
+        assert main(["segment", "--images", str(imgs), "--detections", str(det), "--gt-masks",
+                     str(anns), "--out", str(out), "--segmenter", seg, "--quiet",
+                     "--overwrite"]) == 0
+        assert "12 frames 854x480" in capsys.readouterr().out
+        scores[seg] = json.loads((out / "segment.json").read_text())["mean_iou"]
+    # Measured: torchcap 0.863, cv2.grabCut 0.743 on these 12 frames (BENCHMARKS.md: all 90).
+    assert scores["torchcap"] > 0.84 and scores["torchcap"] > scores["opencv"] + 0.05, scores
+
+
 def _motion_from_gt(syn: Path) -> Path:
     with np.load(syn / "gt.npz") as z:
         np.savez(syn / "motion.npz", params=z["params"], joints3d=z["joints3d"], K=z["K"],

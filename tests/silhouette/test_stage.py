@@ -68,6 +68,9 @@ def test_both_segmenters_find_the_blob(segmenter: str) -> None:
     r = extract_silhouettes(frames, masks, SilhouetteConfig(), segmenter,
                             progress=lambda d, t: seen.append((d, t)))
     assert r.masks.shape == (3, H, W) and r.masks.dtype == bool
+    # Kept bit-packed: 8 pixels a byte; frame by frame or all at once give the same masks.
+    assert r.packed.shape == (3, H, (W + 7) // 8) and (r.height, r.width) == (H, W)
+    assert all((r.mask(i) == r.masks[i]).all() for i in range(3))
     assert r.segmenter == segmenter and r.num_frames == 3
     assert r.status.dtype == np.int8 and (r.status == STATUS_SEGMENTED).all()
     for s, t, (m, _) in zip(r.masks, truths, masks, strict=True):

@@ -131,7 +131,7 @@ def silhouette_step(
     video_bar = Progress(num_frames, "silhouette video", enabled=not quiet)
     frames = open_source()
     try:
-        write_silhouette_video(out_dir.claim(SILHOUETTE_VIDEO_NAME), frames, result.masks, fps,
+        write_silhouette_video(out_dir.claim(SILHOUETTE_VIDEO_NAME), frames, result, fps,
                                lambda done, _n: video_bar.update(done - video_bar.done))
     finally:
         frames.close()

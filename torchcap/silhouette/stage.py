@@ -36,7 +36,6 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, ShapeError
-from torchcap.io.masks import pack_masks
 from torchcap.io.video import open_video_writer
 from torchcap.render import rasterize, skeleton_mask
 from torchcap.rig.joints import NUM_PARAMS
@@ -73,10 +72,12 @@ FrameMasks = tuple[np.ndarray, "np.ndarray | None"]
 
 @dataclass
 class SilhouetteResult:
-    """The silhouettes of a clip.
+    """The silhouettes of a clip, kept bit-packed (8 pixels per byte) while the clip runs.
 
     Attributes:
-        masks: ``(N, H, W)`` bool silhouettes.
+        packed: ``(N, H, ceil(W / 8))`` uint8, the silhouettes packed along the
+            rows with :func:`numpy.packbits` (as in ``silhouettes.npz``).
+        width: Image width ``W`` in pixels.
         fg_fraction: ``(N,)`` float64, fraction of the image that is foreground.
         model_iou: ``(N,)`` float64, IoU of the model mask ``M`` and the
             silhouette (1 where both are empty).
@@ -85,7 +86,8 @@ class SilhouetteResult:
         segmenter: The segmenter used (one of :data:`SEGMENTERS`).
     """
 
-    masks: np.ndarray
+    packed: np.ndarray
+    width: int
     fg_fraction: np.ndarray
     model_iou: np.ndarray
     status: np.ndarray
@@ -94,7 +96,21 @@ class SilhouetteResult:
     @property
     def num_frames(self) -> int:
         """Number of frames ``N``."""
-        return int(self.masks.shape[0])
+        return int(self.packed.shape[0])
+
+    @property
+    def height(self) -> int:
+        """Image height ``H`` in pixels."""
+        return int(self.packed.shape[1])
+
+    def mask(self, i: int) -> np.ndarray:
+        """Silhouette of frame ``i``, bool ``(H, W)``."""
+        return np.unpackbits(self.packed[i], axis=-1, count=self.width).astype(bool)
+
+    @property
+    def masks(self) -> np.ndarray:
+        """All silhouettes, bool ``(N, H, W)`` (unpacked: ``N·H·W`` bytes; see :meth:`mask`)."""
+        return np.unpackbits(self.packed, axis=-1, count=self.width).astype(bool)
 
 
 def check_segmenter(name: str) -> str:
@@ -330,7 +346,8 @@ def extract_silhouettes(
             raise ShapeError(f"{n} frames but {probs.shape[0]} person-probability maps; give one "
                              "map per frame (detections.npz of this video)")
     use_prob = probs is not None and name == "torchcap" and config.person_prob_weight > 0
-    out: list[np.ndarray] = []
+    out: list[np.ndarray] = []  # bit-packed silhouettes
+    size: tuple[int, ...] | None = None
     fg_fraction: list[float] = []
     model_iou: list[float] = []
     status: list[int] = []
@@ -338,9 +355,11 @@ def extract_silhouettes(
     prev_mask: np.ndarray | None = None
     for i, (frame, pair) in enumerate(_pairs(frames, masks)):
         img, m, r = _check_frame_masks(i, frame, pair)
-        if out and img.shape[:2] != out[0].shape:
+        if size is None:
+            size = img.shape[:2]
+        elif img.shape[:2] != size:
             raise ShapeError(f"frame {i} is {img.shape[1]}x{img.shape[0]} but frame 0 is "
-                             f"{out[0].shape[1]}x{out[0].shape[0]}; every frame must have one size")
+                             f"{size[1]}x{size[0]}; every frame must have one size")
         if not m.any():
             if prev_mask is not None:
                 s, code = prev_mask.copy(), STATUS_REUSED
@@ -368,16 +387,17 @@ def extract_silhouettes(
                                  f"expected {m.shape}")
             code = STATUS_SEGMENTED
             prev_mask = s
-        out.append(s)
+        out.append(np.packbits(s, axis=-1))
         fg_fraction.append(float(np.count_nonzero(s)) / s.size if s.size else 0.0)
         model_iou.append(_iou(m, s))
         status.append(code)
         prev_image = img
         if progress is not None:
             progress(i + 1, total)
-    if not out:
+    if not out or size is None:
         raise ShapeError("no frames to segment; give at least one frame and its model mask")
-    result = SilhouetteResult(masks=np.stack(out), fg_fraction=np.asarray(fg_fraction),
+    result = SilhouetteResult(packed=np.stack(out), width=int(size[1]),
+                              fg_fraction=np.asarray(fg_fraction),
                               model_iou=np.asarray(model_iou),
                               status=np.asarray(status, dtype=np.int8), segmenter=name)
     check_result(result)
@@ -393,9 +413,10 @@ def check_result(result: SilhouetteResult) -> None:
     Raises:
         ShapeError: On a wrong shape or dtype, a non-finite or out-of-range value.
     """
-    m = np.asarray(result.masks)
-    if m.ndim != 3 or m.dtype != bool:
-        raise ShapeError(f"silhouette masks must be bool (N, H, W), got {m.dtype} {m.shape}")
+    m = np.asarray(result.packed)
+    if m.ndim != 3 or m.dtype != np.uint8 or m.shape[2] != (int(result.width) + 7) // 8:
+        raise ShapeError(f"packed silhouettes must be uint8 (N, H, ceil(W/8)) for W = "
+                         f"{result.width}, got {m.dtype} {m.shape}")
     n = m.shape[0]
     for key in ("fg_fraction", "model_iou", "status"):
         v = np.asarray(getattr(result, key))
@@ -428,8 +449,9 @@ def silhouette_arrays(result: SilhouetteResult, fps: float) -> dict[str, np.ndar
         ShapeError: If the result is not valid.
     """
     check_result(result)
-    _, h, w = result.masks.shape
-    arrays = pack_masks(result.masks, key="masks")
+    n, h, w = result.num_frames, result.height, result.width
+    arrays: dict[str, np.ndarray] = {"masks": np.asarray(result.packed, dtype=np.uint8),
+              "masks_shape": np.asarray([n, h, w], dtype=np.int64)}
     arrays.update({
         "fg_fraction": np.asarray(result.fg_fraction, dtype=np.float64),
         "model_iou": np.asarray(result.model_iou, dtype=np.float64),
@@ -460,7 +482,7 @@ def draw_contour(frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def write_silhouette_video(
     path: str | os.PathLike[str],
     frames: Iterable[np.ndarray],
-    masks: np.ndarray,
+    masks: np.ndarray | SilhouetteResult,
     fps: float,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
@@ -471,7 +493,8 @@ def write_silhouette_video(
     Args:
         path: Output file (``.mp4``).
         frames: The input frames, BGR ``uint8 (H, W, 3)``.
-        masks: ``(N, H, W)`` bool silhouettes.
+        masks: ``(N, H, W)`` bool silhouettes, or a :class:`SilhouetteResult`
+            (unpacked one frame at a time).
         fps: Frame rate.
         progress: Called as ``progress(done, N)`` after each frame.
 
@@ -482,10 +505,15 @@ def write_silhouette_video(
         ShapeError: If ``masks`` is not ``(N, H, W)`` or a frame's size differs.
         InputFileError: If OpenCV cannot write the file.
     """
-    m = np.asarray(masks)
-    if m.ndim != 3:
-        raise ShapeError(f"masks must have shape (N, H, W), got {m.shape}")
-    n, h, w = m.shape
+    if isinstance(masks, SilhouetteResult):
+        n, h, w = masks.num_frames, masks.height, masks.width
+        get: Callable[[int], np.ndarray] = masks.mask
+    else:
+        m = np.asarray(masks)
+        if m.ndim != 3:
+            raise ShapeError(f"masks must have shape (N, H, W), got {m.shape}")
+        n, h, w = m.shape
+        get = m.__getitem__
     written = 0
     with open_video_writer(path, w, h, fps) as writer:
         for i, frame in enumerate(frames):
@@ -494,7 +522,7 @@ def write_silhouette_video(
             if frame.shape[:2] != (h, w):
                 raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the "
                                  f"silhouettes are {w}x{h}")
-            writer.write(draw_contour(np.ascontiguousarray(frame.copy()), m[i]))
+            writer.write(draw_contour(np.ascontiguousarray(frame.copy()), get(i)))
             written += 1
             if progress is not None:
                 progress(written, n)

@@ -1,0 +1,362 @@
+"""Accuracy and speed of the silhouette stage (issue: automatic silhouette extraction).
+
+Measured, each beside its baseline in the same run:
+
+1. **DAVIS dance-twirl** (../shared/data/davis/dance-twirl, 90 frames 854x480,
+   ground-truth masks): mean IoU of
+
+   * the full chain: BlazePose detection (with its person-probability maps),
+     batch pose estimation with the default template sized from the
+     detections, model masks ``M``/``R``, trimap, segmentation;
+   * trimaps made from the ground-truth masks by the same erode/dilate rule
+     (``R`` empty), which isolates the segmenter;
+
+   each with torchcap's segmenter with and without the motion cue and with and
+   without the person-probability cue, beside ``cv2.grabCut`` (5 iterations)
+   on the same trimaps, and beside the person-probability map alone (> 0.5).
+2. **Synthetic** ``torchcap synth`` sequences: the full chain on the rendered
+   video, IoU against ``gt.npz`` masks.
+3. **Speed** per frame at 854x480 and 1080p (the DAVIS frames and their
+   full-chain masks resized to 1920x1080): model masks (rasterising ``M`` and
+   ``R``), trimap morphology (OpenCV, beside kornia's), and the segmenter's
+   parts (GMM fitting, graph construction, max-flow, post-processing), beside
+   ``cv2.grabCut`` with 5 iterations on the same trimaps.
+
+Usage:
+    python tools/bench_segment.py [--frames 60] [--speed-frames 15] [--write]
+        [--skip davis,synthetic,speed]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from benchlib import machine, write_section  # tools/ is on sys.path when run as a script
+
+DAVIS = ("davis", "dance-twirl")
+VARIANTS = {
+    "full": "torchcap: motion + person-prob cues (default)",
+    "no_motion": "torchcap: person-prob cue, no motion cue",
+    "no_prob": "torchcap: motion cue, no person-prob cue",
+    "plain": "torchcap: neither cue",
+    "opencv": "baseline: cv2.grabCut, 5 iterations (`--segmenter opencv`)",
+}
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b)) / union if union else 1.0
+
+
+def detect(frames: Any) -> Any:
+    from torchcap.detect.pipeline import JointDetector
+
+    try:
+        return JointDetector.from_spec(None, segmentation=True).run(frames, segmentation=True)
+    finally:
+        frames.close()
+
+
+def chain_masks(det: Any, width: int, height: int, camera: Any = None,
+                template: Any = None) -> tuple[list[tuple[np.ndarray, np.ndarray]], Any, Any]:
+    """Batch pose on the detections, then the model masks; returns (masks, params, template)."""
+    from torchcap.config import load_config
+    from torchcap.fit.pipeline import resolve_camera
+    from torchcap.pose import estimate_motion
+    from torchcap.pose.actor import default_template_for
+    from torchcap.silhouette.stage import model_masks
+
+    cfg = load_config(None, [])
+    tm = template if template is not None else default_template_for(det)
+    cam = camera if camera is not None else resolve_camera(width, height, config=cfg)
+    est = estimate_motion(det, copy.deepcopy(tm.skeleton), cam, cfg.pose)
+    return list(model_masks(tm, est.params, cam, cfg.silhouette)), est.params, tm
+
+
+def variant_config(key: str) -> Any:
+    from torchcap.config import SilhouetteConfig
+
+    base = SilhouetteConfig()
+    if key == "no_motion":
+        return replace(base, motion_weight=0.0)
+    if key == "no_prob":
+        return replace(base, person_prob_weight=0.0)
+    if key == "plain":
+        return replace(base, motion_weight=0.0, person_prob_weight=0.0)
+    return base
+
+
+def score_variants(frames: list[np.ndarray], masks: list[tuple[np.ndarray, np.ndarray]],
+                   prob: np.ndarray | None, truth: list[np.ndarray]) -> dict[str, float]:
+    from torchcap.silhouette.stage import extract_silhouettes
+
+    out: dict[str, float] = {}
+    for key in VARIANTS:
+        seg = "opencv" if key == "opencv" else "torchcap"
+        res = extract_silhouettes(frames, masks, variant_config(key), seg, prob=prob)
+        out[key] = float(np.mean([iou(m, g) for m, g in zip(res.masks, truth, strict=True)]))
+        print(f"  {key}: {out[key]:.4f}", flush=True)
+    if prob is not None:
+        h, w = truth[0].shape
+        out["prob_only"] = float(np.mean([
+            iou(cv2.resize(p, (w, h), interpolation=cv2.INTER_LINEAR) > 127, g)
+            for p, g in zip(prob, truth, strict=True)]))
+    out["model"] = float(np.mean([iou(m, g) for (m, _), g in zip(masks, truth, strict=True)]))
+    return out
+
+
+def davis(data: Path) -> dict[str, Any] | None:
+    from torchcap.detect.frames import ImageFrames
+
+    root = data.joinpath(*DAVIS)
+    if not root.is_dir():
+        print(f"skip DAVIS: {root} is missing", flush=True)
+        return None
+    files = sorted((root / "JPEGImages").glob("*.jpg"))
+    frames = [cv2.imread(str(f)) for f in files]
+    truth = [cv2.imread(str(root / "Annotations" / (f.stem + ".png")), cv2.IMREAD_GRAYSCALE) > 127
+             for f in files]
+    h, w = truth[0].shape
+    det = detect(ImageFrames(root / "JPEGImages", fps=24.0))
+    masks, params, template = chain_masks(det, w, h)
+    print("DAVIS full chain", flush=True)
+    chain = score_variants(frames, masks, det.segmentation, truth)
+    gt_masks = [(g, np.zeros_like(g)) for g in truth]
+    print("DAVIS ground-truth trimaps", flush=True)
+    gt = score_variants(frames, gt_masks, det.segmentation, truth)
+    return {"frames": len(frames), "chain": chain, "gt": gt, "det": det, "masks": masks,
+            "images": frames, "truth": truth, "params": params, "template": template}
+
+
+def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
+    from torchcap.camera.camera import Camera
+    from torchcap.detect.frames import VideoFrames
+    from torchcap.io.masks import unpack_masks
+    from torchcap.rig.template import Template
+    from torchcap.silhouette.stage import extract_silhouettes
+    from torchcap.synth import SynthOptions, synthesize
+
+    bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
+    mh = data / "mesh" / "makehuman_hm08"
+    cases = [
+        ("CMU walk, default template, loose shirt, room", None,
+         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
+        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40, DAVIS photo", mh,
+         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=3, yaw_deg=60.0, fov_deg=40.0,
+                      background=str(data.joinpath(*DAVIS) / "JPEGImages" / "00000.jpg"))),
+        ("procedural jumping jack, default template, loose shirt", None,
+         SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5)),
+    ]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, tpl_path, opts) in enumerate(cases):
+            out = Path(tmp) / f"seq{i}"
+            template = Template.load(tpl_path) if tpl_path is not None else None
+            synthesize(out, template, opts)
+            det = detect(VideoFrames(out / "video.mp4"))
+            cam = Camera.from_file(out / "camera.json")
+            rig = Template.load(out / "template.npz")
+            with np.load(out / "gt.npz") as z:
+                truth = list(unpack_masks(z, "masks", "gt.npz"))
+            reader = VideoFrames(out / "video.mp4")
+            try:
+                images = list(reader)
+            finally:
+                reader.close()
+            masks, _, _ = chain_masks(det, cam.width, cam.height, cam, rig)
+            row: dict[str, Any] = {"name": name, "frames": len(truth)}
+            for key in ("full", "opencv"):
+                res = extract_silhouettes(images, masks, variant_config(key),
+                                          "opencv" if key == "opencv" else "torchcap",
+                                          prob=det.segmentation)
+                row[key] = float(np.mean([iou(m, g) for m, g in zip(res.masks, truth,
+                                                                     strict=True)]))
+            row["model"] = float(np.mean([iou(m, g) for (m, _), g in zip(masks, truth,
+                                                                         strict=True)]))
+            rows.append(row)
+            print(name, row, flush=True)
+    return rows
+
+
+def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """Per frame: erosion + dilation of M with OpenCV and with kornia (same radii)."""
+    import kornia
+
+    from torchcap.config import SilhouetteConfig
+    from torchcap.silhouette import radii_for
+
+    cfg = SilhouetteConfig()
+    t_cv = t_k = 0.0
+    for m, _ in masks:
+        _, e, d = radii_for(m, cfg)
+        m8 = m.astype(np.uint8)
+        t0 = time.perf_counter()
+        ke = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1))
+        kd = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
+        cv2.erode(m8, ke)
+        cv2.dilate(m8, kd)
+        t_cv += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        x = torch.from_numpy(m8).float()[None, None]
+        kornia.morphology.erosion(x, torch.from_numpy(ke).float())
+        kornia.morphology.dilation(x, torch.from_numpy(kd).float())
+        t_k += time.perf_counter() - t0
+    n = max(1, len(masks))
+    return 1000 * t_cv / n, 1000 * t_k / n
+
+
+def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
+    from torchcap.config import SilhouetteConfig
+    from torchcap.silhouette import grabcut_opencv, make_trimap, postprocess, radii_for
+    from torchcap.silhouette import segment_frame as seg
+
+    cfg = SilhouetteConfig()
+    n = d["frames"]
+    idx = [int(i) for i in np.linspace(1, n - 1, count).round()]
+    rows = []
+    for label, size in (("854x480", (854, 480)), ("1920x1080 (DAVIS resized)", (1920, 1080))):
+
+        masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
+                 for i in idx]
+        t_mm = _model_mask_ms(d, idx, size)
+        mor_cv, mor_k = _morphology_ms(masks)
+        parts: dict[str, float] = {}
+        t_tri = t_seg = t_cv = 0.0
+        for j, i in enumerate(idx):
+            img, prev = _resize(d["images"][i], size), _resize(d["images"][i - 1], size)
+            prob = cv2.resize(d["det"].segmentation[i], size, interpolation=cv2.INTER_LINEAR)
+            t0 = time.perf_counter()
+            m, r = masks[j]
+            _, e, dd = radii_for(m, cfg)
+            tri = make_trimap(m, r, e, dd)
+            t_tri += time.perf_counter() - t0
+            p = prob.astype(np.float64) / 255.0
+            t0 = time.perf_counter()
+            seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
+            t_seg += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            postprocess(grabcut_opencv(img, tri, iterations=5), tri)
+            t_cv += time.perf_counter() - t0
+        k = len(idx)
+        row = {"size": label, "frames": k, "model_masks": t_mm, "trimap": 1000 * t_tri / k,
+               "morph_cv": mor_cv, "morph_kornia": mor_k, "segment": 1000 * t_seg / k,
+               "opencv": 1000 * t_cv / k, **{p: 1000 * v / k for p, v in parts.items()}}
+        rows.append(row)
+        print(row, flush=True)
+    return rows
+
+
+def _resize(img: np.ndarray, size: tuple[int, int], mask: bool = False) -> np.ndarray:
+    """``img`` at ``size`` (w, h): bilinear for images, nearest for bool masks."""
+    if (img.shape[1], img.shape[0]) == size:
+        return img
+    if mask:
+        return cv2.resize(img.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    return cv2.resize(img, size, interpolation=cv2.INTER_LINEAR)
+
+
+def _model_mask_ms(d: dict[str, Any], idx: list[int], size: tuple[int, int]) -> float:
+    """Per frame: rasterising M and drawing R for the full-chain poses, at ``size``."""
+    from torchcap.config import load_config
+    from torchcap.fit.pipeline import resolve_camera
+    from torchcap.silhouette.stage import model_masks
+
+    cfg = load_config(None, [])
+    cam = resolve_camera(size[0], size[1], config=cfg)  # the same field of view, scaled
+    t0 = time.perf_counter()
+    for _ in model_masks(d["template"], d["params"][idx], cam, cfg.silhouette):
+        pass
+    return 1000 * (time.perf_counter() - t0) / len(idx)
+
+
+def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[str, Any]],
+           args: argparse.Namespace) -> str:
+    lines = [
+        f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
+        f"Command: `python tools/bench_segment.py --frames {args.frames} --speed-frames "
+        f"{args.speed_frames}`, {datetime.date.today()} (allocator as the `torchcap` command "
+        "sets it). Default silhouette config (configs/default.yaml).",
+    ]
+    if dv is not None:
+        c, g = dv["chain"], dv["gt"]
+        lines += [
+            "", f"DAVIS dance-twirl ({dv['frames']} frames, 854x480, moving camera, crowd "
+            "behind), mean IoU against `Annotations/`. Targets: full chain >= 0.85, "
+            "ground-truth trimaps >= 0.93.", "",
+            "| segmenter | full chain (detect, batch pose, trimap) | ground-truth trimaps |",
+            "|---|---|---|",
+        ]
+        for key, label in VARIANTS.items():
+            lines.append(f"| {label} | {c[key]:.3f} | {g[key]:.3f} |")
+        lines += [
+            f"| reference: the detector's person probability > 0.5 alone | "
+            f"{c['prob_only']:.3f} | - |",
+            f"| reference: the model mask M itself | {c['model']:.3f} | (1.000) |",
+        ]
+    if syn:
+        lines += ["", "Synthetic sequences (`torchcap synth`, 854x480; real BlazePose detections "
+                  "of the rendered video, batch pose with the sequence's template and camera), "
+                  "mean IoU against `gt.npz` masks:", "",
+                  "| sequence | torchcap (default) | cv2.grabCut baseline | model mask M |",
+                  "|---|---|---|---|"]
+        for r in syn:
+            lines.append(f"| {r['name']} ({r['frames']} frames) | {r['full']:.3f} | "
+                         f"{r['opencv']:.3f} | {r['model']:.3f} |")
+    if sp:
+        lines += ["", "Speed, ms per frame (DAVIS frames with their full-chain trimaps; person-"
+                  "probability and motion cues on). Target: segmentation <= 150 ms at 854x480.",
+                  "", "| frame size | model masks M, R | trimap | GMM | graph | max-flow | "
+                  "post | **torchcap segment** | baseline cv2.grabCut (5 it.) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for r in sp:
+            lines.append(
+                f"| {r['size']} | {r['model_masks']:.1f} | {r['trimap']:.1f} | "
+                f"{r.get('gmm', 0):.1f} | {r.get('graph', 0):.1f} | {r.get('maxflow', 0):.1f} | "
+                f"{r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['opencv']:.1f} |")
+        lines += ["", "Trimap morphology (erosion + dilation of M): "
+                  + "; ".join(f"{r['size']}: OpenCV {r['morph_cv']:.1f} ms, kornia "
+                              f"{r['morph_kornia']:.1f} ms" for r in sp)
+                  + " (hence OpenCV)."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60, help="frames per synthetic sequence")
+    parser.add_argument("--speed-frames", type=int, default=15)
+    parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    parser.add_argument("--skip", default="", help="comma list of davis,synthetic,speed to skip")
+    args = parser.parse_args()
+    from torchcap._alloc import keep_large_blocks
+    from torchcap.paths import shared_data_dir
+
+    keep_large_blocks()  # as the torchcap command runs (torchcap/_alloc.py)
+    data = shared_data_dir()
+    skip = set(filter(None, args.skip.split(",")))
+    dv = davis(data) if "davis" not in skip or "speed" not in skip else None
+    sp = speed(dv, args.speed_frames) if dv is not None and "speed" not in skip else []
+    syn = synthetic(args.frames, data) if "synthetic" not in skip else []
+    if "davis" in skip:
+        dv = None
+    body = report(dv, syn, sp, args)
+    print(body)
+    if args.write:
+        path = write_section("bench_segment",
+                             "## Silhouette extraction (`tools/bench_segment.py`)", body)
+        print(f"\nupdated {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
