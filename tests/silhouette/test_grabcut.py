@@ -154,3 +154,28 @@ def test_davis_dance_twirl_ground_truth_trimap():
     # the erosion removes the thin arms and the ribbon from T_f and GrabCut drops them, and the
     # crowd behind shares the dancer's colours; the bound sits just below the measure.
     assert np.mean(scores) > 0.74, scores
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_postprocess_on_the_crop_equals_the_full_frame(seed: int):
+    # segment_frame post-processes only the trimap's crop box: everything outside it is
+    # BG and background, so the result must be that of the full frame (components and
+    # holes touching the crop border or the image border included).
+    rng = np.random.default_rng(seed)
+    h, w = 48, 64
+    for _ in range(10):
+        y0, x0 = (int(v) for v in rng.integers(0, 12, 2) * rng.integers(0, 2, 2))
+        y1, x1 = h - int(rng.integers(0, 12) * rng.integers(0, 2)), w - int(rng.integers(0, 12))
+        noise = cv2.GaussianBlur(rng.random((h, w)), (0, 0), float(rng.uniform(1.0, 3.0)))
+        tri = np.full((h, w), BG, np.uint8)
+        labels = np.array([BG, PROB_BG, PROB_FG, FG], np.uint8)
+        tri[y0:y1, x0:x1] = labels[np.digitize(noise, np.quantile(noise, [0.15, 0.4, 0.7]))][
+            y0:y1, x0:x1
+        ]
+        mask = np.zeros((h, w), bool)
+        mask[y0:y1, x0:x1] = (noise > np.quantile(noise, rng.uniform(0.3, 0.7)))[y0:y1, x0:x1]
+        mask[y0:y1, x0:x1] ^= rng.random((y1 - y0, x1 - x0)) < 0.05  # pinholes, specks
+        expected = postprocess(mask, tri)
+        out = np.zeros_like(mask)
+        out[y0:y1, x0:x1] = postprocess(mask[y0:y1, x0:x1], tri[y0:y1, x0:x1])
+        np.testing.assert_array_equal(out, expected)

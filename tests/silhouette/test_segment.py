@@ -20,6 +20,7 @@ from torchcap.silhouette import (
     segment_frame,
     temporal_gradient,
 )
+from torchcap.silhouette.segment import _band_graph
 
 DAVIS_TEST_FRAMES = (0, 20, 40, 60, 80)
 RED = np.array([30.0, 30.0, 200.0])  # BGR
@@ -150,6 +151,46 @@ def test_pairwise_weights_motion_term_adds_to_static_pairs_only():
         np.testing.assert_allclose(moved[k] - base[k], np.where(both, 25.0, 0.0))
     # No gradient or zero motion weight: no motion term.
     np.testing.assert_array_equal(pairwise_weights(cur, 50.0, gradient=g), base)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_band_graph_uses_pairwise_weights(seed: int):
+    # segment_frame builds its graph without the full (4, H, W) weights: the edges between
+    # uncertain pixels and the costs from their hard neighbours must still be those of
+    # pairwise_weights (to float32 rounding).
+    rng = np.random.default_rng(seed)
+    h, w = 13, 17
+    img = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    prev = to_u8(img + rng.normal(0.0, 6.0, size=img.shape))
+    g = temporal_gradient(img, prev)
+    weights = pairwise_weights(img, 50.0, gradient=g, motion_weight=25.0, motion_threshold=8.0)
+    labels = rng.choice(np.array([BG, FG, PROB_BG]), size=(h, w), p=[0.3, 0.3, 0.4])
+    hard_fg, hard_bg = labels == FG, labels == BG
+    planes = np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32)
+    i, j, wij, extra_bg, extra_fg = _band_graph(
+        planes, hard_fg, hard_bg, 50.0, static=g < 8.0, motion_weight=25.0
+    )
+    ids = -np.ones((h, w), int)
+    band = ~(hard_fg | hard_bg)
+    ids[band] = np.arange(int(band.sum()))
+    edges, want_bg, want_fg = {}, np.zeros(int(band.sum())), np.zeros(int(band.sum()))
+    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
+        for y in range(h - dy):
+            for x in range(max(0, -dx), w - max(0, dx)):
+                p, q, wk = ids[y, x], ids[y + dy, x + dx], weights[k, y, x]
+                if p >= 0 and q >= 0:
+                    edges[(p, q)] = wk
+                # An uncertain end next to a hard one: a cost of disagreeing with it.
+                for node, (yo, xo) in ((p, (y + dy, x + dx)), (q, (y, x))):
+                    if node >= 0 and hard_fg[yo, xo]:
+                        want_bg[node] += wk
+                    if node >= 0 and hard_bg[yo, xo]:
+                        want_fg[node] += wk
+    assert sorted(edges) == sorted(zip(i.tolist(), j.tolist(), strict=True))
+    got = dict(zip(zip(i.tolist(), j.tolist(), strict=True), wij.tolist(), strict=True))
+    np.testing.assert_allclose([got[e] for e in edges], list(edges.values()), rtol=1e-5)
+    np.testing.assert_allclose(extra_bg, want_bg, rtol=1e-5)
+    np.testing.assert_allclose(extra_fg, want_fg, rtol=1e-5)
 
 
 def test_motion_cue_keeps_static_lookalike_background():

@@ -125,7 +125,7 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
         anchor = t == PROB_FG
     n, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
     keep = np.zeros(n, dtype=bool)
-    keep[np.unique(labels[anchor & m])] = True
+    keep[labels[anchor & m]] = True
     keep[0] = False
     kept = keep[labels]
 
@@ -142,5 +142,5 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
     fill = 2.0 * in_model >= area
     fill[0] = False  # the foreground itself
     fill[outside] = False
-    fill[np.unique(blabels[t == BG])] = False
+    fill[blabels[t == BG]] = False
     return kept | fill[blabels]

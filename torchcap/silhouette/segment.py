@@ -182,50 +182,84 @@ class _GMM:
         counts = counts[used].astype(np.float64)
         self.weights = counts / counts.sum()
         self.means = means
-        # Mahalanobis distances of all components at once: with inv(Sigma_k) = L_k L_k^T,
+        # Mahalanobis distances: with inv(Sigma_k) = L_k L_k^T (L_k lower triangular),
         # |(x - mu_k) L_k|^2 = |x L_k - mu_k L_k|^2, in float32 (colours are 0-255).
         chol = np.linalg.cholesky(np.linalg.inv(cov))  # (K, 3, 3), lower
-        self.proj = np.concatenate(list(chol), axis=1).astype(np.float32)  # (3, 3K)
-        self.offset = np.einsum("ki,kij->kj", means, chol).reshape(-1).astype(np.float32)
+        self.chol = chol.astype(np.float32)
+        self.offset = np.einsum("ki,kij->kj", means, chol).astype(np.float32)  # (K, 3)
         log_norm = -0.5 * (np.linalg.slogdet(cov)[1] + 3.0 * np.log(2.0 * np.pi))
         self.const = (np.log(self.weights) + log_norm).astype(np.float32)
 
-    def component_log_likelihood(self, x: np.ndarray) -> np.ndarray:
-        """``log(w_k · N(x; mu_k, Sigma_k))`` for every sample and component, ``(N, K)`` float32."""
-        # Broadcast products, not matmul: (N, 3) products are too thin for BLAS, whose
-        # threads slow them down tenfold when they compete with torch's OpenMP threads.
-        x32 = np.asarray(x, dtype=np.float32)
-        p = self.proj
-        y = x32[:, 0:1] * p[0] + x32[:, 1:2] * p[1] + x32[:, 2:3] * p[2] - self.offset
-        y *= y
-        z = y.reshape(x32.shape[0], -1, 3)
-        return np.asarray(self.const[None] - 0.5 * (z[:, :, 0] + z[:, :, 1] + z[:, :, 2]))
+    def component_log_likelihood(self, xt: np.ndarray) -> np.ndarray:
+        """``log(w_k · N(x; mu_k, Sigma_k))`` of every component and sample, ``(K, N)`` float32.
 
-    def log_likelihood(self, x: np.ndarray) -> np.ndarray:
-        """``log p(x)`` of the mixture, ``(N,)``."""
-        c = self.component_log_likelihood(x)
-        m = c.max(axis=1)
-        e = np.exp(c - m[:, None])
-        return np.asarray(m + np.log(e.sum(axis=1)), dtype=np.float64)
+        Args:
+            xt: ``float32 (3, N)`` samples, one colour channel per row (C-contiguous).
+        """
+        # Elementwise products on contiguous rows, not matmul: (N, 3) products are too thin
+        # for BLAS, whose threads slow them down tenfold when they compete with torch's
+        # OpenMP threads. Row j of x·L_k only involves channels i >= j (L_k is lower).
+        n = xt.shape[1]
+        out = np.empty((self.const.size, n), dtype=np.float32)
+        y = np.empty(n, dtype=np.float32)
+        tmp = np.empty(n, dtype=np.float32)
+        for k in range(self.const.size):
+            chol, off, acc = self.chol[k], self.offset[k], out[k]
+            for j in range(3):
+                np.multiply(xt[j], chol[j, j], out=y)
+                for i in range(j + 1, 3):
+                    np.multiply(xt[i], chol[i, j], out=tmp)
+                    y += tmp
+                y -= off[j]
+                if j == 0:
+                    np.multiply(y, y, out=acc)
+                else:
+                    y *= y
+                    acc += y
+            acc *= np.float32(-0.5)
+            acc += self.const[k]
+        return out
 
-    def assign(self, x: np.ndarray) -> np.ndarray:
-        """Most likely component of each sample, ``(N,)``."""
-        return np.asarray(self.component_log_likelihood(x).argmax(axis=1))
+    def log_likelihood(self, xt: np.ndarray) -> np.ndarray:
+        """``log p(x)`` of the mixture, ``(N,)`` float64 (``xt`` ``float32 (3, N)``)."""
+        c = self.component_log_likelihood(xt)
+        m = c.max(axis=0)
+        c -= m
+        np.exp(c, out=c)
+        e = c.sum(axis=0)
+        np.log(e, out=e)
+        e += m
+        return e.astype(np.float64)
+
+    def assign(self, xt: np.ndarray) -> np.ndarray:
+        """Most likely component of each sample, ``(N,)`` (``xt`` ``float32 (3, N)``)."""
+        return np.asarray(self.component_log_likelihood(xt).argmax(axis=0))
 
 
-def _kmeans_gmm(x: np.ndarray, k: int) -> _GMM:
-    k = max(1, min(k, x.shape[0]))
+def _kmeans_gmm(xt: np.ndarray, k: int) -> _GMM:
+    """Mixture initialised by k-means on the samples ``xt`` (``float32 (3, N)``)."""
+    k = max(1, min(k, xt.shape[1]))
     criteria = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 10, 0.0)
-    _, labels, _ = cv2.kmeans(x.astype(np.float32), k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    x = np.ascontiguousarray(xt.T)
+    _, labels, _ = cv2.kmeans(x, k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
     return _GMM(x, np.asarray(labels).ravel().astype(np.int64), k)
 
 
-def _sample(x: np.ndarray, where: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """At most :data:`MAX_GMM_SAMPLES` rows of ``x[where]``, drawn without replacement."""
+def _sample(xt: np.ndarray, where: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """At most :data:`MAX_GMM_SAMPLES` columns of ``xt[:, where]``, drawn without replacement.
+
+    Args:
+        xt: ``(3, N)`` colours, one channel per row.
+        where: Bool ``(N,)``, the candidate samples.
+        rng: Random generator the subset is drawn from.
+
+    Returns:
+        ``(3, M)``, C-contiguous.
+    """
     idx = np.flatnonzero(where)
     if idx.size > MAX_GMM_SAMPLES:
         idx = idx[rng.choice(idx.size, MAX_GMM_SAMPLES, replace=False)]
-    return x[idx]
+    return np.ascontiguousarray(xt[:, idx])
 
 
 def _check_config(config: SilhouetteConfig) -> None:
@@ -316,56 +350,63 @@ def segment_frame(
 
     crop = np.ascontiguousarray(img[y0:y1, x0:x1])
     h, w = sub.shape
-    x = crop.reshape(-1, 3).astype(np.float32)
-    hard_fg = (sub == FG).ravel()
+    xt = np.empty((3, h * w), dtype=np.float32)  # colours, one channel per row
+    for c, plane in enumerate(cv2.split(crop)):
+        xt[c] = plane.ravel()
+    hard_fg = sub == FG
     uncertain = (sub == PROB_FG) | (sub == PROB_BG)
     unc = uncertain.ravel()
 
     clock = _Clock(timings)
-    grad = None
-    if prev_image is not None:
-        grad = temporal_gradient(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
-    weights = pairwise_weights(
-        crop,
-        config.smoothness,
-        gradient=grad,
-        motion_weight=config.motion_weight,
-        motion_threshold=config.motion_threshold,
-    )
-    prior_fg = np.zeros(h * w)
-    prior_bg = np.zeros(h * w)
+    static = None
+    if prev_image is not None and config.motion_weight > 0:
+        # Same as temporal_gradient(...) < motion_threshold, without the float64 image.
+        d = cv2.absdiff(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
+        static = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]) < config.motion_threshold
+    n = int(unc.sum())
+    prior_fg = np.zeros(n)
+    prior_bg = np.zeros(n)
     if use_prob and p_full is not None:
-        p = np.clip(p_full[y0:y1, x0:x1].ravel(), PROB_EPS, 1.0 - PROB_EPS)
+        p = np.clip(p_full[y0:y1, x0:x1][uncertain], PROB_EPS, 1.0 - PROB_EPS)
         prior_fg = -config.person_prob_weight * np.log(p)
         prior_bg = -config.person_prob_weight * np.log(1.0 - p)
 
-    _, ei, ej, ew, extra_bg, extra_fg = _band_graph(weights, sub == FG, sub == BG)
-    graph = _BandCut(int(unc.sum()), ei, ej, ew)
+    ei, ej, ew, extra_bg, extra_fg = _band_graph(
+        xt.reshape(3, h, w),
+        hard_fg,
+        sub == BG,
+        config.smoothness,
+        static=static,
+        motion_weight=config.motion_weight,
+    )
+    graph = _BandCut(n, ei, ej, ew)
     clock.lap("graph")
 
     k = int(config.gmm_components)
     cv2.setRNGSeed(int(seed))
     rng = np.random.default_rng(seed)
     fg = fg0.ravel()
-    fg_gmm = _kmeans_gmm(_sample(x, fg, rng), k)
-    bg_gmm = _kmeans_gmm(_sample(x, ~fg, rng), k)
-    xu = x[unc]
+    fg_gmm = _kmeans_gmm(_sample(xt, fg, rng), k)
+    bg_gmm = _kmeans_gmm(_sample(xt, ~fg, rng), k)
+    xu = np.ascontiguousarray(xt[:, unc])
+    hard_fg_flat = hard_fg.ravel()
     for _ in range(int(config.iterations)):
-        if fg.sum() >= 1 and (~fg).sum() >= 1:
-            xf, xb = _sample(x, fg, rng), _sample(x, ~fg, rng)
-            fg_gmm.fit(xf, fg_gmm.assign(xf), fg_gmm.weights.size)
-            bg_gmm.fit(xb, bg_gmm.assign(xb), bg_gmm.weights.size)
-        d_fg = prior_fg[unc] - fg_gmm.log_likelihood(xu) + extra_fg
-        d_bg = prior_bg[unc] - bg_gmm.log_likelihood(xu) + extra_bg
+        n_fg = int(np.count_nonzero(fg))
+        if 1 <= n_fg < fg.size:
+            xf, xb = _sample(xt, fg, rng), _sample(xt, ~fg, rng)
+            fg_gmm.fit(xf.T, fg_gmm.assign(xf), fg_gmm.weights.size)
+            bg_gmm.fit(xb.T, bg_gmm.assign(xb), bg_gmm.weights.size)
+        d_fg = prior_fg - fg_gmm.log_likelihood(xu) + extra_fg
+        d_bg = prior_bg - bg_gmm.log_likelihood(xu) + extra_bg
         clock.lap("gmm")
-        fg = hard_fg.copy()
+        fg = hard_fg_flat.copy()
         fg[unc] = graph.cut(d_fg, d_bg)
         clock.lap("maxflow")
 
-    mask = fg.reshape(h, w)
-    mask = np.where(uncertain, mask, sub == FG)
-    out[y0:y1, x0:x1] = mask
-    out = postprocess(out, t)
+    # Everything outside the crop is background, so post-processing the crop alone gives the
+    # full frame's result (see postprocess: the outside is one background region joined to
+    # the image border, like the crop's 1-px padding).
+    out[y0:y1, x0:x1] = postprocess(fg.reshape(h, w), sub)
     clock.lap("post")
     return out
 
@@ -386,53 +427,115 @@ class _Clock:
 
 
 def _band_graph(
-    weights: np.ndarray, hard_fg: np.ndarray, hard_bg: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The min-cut graph restricted to the uncertain pixels.
+    planes: np.ndarray,
+    hard_fg: np.ndarray,
+    hard_bg: np.ndarray,
+    smoothness: float,
+    *,
+    static: np.ndarray | None = None,
+    motion_weight: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The min-cut graph restricted to the uncertain pixels, with its pairwise weights.
 
-    Hard-constrained pixels are not nodes: an edge from an uncertain pixel ``p``
-    to a hard foreground pixel becomes part of ``p``'s cost of being background
-    (and to a hard background pixel, of being foreground), which leaves the
-    minimum cut of the full grid unchanged.
+    The weights are those of :func:`pairwise_weights` (``beta`` from all neighbour
+    pairs of the image), computed in float32 and used only for the edges with at
+    least one uncertain end. Hard-constrained pixels are not nodes: an edge from
+    an uncertain pixel ``p`` to a hard foreground pixel becomes part of ``p``'s
+    cost of being background (and to a hard background pixel, of being
+    foreground), which leaves the minimum cut of the full grid unchanged.
 
     Args:
-        weights: ``(4, H, W)`` pairwise weights (:func:`pairwise_weights`).
+        planes: ``float32 (3, H, W)`` image (or crop), one colour channel per plane.
         hard_fg: Bool ``(H, W)``, pixels fixed to foreground.
         hard_bg: Bool ``(H, W)``, pixels fixed to background.
+        smoothness: GrabCut's ``gamma`` (``>= 0``).
+        static: Bool ``(H, W)``, the static pixels of the motion cue (temporal
+            gradient below the threshold), or ``None`` for no motion term.
+        motion_weight: Weight added between two static neighbours (``>= 0``).
 
     Returns:
-        ``(index, i, j, w, extra_bg, extra_fg)``: ``index (H, W)`` the node id
-        of each uncertain pixel (``-1`` elsewhere, ids in row-major order), the
-        node pairs ``i, j (E,)`` and weights ``w (E,)`` of the edges between
-        uncertain pixels, and per node ``(n,)`` the extra costs ``extra_bg``
-        and ``extra_fg`` of labelling it background and foreground.
+        ``(i, j, w, extra_bg, extra_fg)``: the node pairs ``i, j (E,)`` and
+        weights ``w (E,)`` of the edges between uncertain pixels (node ids in
+        row-major order of the uncertain pixels), and per node ``(n,)`` the
+        extra costs ``extra_bg`` and ``extra_fg`` of labelling it background and
+        foreground.
     """
-    h, w = hard_fg.shape
+    _, h, w = planes.shape
     band = ~(hard_fg | hard_bg)
-    index = np.full((h, w), -1, dtype=np.int64)
+    index = np.full((h, w), -1, dtype=np.int32)
     n = int(band.sum())
-    index[band] = np.arange(n)
-    extra_bg = np.zeros(n)
-    extra_fg = np.zeros(n)
-    ii, jj, ww = [], [], []
+    index[band] = np.arange(n, dtype=np.int32)
+    sqs = []
+    total = 0.0
+    for dy, dx in NEIGHBOUR_OFFSETS:
+        sl, q = _shifted_pairs(planes[0], dy, dx)
+        sq = planes[0][sl] - q
+        sq *= sq
+        d = np.empty_like(sq)
+        for c in (1, 2):
+            sl, q = _shifted_pairs(planes[c], dy, dx)
+            np.subtract(planes[c][sl], q, out=d)
+            d *= d
+            sq += d  # exact: integers below 2**24
+        sqs.append(sq)
+        total += float(sq.sum(dtype=np.float64))  # exact, as in pairwise_weights
+    n_pairs = sum(sq.size for sq in sqs)
+    mean_sq = total / n_pairs if n_pairs else 0.0
+    beta = 1.0 / (2.0 * mean_sq) if mean_sq > 0 else 0.0
+    ii: list[np.ndarray] = []
+    jj: list[np.ndarray] = []
+    ww: list[np.ndarray] = []
+    bg_at: list[np.ndarray] = []  # node ids, and the weights added to their background cost
+    bg_w: list[np.ndarray] = []
+    fg_at: list[np.ndarray] = []  # node ids, and the weights added to their foreground cost
+    fg_w: list[np.ndarray] = []
     for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
         sl, q_index = _shifted_pairs(index, dy, dx)
         p_index = index[sl]
-        wk = weights[k][sl]
+        pb, qb = p_index >= 0, q_index >= 0
+        if not (pb.any() or qb.any()):
+            continue
+        wk = sqs[k]
+        wk *= np.float32(-beta)
+        np.exp(wk, out=wk)
+        wk *= np.float32(smoothness / float(np.hypot(dy, dx)))
+        if static is not None and motion_weight > 0:
+            _, q_static = _shifted_pairs(static, dy, dx)
+            np.add(wk, np.float32(motion_weight), out=wk, where=static[sl] & q_static)
         _, q_fg = _shifted_pairs(hard_fg, dy, dx)
         _, q_bg = _shifted_pairs(hard_bg, dy, dx)
         p_fg, p_bg = hard_fg[sl], hard_bg[sl]
-        pb, qb = p_index >= 0, q_index >= 0
         both = pb & qb & (wk > 0)
         ii.append(p_index[both])
         jj.append(q_index[both])
         ww.append(wk[both])
         # One end uncertain, the other fixed: a unary cost of disagreeing with it.
-        np.add.at(extra_bg, p_index[pb & q_fg], wk[pb & q_fg])
-        np.add.at(extra_fg, p_index[pb & q_bg], wk[pb & q_bg])
-        np.add.at(extra_bg, q_index[qb & p_fg], wk[qb & p_fg])
-        np.add.at(extra_fg, q_index[qb & p_bg], wk[qb & p_bg])
-    return index, np.concatenate(ii), np.concatenate(jj), np.concatenate(ww), extra_bg, extra_fg
+        for at, costs, sel in (
+            (bg_at, bg_w, pb & q_fg),
+            (fg_at, fg_w, pb & q_bg),
+        ):
+            at.append(p_index[sel])
+            costs.append(wk[sel])
+        for at, costs, sel in (
+            (bg_at, bg_w, qb & p_fg),
+            (fg_at, fg_w, qb & p_bg),
+        ):
+            at.append(q_index[sel])
+            costs.append(wk[sel])
+
+    def gather(parts: list[np.ndarray], dtype: type) -> np.ndarray:
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+
+    def total_at(at: list[np.ndarray], cost: list[np.ndarray]) -> np.ndarray:
+        return np.bincount(gather(at, np.int32), weights=gather(cost, np.float32), minlength=n)
+
+    return (
+        gather(ii, np.int32),
+        gather(jj, np.int32),
+        gather(ww, np.float32),
+        total_at(bg_at, bg_w),
+        total_at(fg_at, fg_w),
+    )
 
 
 class _BandCut:
@@ -451,8 +554,8 @@ class _BandCut:
 
     def __init__(self, n: int, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> None:
         self.graph = maxflow.Graph[float](n, i.size)
-        self.nodes = self.graph.add_nodes(n)
-        self.graph.add_edges(self.nodes[i], self.nodes[j], w, w)
+        self.nodes = self.graph.add_nodes(n)  # 0 .. n - 1: the graph is new
+        self.graph.add_edges(i, j, w, w)
         self.margin: np.ndarray | None = None
 
     def cut(self, cost_fg: np.ndarray, cost_bg: np.ndarray) -> np.ndarray:
