@@ -176,7 +176,7 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                 reader.close()
             masks, _, _ = chain_masks(det, cam.width, cam.height, cam, rig)
             row: dict[str, Any] = {"name": name, "frames": len(truth)}
-            for key in ("full", "opencv"):
+            for key in ("full", "no_motion", "no_prob", "opencv"):
                 res = extract_silhouettes(images, masks, variant_config(key),
                                           "opencv" if key == "opencv" else "torchcap",
                                           prob=det.segmentation)
@@ -189,31 +189,38 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
-    """Per frame: erosion + dilation of M with OpenCV and with kornia (same radii)."""
+def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
+    """Per frame, erosion + dilation of M (full frame, same radii): exact distance transforms
+    (what make_trimap uses), OpenCV's ellipse kernels, and kornia (on at most 3 frames)."""
     import kornia
 
     from torchcap.config import SilhouetteConfig
     from torchcap.silhouette import radii_for
 
     cfg = SilhouetteConfig()
-    t_cv = t_k = 0.0
-    for m, _ in masks:
+    t = {"dt": 0.0, "ellipse": 0.0, "kornia": 0.0}
+    for j, (m, _) in enumerate(masks):
         _, e, d = radii_for(m, cfg)
         m8 = m.astype(np.uint8)
         t0 = time.perf_counter()
+        cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        cv2.distanceTransform(1 - m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        t["dt"] += time.perf_counter() - t0
         ke = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1))
         kd = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1))
+        t0 = time.perf_counter()
         cv2.erode(m8, ke)
         cv2.dilate(m8, kd)
-        t_cv += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        x = torch.from_numpy(m8).float()[None, None]
-        kornia.morphology.erosion(x, torch.from_numpy(ke).float())
-        kornia.morphology.dilation(x, torch.from_numpy(kd).float())
-        t_k += time.perf_counter() - t0
+        t["ellipse"] += time.perf_counter() - t0
+        if j < 3:
+            t0 = time.perf_counter()
+            x = torch.from_numpy(m8).float()[None, None]
+            kornia.morphology.erosion(x, torch.from_numpy(ke).float())
+            kornia.morphology.dilation(x, torch.from_numpy(kd).float())
+            t["kornia"] += time.perf_counter() - t0
     n = max(1, len(masks))
-    return 1000 * t_cv / n, 1000 * t_k / n
+    return {"morph_dt": 1000 * t["dt"] / n, "morph_ellipse": 1000 * t["ellipse"] / n,
+            "morph_kornia": 1000 * t["kornia"] / max(1, min(3, n))}
 
 
 def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
@@ -230,7 +237,7 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
         masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
                  for i in idx]
         t_mm = _model_mask_ms(d, idx, size)
-        mor_cv, mor_k = _morphology_ms(masks)
+        morph = _morphology_ms(masks)
         parts: dict[str, float] = {}
         t_tri = t_seg = t_cv = 0.0
         for j, i in enumerate(idx):
@@ -250,7 +257,7 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
             t_cv += time.perf_counter() - t0
         k = len(idx)
         row = {"size": label, "frames": k, "model_masks": t_mm, "trimap": 1000 * t_tri / k,
-               "morph_cv": mor_cv, "morph_kornia": mor_k, "segment": 1000 * t_seg / k,
+               **morph, "segment": 1000 * t_seg / k,
                "opencv": 1000 * t_cv / k, **{p: 1000 * v / k for p, v in parts.items()}}
         rows.append(row)
         print(row, flush=True)
@@ -308,11 +315,13 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
         lines += ["", "Synthetic sequences (`torchcap synth`, 854x480; real BlazePose detections "
                   "of the rendered video, batch pose with the sequence's template and camera), "
                   "mean IoU against `gt.npz` masks:", "",
-                  "| sequence | torchcap (default) | cv2.grabCut baseline | model mask M |",
-                  "|---|---|---|---|"]
+                  "| sequence | torchcap (default) | no motion cue | no person-prob cue | "
+                  "cv2.grabCut baseline | model mask M |",
+                  "|---|---|---|---|---|---|"]
         for r in syn:
             lines.append(f"| {r['name']} ({r['frames']} frames) | {r['full']:.3f} | "
-                         f"{r['opencv']:.3f} | {r['model']:.3f} |")
+                         f"{r['no_motion']:.3f} | {r['no_prob']:.3f} | {r['opencv']:.3f} | "
+                         f"{r['model']:.3f} |")
     if sp:
         lines += ["", "Speed, ms per frame (DAVIS frames with their full-chain trimaps; person-"
                   "probability and motion cues on). Target: segmentation <= 150 ms at 854x480.",
@@ -324,10 +333,12 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
                 f"| {r['size']} | {r['model_masks']:.1f} | {r['trimap']:.1f} | "
                 f"{r.get('gmm', 0):.1f} | {r.get('graph', 0):.1f} | {r.get('maxflow', 0):.1f} | "
                 f"{r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['opencv']:.1f} |")
-        lines += ["", "Trimap morphology (erosion + dilation of M): "
-                  + "; ".join(f"{r['size']}: OpenCV {r['morph_cv']:.1f} ms, kornia "
-                              f"{r['morph_kornia']:.1f} ms" for r in sp)
-                  + " (hence OpenCV)."]
+        lines += ["", "Trimap morphology, erosion + dilation of M over the full frame (the "
+                  "trimap itself works in the box of M): "
+                  + "; ".join(f"{r['size']}: exact distance transforms (used) "
+                              f"{r['morph_dt']:.1f} ms, OpenCV ellipse kernels "
+                              f"{r['morph_ellipse']:.1f} ms, kornia.morphology "
+                              f"{r['morph_kornia']:.0f} ms" for r in sp) + "."]
     return "\n".join(lines)
 
 

@@ -25,6 +25,22 @@ def disc(h: int, w: int, cy: float, cx: float, r: float) -> np.ndarray:
     return (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
 
 
+def brute_morphology(m: np.ndarray, erode_px: int, dilate_px: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Erosion and dilation by Euclidean discs, by brute force: a pixel of M stays when every
+    non-M pixel is farther than erode_px; a pixel joins when some M pixel is within dilate_px."""
+    h, w = m.shape
+    yy, xx = np.mgrid[:h, :w]
+    pts = np.stack([yy.ravel(), xx.ravel()], 1).astype(float)
+    d = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(-1))  # (HW, HW), tiny images only
+    mf = m.ravel()
+    to_out = np.where(~mf[None], d, np.inf).min(1)
+    to_in = np.where(mf[None], d, np.inf).min(1)
+    eroded = mf & (to_out > erode_px) if erode_px else mf
+    dilated = to_in <= dilate_px if dilate_px else mf
+    return eroded.reshape(h, w), dilated.reshape(h, w)
+
+
 def test_labels_are_opencv_values():
     assert (BG, FG, PROB_BG, PROB_FG) == (cv2.GC_BGD, cv2.GC_FGD, cv2.GC_PR_BGD, cv2.GC_PR_FGD)
 
@@ -35,10 +51,7 @@ def test_regions_exactly_per_table():
     r[20, 5:36] = True  # a horizontal bone, poking 5 px out of M on both sides
     t = make_trimap(m, r, erode_px=2, dilate_px=3)
     assert t.dtype == np.uint8 and t.shape == m.shape
-    k2 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    k3 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
-    eroded = cv2.erode(m.astype(np.uint8), k2).astype(bool)
-    dilated = cv2.dilate(m.astype(np.uint8), k3).astype(bool)
+    eroded, dilated = brute_morphology(m, 2, 3)
     tf = r | eroded
     np.testing.assert_array_equal(t == FG, tf)
     np.testing.assert_array_equal(t == PROB_FG, m & ~tf)
@@ -47,6 +60,37 @@ def test_regions_exactly_per_table():
     # hand-checked pixels: centre, rim of the disc, ring, far away, bone tip outside M
     assert t[20, 20] == FG and t[10, 20] == PROB_FG and t[8, 20] == PROB_BG
     assert t[0, 0] == BG and t[20, 5] == FG and t[20, 36] == BG
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_morphology_equals_brute_force_discs(seed: int) -> None:
+    """Random blobs, some cut by the image border (which must not erode), random radii."""
+    rng = np.random.default_rng(seed)
+    h, w = 26, 34
+    m = np.zeros((h, w), bool)
+    for _ in range(3):
+        m |= disc(h, w, rng.uniform(-3, h + 3), rng.uniform(-3, w + 3), rng.uniform(2, 7))
+    r = rng.random((h, w)) > 0.99
+    e, d = int(rng.integers(0, 4)), int(rng.integers(0, 6))
+    t = make_trimap(m, r, erode_px=e, dilate_px=d)
+    ref = np.full((h, w), BG, np.uint8)
+    if m.any():
+        eroded, dilated = brute_morphology(m, e, d)
+        ref[dilated] = PROB_BG
+        ref[m] = PROB_FG
+        ref[eroded | r] = FG
+    np.testing.assert_array_equal(t, ref)
+
+
+def test_morphology_close_to_opencv_ellipse_kernels() -> None:
+    """The disc is the one OpenCV's MORPH_ELLIPSE kernels approximate: < 1 % of pixels differ."""
+    m = np.zeros((240, 320), bool)
+    m[40:200, 140:180] = True
+    m |= disc(240, 320, 60, 160, 30)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * 20 + 1,) * 2)
+    ref = cv2.dilate(m.astype(np.uint8), k).astype(bool)
+    t = make_trimap(m, np.zeros_like(m), erode_px=0, dilate_px=20)
+    assert np.count_nonzero((t != BG) != ref) < 0.01 * np.count_nonzero(ref)
 
 
 def test_disc_radii_of_regions():

@@ -11,9 +11,12 @@ are OpenCV's GrabCut labels, so it can be handed to :func:`cv2.grabCut` as it is
 ``M`` is the model mask (the rasterised posed template) and ``R`` the skeleton
 mask (bones drawn as capsules, :func:`torchcap.render.skeleton_mask`). The four
 regions are disjoint; ``T_f`` takes precedence, so skeleton pixels that poke
-out of ``M`` are foreground too. Erosion and dilation use elliptical
-structuring elements of the given radii, ``(2r + 1) x (2r + 1)``, with
-OpenCV's default borders (erosion does not eat in from the image border).
+out of ``M`` are foreground too. Erosion and dilation are by Euclidean discs
+of the given radii, computed with exact distance transforms
+(:func:`cv2.distanceTransform`, ``DIST_MASK_PRECISE``), whose cost does not
+grow with the radius: ``erode(M)`` holds the pixels of ``M`` farther than
+``r`` from every pixel outside ``M`` (the image border does not erode),
+``dilate(M)`` the pixels within ``r`` of ``M``.
 
 An empty ``M`` (a bad pose, or the person out of view) gives an all-``BG``
 trimap; callers must check for that (:func:`has_foreground`) and skip the
@@ -65,10 +68,6 @@ def check_trimap(trimap: np.ndarray, where: str = "trimap") -> np.ndarray:
     return t
 
 
-def _ellipse(radius: int) -> np.ndarray:
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-
-
 def make_trimap(
     model_mask: np.ndarray, skeleton_mask: np.ndarray, erode_px: int, dilate_px: int
 ) -> np.ndarray:
@@ -95,14 +94,31 @@ def make_trimap(
     if erode_px < 0 or dilate_px < 0:
         raise ShapeError(f"erode_px and dilate_px must be >= 0, got {erode_px}, {dilate_px}")
     out = np.full(m.shape, BG, dtype=np.uint8)
-    if not m.any():
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
         return out
-    m8 = m.astype(np.uint8)
-    eroded = cv2.erode(m8, _ellipse(int(erode_px))).astype(bool) if erode_px else m
-    dilated = cv2.dilate(m8, _ellipse(int(dilate_px))).astype(bool) if dilate_px else m
-    out[dilated] = PROB_BG
-    out[m] = PROB_FG
-    out[eroded | r] = FG
+    cols = np.flatnonzero(m.any(axis=0))
+    # Morphology on the box of M grown by the larger radius (+1): exact, since no disc centred
+    # in M reaches the box's inner edges, and the image borders are kept.
+    pad = max(int(erode_px), int(dilate_px)) + 1
+    h, w = m.shape
+    y0, y1 = max(0, int(rows[0]) - pad), min(h, int(rows[-1]) + 1 + pad)
+    x0, x1 = max(0, int(cols[0]) - pad), min(w, int(cols[-1]) + 1 + pad)
+    mc = m[y0:y1, x0:x1]
+    eroded, dilated = mc, mc
+    if erode_px:
+        # Distance of each M pixel to the nearest non-M pixel (the image border is not one).
+        inside = cv2.distanceTransform(mc.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        eroded = inside > erode_px
+    if dilate_px:
+        outside = cv2.distanceTransform((~mc).astype(np.uint8), cv2.DIST_L2,
+                                        cv2.DIST_MASK_PRECISE)
+        dilated = outside <= dilate_px
+    sub = out[y0:y1, x0:x1]
+    sub[dilated] = PROB_BG
+    sub[mc] = PROB_FG
+    sub[eroded] = FG
+    out[r] = FG
     return out
 
 
