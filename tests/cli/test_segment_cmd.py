@@ -270,3 +270,50 @@ def test_fit_with_the_silhouette_stage(tmp_path: Path,
                  "--out", str(out), "--segmenter", "opencv", "--quiet"]) == 0
     assert "model masks from detections" in capsys.readouterr().out
     assert json.loads((out / "segment.json").read_text())["mean_iou"] > 0.6
+
+
+@pytest.mark.slow
+def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    require_default_models()
+    from torchcap.silhouette import stage
+
+    syn, fit, clean = tmp_path / "S", tmp_path / "F", tmp_path / "C"
+    assert main(["synth", "--out", str(syn), "--frames", "6", "--size", "240x180",
+                 "--motion", "walk", "--quiet"]) == 0
+    argv = ["fit", "--video", str(syn / "video.mp4"), "--intrinsics", str(syn / "camera.json"),
+            "--template", str(syn / "template.npz"), "--stages", "pose,silhouette"]
+    assert main([*argv, "--out", str(clean), "--quiet"]) == 0
+    monkeypatch.setattr(stage, "CHUNK_FRAMES", 2)
+    real = stage.segment_frame
+    calls = []
+
+    def crash_on_the_fifth(*args: object, **kwargs: object) -> np.ndarray:
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt  # the user stops the run during frame 4
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(stage, "segment_frame", crash_on_the_fifth)
+    assert main([*argv, "--out", str(fit), "--quiet"]) == 130  # "torchcap: interrupted"
+    parts = sorted(p.name for p in (fit / "silhouettes.parts").iterdir())
+    assert parts == ["0000000.npz", "0000002.npz"] and not (fit / "silhouettes.npz").exists()
+    calls.clear()
+    capsys.readouterr()
+    assert main([*argv, "--out", str(fit)]) == 0
+    assert "silhouette: resuming after 4 frames" in capsys.readouterr().err
+    assert len(calls) == 2  # frames 4 and 5 only
+    with np.load(fit / "silhouettes.npz") as a, np.load(clean / "silhouettes.npz") as b:
+        assert (unpack_masks(a) == unpack_masks(b)).all()
+        np.testing.assert_array_equal(a["model_iou"], b["model_iou"])
+    assert not (fit / "silhouettes.parts").exists()
+    manifest = json.loads((fit / MANIFEST_NAME).read_text())
+    assert not any(f.startswith("silhouettes.parts") for f in manifest["files"])
+    # Other settings do not reuse them: the key differs.
+    monkeypatch.setattr(stage, "segment_frame", crash_on_the_fifth)
+    calls.clear()
+    assert main([*argv, "--out", str(fit), "--quiet"]) == 130
+    calls[:] = [1] * 5  # no more crashes: the counter is past five
+    assert main([*argv, "--out", str(fit), "--set", "silhouette.iterations=2"]) == 0
+    assert "resuming" not in capsys.readouterr().err and len(calls) == 5 + 6

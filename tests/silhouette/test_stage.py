@@ -10,7 +10,7 @@ from helpers import read_video_frames
 
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
-from torchcap.errors import ConfigError, ShapeError
+from torchcap.errors import ConfigError, InputFileError, ShapeError
 from torchcap.io.masks import unpack_masks
 from torchcap.rig.template import Template
 from torchcap.silhouette import (
@@ -18,12 +18,15 @@ from torchcap.silhouette import (
     STATUS_EMPTY,
     STATUS_REUSED,
     STATUS_SEGMENTED,
+    SilhouetteResult,
     check_segmenter,
+    concat_results,
     draw_contour,
     extract_silhouettes,
     mask_iou,
     model_mask,
     model_masks,
+    result_from_arrays,
     silhouette_arrays,
     write_silhouette_video,
 )
@@ -212,3 +215,40 @@ def test_model_masks_of_the_default_template() -> None:
     bad[1, 5] = float("nan")
     with pytest.raises(ShapeError, match="params of frame 1 are not finite"):
         next(model_masks(template, bad, camera))
+
+
+def test_checkpoints_join_and_resume_to_the_same_result() -> None:
+    frames, truths, masks = clip(5)
+    full = extract_silhouettes(frames, masks, SilhouetteConfig(), "torchcap")
+    parts: list[tuple[int, SilhouetteResult]] = []
+    again = extract_silhouettes(frames, masks, SilhouetteConfig(), "torchcap",
+                                on_chunk=lambda s, p: parts.append((s, p)), chunk=2)
+    assert [s for s, _ in parts] == [0, 2, 4] and [p.num_frames for _, p in parts] == [2, 2, 1]
+    joined = concat_results([p for _, p in parts])
+    for a in (again, joined):
+        assert (a.packed == full.packed).all() and (a.status == full.status).all()
+        np.testing.assert_array_equal(a.model_iou, full.model_iou)
+    # Resume after the first two chunks: frames 0-3 reused, frame 4 segmented (its motion cue
+    # from frame 3, which is still read); only the new chunk is reported.
+    later: list[int] = []
+    resumed = extract_silhouettes(frames, masks, SilhouetteConfig(), "torchcap",
+                                  done=concat_results([p for _, p in parts[:2]]),
+                                  on_chunk=lambda s, p: later.append(s), chunk=2)
+    assert later == [4] and (resumed.packed == full.packed).all()
+    np.testing.assert_array_equal(resumed.fg_fraction, full.fg_fraction)
+    with pytest.raises(ConfigError, match="cannot resume torchcap silhouettes with the opencv"):
+        extract_silhouettes(frames, masks, SilhouetteConfig(), "opencv", done=joined)
+    with pytest.raises(ConfigError, match="chunk must be >= 1"):
+        extract_silhouettes(frames, masks, SilhouetteConfig(), "torchcap", chunk=0)
+    small = [(cv2.resize(f, (W // 2, H // 2)), None) for f in frames]
+    with pytest.raises(ShapeError, match="resume from are"):
+        extract_silhouettes([f for f, _ in small],
+                            [(np.ones((H // 2, W // 2), bool), None)] * 5,
+                            SilhouetteConfig(), "torchcap", done=joined)
+    # Round trip through the silhouettes.npz arrays.
+    back = result_from_arrays(silhouette_arrays(full, 24.0))
+    assert (back.packed == full.packed).all() and back.segmenter == "torchcap"
+    with pytest.raises(InputFileError, match="missing or malformed"):
+        result_from_arrays({"masks": full.packed})
+    with pytest.raises(ShapeError, match="no silhouette parts"):
+        concat_results([])

@@ -27,6 +27,9 @@ file                what
 from __future__ import annotations
 
 import copy
+import dataclasses
+import hashlib
+import json
 import math
 import os
 import sys
@@ -301,6 +304,32 @@ def config_yaml(config: Config) -> str:
     return head + yaml.safe_dump(config.to_dict(), sort_keys=False)
 
 
+def silhouette_key(source: dict[str, Any], params: torch.Tensor, camera: Camera, cfg: Config,
+                   segmenter: str, prob: np.ndarray | None) -> str:
+    """The checkpoint key of the silhouette stage: a hash of everything its masks depend on.
+
+    Args:
+        source: Fingerprint of the input (:func:`~torchcap.fit.cache.video_fingerprint`).
+        params: The fitted poses ``(N, 33)``.
+        camera: The camera.
+        cfg: The resolved configuration (its ``silhouette`` section counts).
+        segmenter: The segmenter name.
+        prob: The person-probability maps, or ``None``.
+
+    Returns:
+        A hex SHA-256 digest.
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps({"source": source, "segmenter": segmenter, "torchcap": __version__,
+                         "silhouette": dataclasses.asdict(cfg.silhouette)},
+                        sort_keys=True, default=str).encode())
+    h.update(np.ascontiguousarray(params.detach().cpu().numpy()).tobytes())
+    h.update(np.ascontiguousarray(camera.K.detach().cpu().numpy()).tobytes())
+    if prob is not None:
+        h.update(np.ascontiguousarray(prob).tobytes())
+    return h.hexdigest()
+
+
 def _default_template(detections: DetectionResult) -> Template:
     from torchcap.pose import default_template_for
 
@@ -481,10 +510,12 @@ def run_fit(
     if "silhouette" in stage_names:
         from torchcap.silhouette.stage import model_masks
 
+        prob = detections.segmentation
         _, sil_files = silhouette_step(
             out_dir, lambda: open_frames(video, images),
             model_masks(tmpl, params, camera, cfg.silhouette), n, fps, cfg.silhouette, seg_name,
-            prob=detections.segmentation, quiet=quiet, timings=timings)
+            prob=prob, quiet=quiet, timings=timings, log=say,
+            resume_key=silhouette_key(source, params, camera, cfg, seg_name, prob))
         files.extend(sil_files)
 
     t0 = time.perf_counter()

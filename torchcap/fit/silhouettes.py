@@ -29,15 +29,18 @@ from torchcap.camera.camera import Camera
 from torchcap.config import Config, SilhouetteConfig, load_config
 from torchcap.detect.frames import FrameSource
 from torchcap.detect.progress import Progress
-from torchcap.errors import ConfigError, InputFileError, ShapeError
+from torchcap.errors import ConfigError, InputFileError, ShapeError, TorchcapError
 from torchcap.fit.outdir import OutputDir
+from torchcap.silhouette import stage
 from torchcap.silhouette.stage import (
     FrameMasks,
     SilhouetteResult,
     check_segmenter,
+    concat_results,
     extract_silhouettes,
     mask_iou,
     model_masks,
+    result_from_arrays,
     silhouette_arrays,
     write_silhouette_video,
 )
@@ -45,6 +48,8 @@ from torchcap.silhouette.stage import (
 SILHOUETTES_NAME = "silhouettes.npz"
 SILHOUETTE_VIDEO_NAME = "silhouettes.mp4"
 SEGMENT_JSON_NAME = "segment.json"
+PARTS_DIR = "silhouettes.parts"
+"""Folder of the silhouette stage's checkpoints, inside the output folder."""
 SEGMENT_OUTPUT_NAMES = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SEGMENT_JSON_NAME)
 """Every file ``torchcap segment`` writes into its output folder (besides the manifest)."""
 
@@ -86,11 +91,20 @@ def silhouette_step(
     prob: np.ndarray | None = None,
     quiet: bool = False,
     timings: dict[str, float] | None = None,
+    resume_key: str | None = None,
+    log: Callable[[str], Any] | None = None,
 ) -> tuple[SilhouetteResult, list[Path]]:
     """Segment every frame, then write ``silhouettes.npz`` and ``silhouettes.mp4``.
 
     The frames are read twice (segmentation, then the contour video), so a long
-    video is never held in memory; the masks are.
+    video is never held in memory; the masks are, bit-packed.
+
+    With a ``resume_key``, every :data:`~torchcap.silhouette.stage.CHUNK_FRAMES`
+    frames are checkpointed to ``silhouettes.parts/<first frame>.npz`` (the
+    ``silhouettes.npz`` arrays of those frames plus the key); a later call with
+    the same key resumes after the checkpointed frames (parts with another key,
+    or after a gap, are ignored), and the parts are deleted once
+    ``silhouettes.npz`` is written.
 
     Args:
         out_dir: The output folder.
@@ -104,6 +118,9 @@ def silhouette_step(
         quiet: No progress bars.
         timings: Receives ``silhouette`` (segmentation and ``silhouettes.npz``)
             and ``silhouette_video`` seconds.
+        resume_key: Identifies the inputs (frames, poses, config, segmenter, cues)
+            for checkpoints; ``None``: no checkpoints.
+        log: Receives one-line messages (resuming).
 
     Returns:
         The :class:`~torchcap.silhouette.stage.SilhouetteResult` and the files written.
@@ -112,11 +129,25 @@ def silhouette_step(
         TorchcapError: On a count or shape mismatch, a bad config value, an unwritable file.
     """
     t0 = time.perf_counter()
+    done = None if resume_key is None else load_parts(out_dir, resume_key, num_frames)
+    if done is not None and log is not None:
+        log(f"silhouette: resuming after {done.num_frames} frames checkpointed in "
+            f"{out_dir.file(PARTS_DIR)}")
+
+    def save(start: int, part: SilhouetteResult) -> None:
+        arrays: dict[str, Any] = silhouette_arrays(part, fps)
+        arrays["key"] = np.asarray(str(resume_key))
+        arrays["start"] = np.asarray(start, dtype=np.int64)
+        with out_dir.atomic(f"{PARTS_DIR}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
     bar = Progress(num_frames, "silhouette", enabled=not quiet)
     frames = open_source()
     try:
         result = extract_silhouettes(frames, masks, config, segmenter, prob=prob,
-                                     progress=lambda done, _t: bar.update(done - bar.done))
+                                     progress=lambda done, _t: bar.update(done - bar.done),
+                                     done=done, on_chunk=save if resume_key else None,
+                                     chunk=stage.CHUNK_FRAMES)
     finally:
         frames.close()
         bar.close()
@@ -127,6 +158,7 @@ def silhouette_step(
     with out_dir.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)
     files = [out_dir.file(SILHOUETTES_NAME)]
+    drop_parts(out_dir)
     t1 = time.perf_counter()
     video_bar = Progress(num_frames, "silhouette video", enabled=not quiet)
     frames = open_source()
@@ -141,6 +173,50 @@ def silhouette_step(
         timings["silhouette"] = t1 - t0
         timings["silhouette_video"] = time.perf_counter() - t1
     return result, files
+
+
+def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResult | None:
+    """The checkpointed silhouettes of an interrupted run with this ``key``, or ``None``.
+
+    Parts are read in frame order from frame 0 while they are contiguous, carry
+    ``key`` and fit in ``num_frames``; anything else (another key, a gap, an
+    unreadable file) ends the run of usable parts.
+
+    Args:
+        out_dir: The output folder.
+        key: The inputs' key (:func:`silhouette_step`).
+        num_frames: Frames of the clip.
+
+    Returns:
+        The joined parts, or ``None`` when there is none to use.
+    """
+    names = sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
+    parts: list[SilhouetteResult] = []
+    frame = 0
+    for name in names:
+        path = out_dir.file(name)
+        try:
+            with np.load(path) as z:
+                if str(z["key"]) != key or int(z["start"]) != frame:
+                    break
+                part = result_from_arrays(z, str(path))
+        except (OSError, ValueError, KeyError, TorchcapError):
+            break
+        if frame + part.num_frames > num_frames:
+            break
+        parts.append(part)
+        frame += part.num_frames
+    return concat_results(parts) if parts else None
+
+
+def drop_parts(out_dir: OutputDir) -> None:
+    """Delete the checkpoints of :func:`silhouette_step` (only files torchcap wrote)."""
+    for name in sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/")):
+        out_dir.file(name).unlink(missing_ok=True)
+    folder = out_dir.file(PARTS_DIR)
+    if folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+    out_dir.prune()
 
 
 def _read_motion(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:

@@ -17,6 +17,7 @@ from torchcap.silhouette.segment import (
     temporal_gradient,
 )
 from torchcap.silhouette.stage import (
+    CHUNK_FRAMES,
     SEGMENTERS,
     STATUS_EMPTY,
     STATUS_REUSED,
@@ -24,11 +25,13 @@ from torchcap.silhouette.stage import (
     SilhouetteResult,
     check_result,
     check_segmenter,
+    concat_results,
     draw_contour,
     extract_silhouettes,
     mask_iou,
     model_mask,
     model_masks,
+    result_from_arrays,
     silhouette_arrays,
     write_silhouette_video,
 )
@@ -48,6 +51,7 @@ from torchcap.silhouette.trimap import (
 
 __all__ = [
     "BG",
+    "CHUNK_FRAMES",
     "DEFAULT_MARGIN_PX",
     "FG",
     "NEIGHBOUR_OFFSETS",
@@ -62,6 +66,7 @@ __all__ = [
     "check_result",
     "check_segmenter",
     "check_trimap",
+    "concat_results",
     "crop_box",
     "draw_contour",
     "extract_silhouettes",
@@ -75,6 +80,7 @@ __all__ = [
     "person_height_px",
     "postprocess",
     "radii_for",
+    "result_from_arrays",
     "segment_frame",
     "silhouette_arrays",
     "temporal_gradient",

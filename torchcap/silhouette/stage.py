@@ -25,7 +25,7 @@ or gets an empty mask when there is none yet (:data:`STATUS_EMPTY`).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +35,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
-from torchcap.errors import ConfigError, ShapeError
+from torchcap.errors import ConfigError, InputFileError, ShapeError
 from torchcap.io.video import open_video_writer
 from torchcap.render import rasterize, skeleton_mask
 from torchcap.rig.joints import NUM_PARAMS
@@ -59,6 +59,9 @@ CONTOUR_COLOUR = (0, 255, 255)
 
 CONTOUR_PX = 2
 """Line width of the contour, pixels."""
+
+CHUNK_FRAMES = 50
+"""Frames per checkpoint of :func:`extract_silhouettes` (``on_chunk``)."""
 
 POSE_CHUNK = 32
 """Frames skinned per call in :func:`model_masks` (bounds memory on long videos)."""
@@ -306,6 +309,9 @@ def extract_silhouettes(
     progress: Callable[[int, int | None], None] | None = None,
     seed: int = 0,
     margin_px: int = DEFAULT_MARGIN_PX,
+    done: SilhouetteResult | None = None,
+    on_chunk: Callable[[int, SilhouetteResult], None] | None = None,
+    chunk: int = CHUNK_FRAMES,
 ) -> SilhouetteResult:
     """Segment the person in every frame from the trimap of its model masks (module doc).
 
@@ -323,6 +329,14 @@ def extract_silhouettes(
             ``None`` when ``frames`` has no length).
         seed: Seed of the k-means initialisations.
         margin_px: Crop margin around the trimap (``>= 0``).
+        done: Silhouettes of the first ``k`` frames from an interrupted run, to
+            resume from: they are reused as they are (their frames are still read,
+            for the motion cue of frame ``k``), and segmenting starts at frame ``k``.
+        on_chunk: Called as ``on_chunk(start, part)`` whenever frames
+            ``start .. start + chunk - 1`` are complete (and for the last, shorter
+            chunk), with ``part`` the :class:`SilhouetteResult` of those frames
+            alone, for checkpoints; not called for chunks that are all in ``done``.
+        chunk: Frames per ``on_chunk`` call (``>= 1``); chunks start at multiples of it.
 
     Returns:
         The :class:`SilhouetteResult`.
@@ -346,6 +360,15 @@ def extract_silhouettes(
             raise ShapeError(f"{n} frames but {probs.shape[0]} person-probability maps; give one "
                              "map per frame (detections.npz of this video)")
     use_prob = probs is not None and name == "torchcap" and config.person_prob_weight > 0
+    if chunk < 1:
+        raise ConfigError(f"chunk must be >= 1, got {chunk}")
+    k_done = 0
+    if done is not None:
+        check_result(done)
+        if done.segmenter != name:
+            raise ConfigError(f"cannot resume {done.segmenter} silhouettes with the {name} "
+                              "segmenter; start again without them")
+        k_done = done.num_frames
     out: list[np.ndarray] = []  # bit-packed silhouettes
     size: tuple[int, ...] | None = None
     fg_fraction: list[float] = []
@@ -360,6 +383,20 @@ def extract_silhouettes(
         elif img.shape[:2] != size:
             raise ShapeError(f"frame {i} is {img.shape[1]}x{img.shape[0]} but frame 0 is "
                              f"{size[1]}x{size[0]}; every frame must have one size")
+        if done is not None and i < k_done:
+            if (done.height, done.width) != img.shape[:2]:
+                raise ShapeError(f"the silhouettes to resume from are {done.width}x"
+                                 f"{done.height} but the frames {img.shape[1]}x{img.shape[0]}")
+            out.append(done.packed[i])
+            fg_fraction.append(float(done.fg_fraction[i]))
+            model_iou.append(float(done.model_iou[i]))
+            status.append(int(done.status[i]))
+            if status[-1] != STATUS_EMPTY:
+                prev_mask = done.mask(i)
+            prev_image = img
+            if progress is not None:
+                progress(i + 1, total)
+            continue
         if not m.any():
             if prev_mask is not None:
                 s, code = prev_mask.copy(), STATUS_REUSED
@@ -394,12 +431,83 @@ def extract_silhouettes(
         prev_image = img
         if progress is not None:
             progress(i + 1, total)
+        if on_chunk is not None and (i + 1) % chunk == 0:
+            on_chunk(i + 1 - chunk, _part(out, fg_fraction, model_iou, status, i + 1 - chunk,
+                                          i + 1, int(img.shape[1]), name))
+    n_out = len(out)
+    if on_chunk is not None and n_out % chunk and n_out > k_done and size is not None:
+        start = n_out - n_out % chunk
+        on_chunk(start, _part(out, fg_fraction, model_iou, status, start, n_out, int(size[1]),
+                              name))
     if not out or size is None:
         raise ShapeError("no frames to segment; give at least one frame and its model mask")
     result = SilhouetteResult(packed=np.stack(out), width=int(size[1]),
                               fg_fraction=np.asarray(fg_fraction),
                               model_iou=np.asarray(model_iou),
                               status=np.asarray(status, dtype=np.int8), segmenter=name)
+    check_result(result)
+    return result
+
+
+def _part(out: list[np.ndarray], fg: list[float], iou: list[float], status: list[int],
+          a: int, b: int, width: int, segmenter: str) -> SilhouetteResult:
+    """The :class:`SilhouetteResult` of frames ``a .. b - 1`` of the lists being built."""
+    return SilhouetteResult(packed=np.stack(out[a:b]), width=width,
+                            fg_fraction=np.asarray(fg[a:b]), model_iou=np.asarray(iou[a:b]),
+                            status=np.asarray(status[a:b], dtype=np.int8), segmenter=segmenter)
+
+
+def concat_results(parts: Sequence[SilhouetteResult]) -> SilhouetteResult:
+    """Join consecutive :class:`SilhouetteResult` parts of one clip.
+
+    Args:
+        parts: At least one part, same segmenter and image size.
+
+    Returns:
+        The joined result.
+
+    Raises:
+        ShapeError: If there is no part, or they disagree in size or segmenter.
+    """
+    if not parts:
+        raise ShapeError("no silhouette parts to join")
+    first = parts[0]
+    for p in parts[1:]:
+        if (p.height, p.width, p.segmenter) != (first.height, first.width, first.segmenter):
+            raise ShapeError("silhouette parts disagree in image size or segmenter")
+    return SilhouetteResult(
+        packed=np.concatenate([p.packed for p in parts]), width=first.width,
+        fg_fraction=np.concatenate([p.fg_fraction for p in parts]),
+        model_iou=np.concatenate([p.model_iou for p in parts]),
+        status=np.concatenate([p.status for p in parts]).astype(np.int8),
+        segmenter=first.segmenter)
+
+
+def result_from_arrays(arrays: Any, where: str = "silhouettes.npz") -> SilhouetteResult:
+    """A :class:`SilhouetteResult` from :func:`silhouette_arrays` arrays (e.g. an opened npz).
+
+    Args:
+        arrays: Mapping with the ``silhouettes.npz`` keys.
+        where: File name for error messages.
+
+    Returns:
+        The checked result.
+
+    Raises:
+        InputFileError: If a key is missing.
+        ShapeError: If the arrays are inconsistent.
+    """
+    try:
+        shape = [int(v) for v in np.asarray(arrays["masks_shape"]).ravel()]
+        result = SilhouetteResult(
+            packed=np.asarray(arrays["masks"], dtype=np.uint8), width=shape[2],
+            fg_fraction=np.asarray(arrays["fg_fraction"], dtype=np.float64),
+            model_iou=np.asarray(arrays["model_iou"], dtype=np.float64),
+            status=np.asarray(arrays["status"], dtype=np.int8),
+            segmenter=str(arrays["segmenter"]))
+    except (KeyError, IndexError) as e:
+        raise InputFileError(f"{where}: missing or malformed {e}; expected silhouettes.npz "
+                             "arrays (docs/formats.md)") from None
     check_result(result)
     return result
 
