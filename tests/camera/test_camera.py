@@ -101,3 +101,15 @@ def test_device_dtype(device, dtype):
     cam = Camera.from_fov(64, 48, 60.0).to(device)
     uv = cam.project(torch.tensor([[0.1, 0.2, 2.0]], device=device, dtype=dtype))
     assert uv.device.type == device.type and uv.dtype == dtype
+
+
+def test_crop_moves_the_principal_point_and_keeps_distortion():
+    cam = Camera(500.0, 510.0, 320.0, 240.0, 640, 480, distortion=[0.1, 0.0, 0.0, 0.0, 0.0])
+    sub = cam.crop((100, 50, 300, 250))
+    assert (sub.width, sub.height) == (200, 200) and sub.has_distortion
+    pts = torch.tensor([[0.1, -0.2, 2.0], [0.3, 0.1, 3.0]], dtype=torch.float64)
+    full = cam.double().project(pts)
+    torch.testing.assert_close(sub.double().project(pts), full - torch.tensor([100.0, 50.0],
+                                                                              dtype=torch.float64))
+    with pytest.raises(ShapeError, match="crop box"):
+        cam.crop((10, 10, 10, 20))

@@ -248,3 +248,26 @@ def test_bad_options_raise_shape_error():
         rasterize(verts, faces, _camera(), near=0.0)
     with pytest.raises(ShapeError):
         rasterize(verts, faces, _camera(), max_candidates=0)
+
+
+def test_projected_box_bounds_the_rasterised_mask():
+    from torchcap.render import projected_box
+
+    cam = Camera.from_fov(160, 120, 60.0)
+    verts = torch.tensor([[-0.2, -0.1, 2.0], [0.3, -0.15, 2.2], [0.0, 0.25, 1.8]],
+                         dtype=torch.float64)
+    faces = torch.tensor([[0, 1, 2]])
+    box = projected_box(verts, cam, margin=0)
+    assert box is not None
+    x0, y0, x1, y1 = box
+    mask = rasterize(verts, faces, cam.double()).mask
+    ys, xs = torch.nonzero(mask, as_tuple=True)
+    assert x0 <= int(xs.min()) and int(xs.max()) < x1 and y0 <= int(ys.min()) and int(ys.max()) < y1
+    # The crop camera rasterises the same pixels.
+    sub = rasterize(verts, faces, cam.crop(box).double()).mask
+    assert torch.equal(sub, mask[y0:y1, x0:x1])
+    assert projected_box(verts * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64), cam) is None
+    behind = verts.clone()
+    behind[0, 2] = -1.0  # one vertex behind: the whole image
+    assert projected_box(behind, cam) == (0, 0, 160, 120)
+    assert projected_box(verts + torch.tensor([50.0, 0.0, 0.0], dtype=torch.float64), cam) is None

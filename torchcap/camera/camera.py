@@ -161,6 +161,28 @@ class Camera(nn.Module):
         """Write the camera JSON atomically."""
         atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
+    def crop(self, box: tuple[int, int, int, int]) -> Camera:
+        """The camera of the pixels ``box = (x0, y0, x1, y1)`` (end exclusive) of this image.
+
+        Same focal lengths and distortion; the principal point moves by ``(-x0, -y0)``,
+        so a point projects to its pixel in the full image minus ``(x0, y0)``.
+
+        Raises:
+            ShapeError: If the box is empty.
+
+        Example:
+            >>> cam = Camera.from_fov(640, 480, 60.0).crop((100, 50, 300, 250))
+            >>> (cam.width, cam.height), round(float(cam.K[0, 2]), 1)
+            ((200, 200), 219.5)
+        """
+        x0, y0, x1, y1 = (int(v) for v in box)
+        if x1 <= x0 or y1 <= y0:
+            raise ShapeError(f"camera crop box {box} is empty; give (x0, y0, x1, y1), x1 > x0")
+        k = self.K.detach().double().cpu()
+        dist = [float(d) for d in self.distortion.cpu()] if self.has_distortion else None
+        return Camera(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]) - x0, float(k[1, 2]) - y0,
+                      x1 - x0, y1 - y0, distortion=dist)
+
     # ---------------------------------------------------------------- queries
     @property
     def has_distortion(self) -> bool:

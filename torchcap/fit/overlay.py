@@ -25,7 +25,7 @@ from torchcap.detect.frames import FrameSource
 from torchcap.detect.overlay import draw_bones
 from torchcap.errors import ShapeError
 from torchcap.io.video import open_video_writer
-from torchcap.render import overlay, rasterize, shade
+from torchcap.render import overlay, projected_box, rasterize, shade
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template
 
@@ -36,33 +36,6 @@ POSE_CHUNK = 32
 """Frames skinned per call (bounds memory on long videos)."""
 
 _JOINT_COLOUR = (40, 230, 40)  # BGR
-
-
-def _sub_camera(camera: Camera, box: tuple[int, int, int, int]) -> Camera:
-    x0, y0, x1, y1 = box
-    k = camera.K.detach().double().cpu()
-    return Camera(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]) - x0, float(k[1, 2]) - y0,
-                  x1 - x0, y1 - y0)
-
-
-def _mesh_box(verts: torch.Tensor, camera: Camera, margin: int = 2
-              ) -> tuple[int, int, int, int] | None:
-    """Pixel box ``(x0, y0, x1, y1)`` (exclusive end) of the vertices in front of the camera."""
-    in_front = verts[:, 2] > 1e-3
-    if not bool(in_front.any()):
-        return None
-    if not bool(in_front.all()):  # geometry clipped at the near plane may reach anywhere
-        return 0, 0, camera.width, camera.height
-    k = camera.K.detach().to(verts)
-    u = k[0, 0] * verts[:, 0] / verts[:, 2] + k[0, 2]
-    v = k[1, 1] * verts[:, 1] / verts[:, 2] + k[1, 2]
-    x0 = max(0, int(np.floor(float(u.min()))) - margin)
-    y0 = max(0, int(np.floor(float(v.min()))) - margin)
-    x1 = min(camera.width, int(np.ceil(float(u.max()))) + margin + 1)
-    y1 = min(camera.height, int(np.ceil(float(v.max()))) + margin + 1)
-    if x1 <= x0 or y1 <= y0:
-        return None
-    return x0, y0, x1, y1
 
 
 def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Tensor,
@@ -83,11 +56,11 @@ def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Te
     Returns:
         ``frame``.
     """
-    box = _mesh_box(verts, camera)
+    box = projected_box(verts, camera)
     if box is None:
         return frame
     x0, y0, x1, y1 = box
-    sub = _sub_camera(camera, box)
+    sub = camera.crop(box)
     frags = rasterize(verts, faces, sub)
     if not bool(frags.mask.any()):
         return frame

@@ -304,6 +304,18 @@ def config_yaml(config: Config) -> str:
     return head + yaml.safe_dump(config.to_dict(), sort_keys=False)
 
 
+def messenger(log: Callable[[str], Any] | None, quiet: bool) -> Callable[[str], None]:
+    """Where a command's one-line messages go: ``log``, else stderr unless ``quiet``."""
+
+    def say(msg: str) -> None:
+        if log is not None:
+            log(msg)
+        elif not quiet:
+            print(msg, file=sys.stderr)
+
+    return say
+
+
 def silhouette_key(source: dict[str, Any], params: torch.Tensor, camera: Camera, cfg: Config,
                    segmenter: str, prob: np.ndarray | None) -> str:
     """The checkpoint key of the silhouette stage: a hash of everything its masks depend on.
@@ -385,12 +397,7 @@ def run_fit(
             a rig, a non-finite fitted value.
     """
     t_start = time.perf_counter()
-    def say(msg: str) -> None:
-        if log is not None:
-            log(msg)
-        elif not quiet:
-            print(msg, file=sys.stderr)
-
+    say = messenger(log, quiet)
     stage_names = parse_stages(stages)
     asked = parse_stages_raw(stages)
     added = [s for s in stage_names if s not in asked]

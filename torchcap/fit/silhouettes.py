@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -315,16 +314,11 @@ def run_segment(
         TorchcapError: On bad input, with a one-line message (missing inputs,
             frame counts that differ, a bad segmenter name, ...).
     """
-    from torchcap.fit.pipeline import load_template, open_frames
+    from torchcap.fit.pipeline import load_template, messenger, open_frames
     from torchcap.io.masks import load_masks
 
     t_start = time.perf_counter()
-
-    def say(msg: str) -> None:
-        if log is not None:
-            log(msg)
-        elif not quiet:
-            print(msg, file=sys.stderr)
+    say = messenger(log, quiet)
 
     seg_name = check_segmenter(segmenter)
     cfg = load_config(config, list(overrides))

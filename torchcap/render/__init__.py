@@ -8,7 +8,7 @@ from torchcap.render.contact_sheet import (
     render_views,
     save_png,
 )
-from torchcap.render.rasterize import Fragments, rasterize
+from torchcap.render.rasterize import Fragments, projected_box, rasterize
 from torchcap.render.shading import as_float_image, overlay, render_mesh, shade, to_uint8
 from torchcap.render.silhouette import (
     BoundaryVertices,
@@ -28,6 +28,7 @@ __all__ = [
     "contour_generator",
     "overlay",
     "place_in_view",
+    "projected_box",
     "rasterize",
     "render_mesh",
     "render_views",

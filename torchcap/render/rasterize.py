@@ -31,6 +31,7 @@ the pinhole matrix ``K`` only, so render over undistorted images.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -378,3 +379,38 @@ def _ray_triangle(
     b2 = (dx * qx + dy * qy + dz * qz) * inv_det
     t = (e2x * qx + e2y * qy + e2z * qz) * inv_det
     return t, torch.stack([1.0 - b1 - b2, b1, b2], dim=-1)
+
+
+def projected_box(vertices: torch.Tensor, camera: Camera, margin: int = 2,
+                  near: float = DEFAULT_NEAR) -> tuple[int, int, int, int] | None:
+    """Pixel box ``(x0, y0, x1, y1)`` (end exclusive) of a mesh's projection, clipped to the image.
+
+    For rasterising only the part of the image a mesh covers (with
+    :meth:`~torchcap.camera.Camera.crop`); pinhole projection, ``margin`` pixels added.
+
+    Args:
+        vertices: Camera-frame vertices ``(V, 3)``.
+        camera: The camera.
+        margin: Pixels added on every side (``>= 0``).
+        near: Vertices with ``z <= near`` count as behind the camera.
+
+    Returns:
+        The box; the whole image when some vertices are behind the camera and some
+        in front (geometry cut at the near plane may reach anywhere); ``None`` when
+        every vertex is behind the camera or the box misses the image.
+    """
+    in_front = vertices[:, 2] > near
+    if not bool(in_front.any()):
+        return None
+    if not bool(in_front.all()):
+        return 0, 0, camera.width, camera.height
+    k = camera.K.detach().to(vertices)
+    u = k[0, 0] * vertices[:, 0] / vertices[:, 2] + k[0, 2]
+    v = k[1, 1] * vertices[:, 1] / vertices[:, 2] + k[1, 2]
+    x0 = max(0, math.floor(float(u.min())) - margin)
+    y0 = max(0, math.floor(float(v.min())) - margin)
+    x1 = min(camera.width, math.ceil(float(u.max())) + margin + 1)
+    y1 = min(camera.height, math.ceil(float(v.max())) + margin + 1)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1

@@ -37,7 +37,7 @@ from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, InputFileError, ShapeError
 from torchcap.io.video import open_video_writer
-from torchcap.render import rasterize, skeleton_mask
+from torchcap.render import projected_box, rasterize, skeleton_mask
 from torchcap.rig.joints import NUM_PARAMS
 from torchcap.rig.template import Template
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
@@ -138,33 +138,6 @@ def check_segmenter(name: str) -> str:
     return key
 
 
-def _sub_camera(camera: Camera, box: tuple[int, int, int, int]) -> Camera:
-    x0, y0, x1, y1 = box
-    k = camera.K.detach().double().cpu()
-    return Camera(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]) - x0, float(k[1, 2]) - y0,
-                  x1 - x0, y1 - y0)
-
-
-def _projected_box(verts: torch.Tensor, camera: Camera, margin: int = 2
-                   ) -> tuple[int, int, int, int] | None:
-    """Pixel box ``(x0, y0, x1, y1)`` (exclusive end) of the vertices, clipped to the image."""
-    in_front = verts[:, 2] > MIN_DEPTH_M
-    if not bool(in_front.any()):
-        return None
-    if not bool(in_front.all()):  # geometry clipped at the near plane may reach anywhere
-        return 0, 0, camera.width, camera.height
-    k = camera.K.detach().to(verts)
-    u = k[0, 0] * verts[:, 0] / verts[:, 2] + k[0, 2]
-    v = k[1, 1] * verts[:, 1] / verts[:, 2] + k[1, 2]
-    x0 = max(0, int(np.floor(float(u.min()))) - margin)
-    y0 = max(0, int(np.floor(float(v.min()))) - margin)
-    x1 = min(camera.width, int(np.ceil(float(u.max()))) + margin + 1)
-    y1 = min(camera.height, int(np.ceil(float(v.max()))) + margin + 1)
-    if x1 <= x0 or y1 <= y0:
-        return None
-    return x0, y0, x1, y1
-
-
 def model_mask(verts: torch.Tensor, faces: torch.Tensor, camera: Camera) -> np.ndarray:
     """Rasterise a posed mesh into a full-frame mask, working in its projected box only.
 
@@ -181,11 +154,11 @@ def model_mask(verts: torch.Tensor, faces: torch.Tensor, camera: Camera) -> np.n
         ShapeError: If the vertices are not finite or shapes are wrong.
     """
     out = np.zeros((camera.height, camera.width), dtype=bool)
-    box = _projected_box(verts, camera)
+    box = projected_box(verts, camera, near=MIN_DEPTH_M)
     if box is None:
         return out
     x0, y0, x1, y1 = box
-    frags = rasterize(verts, faces, _sub_camera(camera, box))
+    frags = rasterize(verts, faces, camera.crop(box))
     out[y0:y1, x0:x1] = frags.mask.detach().cpu().numpy()
     return out
 
