@@ -149,12 +149,14 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
 
     bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
     mh = data / "mesh" / "makehuman_hm08"
+    tmpdir = tempfile.TemporaryDirectory()
+    photo = _crowd_photo(data, Path(tmpdir.name))
     cases = [
         ("CMU walk, default template, loose shirt, room", None,
          SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
-        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40, DAVIS photo", mh,
+        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40, DAVIS crowd photo", mh,
          SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=3, yaw_deg=60.0, fov_deg=40.0,
-                      background=str(data.joinpath(*DAVIS) / "JPEGImages" / "00000.jpg"))),
+                      background=str(photo))),
         ("procedural jumping jack, default template, loose shirt", None,
          SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5)),
     ]
@@ -186,7 +188,21 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                                                                          strict=True)]))
             rows.append(row)
             print(name, row, flush=True)
+    tmpdir.cleanup()
     return rows
+
+
+def _crowd_photo(data: Path, folder: Path) -> Path:
+    """DAVIS dance-twirl frame 0 with the dancer inpainted away (its mask grown by 9 px): a
+    cluttered background of seated people in which no one stands where the subject walks."""
+    root = data.joinpath(*DAVIS)
+    img = cv2.imread(str(root / "JPEGImages" / "00000.jpg"))
+    mask = cv2.imread(str(root / "Annotations" / "00000.png"), cv2.IMREAD_GRAYSCALE) > 127
+    grown = cv2.dilate(mask.astype(np.uint8) * 255,
+                       cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (19, 19)))
+    path = folder / "crowd.png"
+    cv2.imwrite(str(path), cv2.inpaint(img, grown, 7, cv2.INPAINT_TELEA))
+    return path
 
 
 def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
