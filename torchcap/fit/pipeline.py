@@ -304,6 +304,36 @@ def config_yaml(config: Config) -> str:
     return head + yaml.safe_dump(config.to_dict(), sort_keys=False)
 
 
+def estimate_pose(detections: DetectionResult, template: Template, camera: Camera, cfg: Config,
+                  *, quiet: bool = False) -> Any:
+    """The batch pose estimation of ``fit`` and ``segment``, with its progress bar.
+
+    Args:
+        detections: The clip's detections.
+        template: The actor template (its skeleton is copied, never changed).
+        camera: The camera.
+        cfg: The configuration (``pose`` section).
+        quiet: No progress bar.
+
+    Returns:
+        The :class:`~torchcap.pose.MotionEstimate`.
+    """
+    from torchcap.pose import estimate_motion
+
+    bar = Progress(detections.num_frames, "pose", enabled=not quiet)
+
+    def step(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.done)
+
+    try:
+        # A copy: the estimator may convert the skeleton it gets (Module.double() is in place).
+        return estimate_motion(detections, copy.deepcopy(template.skeleton), camera, cfg.pose,
+                               progress=step)
+    finally:
+        bar.close()
+
+
 def messenger(log: Callable[[str], Any] | None, quiet: bool) -> Callable[[str], None]:
     """Where a command's one-line messages go: ``log``, else stderr unless ``quiet``."""
 
@@ -472,18 +502,7 @@ def run_fit(
 
     # ---- pose
     t0 = time.perf_counter()
-    from torchcap.pose import estimate_motion
-
-    pose_bar = Progress(n, "pose", enabled=not quiet)
-
-    def pose_step(done: int, total: int) -> None:
-        pose_bar.total = total
-        pose_bar.update(done - pose_bar.done)
-
-    # A copy: the estimator may convert the skeleton it gets (Module.double() works in place).
-    est = estimate_motion(detections, copy.deepcopy(tmpl.skeleton), camera, cfg.pose,
-                          progress=pose_step)
-    pose_bar.close()
+    est = estimate_pose(detections, tmpl, camera, cfg, quiet=quiet)
     timings["pose"] = time.perf_counter() - t0
     arrays = motion_arrays(est, tmpl.skeleton, camera, fps)
 
@@ -544,11 +563,14 @@ __all__ = [
     "check_finite_frames",
     "config_yaml",
     "default_out_dir",
+    "estimate_pose",
     "load_template",
+    "messenger",
     "motion_arrays",
     "open_frames",
     "parse_stages",
     "parse_stages_raw",
     "resolve_camera",
     "run_fit",
+    "silhouette_key",
 ]

@@ -11,7 +11,6 @@ scores the result (``segment.json``).
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import time
@@ -408,21 +407,13 @@ def run_segment(
             source = "motion"
         else:
             assert det is not None  # checked above: motion, detections or model masks
-            from torchcap.pose import estimate_motion
+            from torchcap.fit.pipeline import estimate_pose
 
             t0 = time.perf_counter()
             if not bool(np.asarray(det.valid).any()):
                 raise InputFileError(f"--detections {detections}: no person was found in any of "
                                      f"its {det.num_frames} frames")
-            pose_bar = Progress(det.num_frames, "pose", enabled=not quiet)
-
-            def pose_step(done: int, total: int) -> None:
-                pose_bar.total = total
-                pose_bar.update(done - pose_bar.done)
-
-            est = estimate_motion(det, copy.deepcopy(tmpl.skeleton), camera, cfg.pose,
-                                  progress=pose_step)
-            pose_bar.close()
+            est = estimate_pose(det, tmpl, camera, cfg, quiet=quiet)
             params = torch.as_tensor(np.asarray(est.params.detach().cpu()), dtype=torch.float64)
             timings["pose"] = time.perf_counter() - t0
             source = "detections"
