@@ -244,21 +244,27 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
     from torchcap.silhouette import grabcut_opencv, make_trimap, postprocess, radii_for
     from torchcap.silhouette import segment_frame as seg
 
-    cfg = SilhouetteConfig()
+    base = SilhouetteConfig()
     n = d["frames"]
     idx = [int(i) for i in np.linspace(1, n - 1, count).round()]
     rows = []
-    for label, size in (("854x480", (854, 480)), ("1920x1080 (DAVIS resized)", (1920, 1080))):
-
+    cases = (("854x480", (854, 480), base, True),
+             ("1920x1080 (DAVIS resized), default", (1920, 1080), base, True),
+             ("1920x1080, max_crop_px 0 (full resolution)", (1920, 1080),
+              replace(base, max_crop_px=0), False))
+    for label, size, cfg, full in cases:
         masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
                  for i in idx]
-        t_mm = _model_mask_ms(d, idx, size)
-        morph = _morphology_ms(masks)
+        extra: dict[str, float] = {}
+        if full:  # the parts that do not depend on the segmenter's settings, once per size
+            extra = {"model_masks": _model_mask_ms(d, idx, size), **_morphology_ms(masks)}
         parts: dict[str, float] = {}
         t_tri = t_seg = t_cv = 0.0
+        ious, ious_cv = [], []
         for j, i in enumerate(idx):
             img, prev = _resize(d["images"][i], size), _resize(d["images"][i - 1], size)
             prob = cv2.resize(d["det"].segmentation[i], size, interpolation=cv2.INTER_LINEAR)
+            truth = _resize(d["truth"][i], size, True)
             t0 = time.perf_counter()
             m, r = masks[j]
             _, e, dd = radii_for(m, cfg)
@@ -266,15 +272,20 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
             t_tri += time.perf_counter() - t0
             p = prob.astype(np.float64) / 255.0
             t0 = time.perf_counter()
-            seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
+            out = seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
             t_seg += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            postprocess(grabcut_opencv(img, tri, iterations=5), tri)
-            t_cv += time.perf_counter() - t0
+            ious.append(iou(out, truth))
+            if full:
+                t0 = time.perf_counter()
+                ref = postprocess(grabcut_opencv(img, tri, iterations=5), tri)
+                t_cv += time.perf_counter() - t0
+                ious_cv.append(iou(ref, truth))
         k = len(idx)
-        row = {"size": label, "frames": k, "model_masks": t_mm, "trimap": 1000 * t_tri / k,
-               **morph, "segment": 1000 * t_seg / k,
-               "opencv": 1000 * t_cv / k, **{p: 1000 * v / k for p, v in parts.items()}}
+        row = {"size": label, "frames": k, "trimap": 1000 * t_tri / k, **extra,
+               "segment": 1000 * t_seg / k, "iou": float(np.mean(ious)),
+               **{p: 1000 * v / k for p, v in parts.items()}}
+        if full:
+            row.update(opencv=1000 * t_cv / k, iou_cv=float(np.mean(ious_cv)))
         rows.append(row)
         print(row, flush=True)
     return rows
@@ -339,16 +350,22 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
                          f"{r['no_motion']:.3f} | {r['no_prob']:.3f} | {r['opencv']:.3f} | "
                          f"{r['model']:.3f} |")
     if sp:
-        lines += ["", "Speed, ms per frame (DAVIS frames with their full-chain trimaps; person-"
-                  "probability and motion cues on). Target: segmentation <= 150 ms at 854x480.",
+        lines += ["", f"Speed, ms per frame ({sp[0]['frames']} DAVIS frames with their "
+                  "full-chain trimaps, person-probability and motion cues on), and the mean IoU "
+                  "of those frames. Target: segmentation <= 150 ms at 854x480. By default crops "
+                  "taller than `max_crop_px` = 540 rows are segmented at 540 rows (1080p; 854x480 "
+                  "crops are smaller and unaffected).",
                   "", "| frame size | model masks M, R | trimap | GMM | graph | max-flow | "
-                  "post | **torchcap segment** | baseline cv2.grabCut (5 it.) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "post | **torchcap segment** | IoU | baseline cv2.grabCut (5 it.) | its IoU |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in sp:
+            mm = f"{r['model_masks']:.1f}" if "model_masks" in r else "-"
+            cv = (f"{r['opencv']:.1f} | {r['iou_cv']:.3f}" if "opencv" in r else "- | -")
             lines.append(
-                f"| {r['size']} | {r['model_masks']:.1f} | {r['trimap']:.1f} | "
+                f"| {r['size']} | {mm} | {r['trimap']:.1f} | "
                 f"{r.get('gmm', 0):.1f} | {r.get('graph', 0):.1f} | {r.get('maxflow', 0):.1f} | "
-                f"{r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['opencv']:.1f} |")
+                f"{r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['iou']:.3f} | {cv} |")
+        sp = [r for r in sp if "morph_dt" in r]
         lines += ["", "Trimap morphology, erosion + dilation of M over the full frame (the "
                   "trimap itself works in the box of M): "
                   + "; ".join(f"{r['size']}: exact distance transforms (used) "

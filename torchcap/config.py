@@ -74,6 +74,7 @@ class SilhouetteConfig:
     motion_weight: float = 50.0
     motion_threshold: float = 8.0
     person_prob_weight: float = 3.0
+    max_crop_px: int = 540
 
 
 @dataclass(frozen=True)

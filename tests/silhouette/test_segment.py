@@ -298,3 +298,21 @@ def test_davis_dance_twirl_ground_truth_trimap_with_motion():
     # map: mean 0.768 on these frames, against 0.759 for grabcut_opencv (5 iterations) on the
     # same trimaps; 0.771 without the motion cue. (With the detector's map: test_stage/bench.)
     assert np.mean(scores) > 0.75, scores
+
+
+def test_tall_crops_are_segmented_at_max_crop_px_rows() -> None:
+    img, truth = red_disc_scene()
+    m = disc(*truth.shape, 50, 58, 27)  # the "model": 2 px off, 2 px too big
+    tri = make_trimap(m, np.zeros_like(m), erode_px=4, dilate_px=8)
+    full = segment_frame(img, tri, config=replace(SilhouetteConfig(), max_crop_px=0))
+    parts: dict[str, float] = {}
+    small = segment_frame(img, tri, config=replace(SilhouetteConfig(), max_crop_px=40),
+                          timings=parts)
+    assert set(parts) == {"graph", "gmm", "maxflow", "post"}
+    assert iou(small, truth) > 0.9 and iou(small, full) > 0.93
+    assert small[tri == FG].all() and not small[tri == BG].any()  # hard labels at full size
+    # The default (540 rows) leaves crops this small at full resolution.
+    np.testing.assert_array_equal(segment_frame(img, tri), full)
+    for bad in (-1, 2.5):
+        with pytest.raises(ConfigError, match="max_crop_px"):
+            segment_frame(img, tri, config=replace(SilhouetteConfig(), max_crop_px=bad))

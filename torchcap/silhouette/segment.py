@@ -28,6 +28,7 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import cv2
 import maxflow
@@ -268,6 +269,9 @@ def _check_config(config: SilhouetteConfig) -> None:
             "silhouette gmm_components and iterations must be >= 1, got "
             f"{config.gmm_components}, {config.iterations}"
         )
+    if config.max_crop_px < 0 or int(config.max_crop_px) != config.max_crop_px:
+        raise ConfigError(f"silhouette max_crop_px must be an integer >= 0, got "
+                          f"{config.max_crop_px}")
     for name in ("smoothness", "motion_weight", "motion_threshold", "person_prob_weight"):
         value = float(getattr(config, name))
         if not np.isfinite(value) or value < 0:
@@ -348,6 +352,11 @@ def segment_frame(
         out[y0:y1, x0:x1] = fg0
         return postprocess(out, t)
 
+    if config.max_crop_px and y1 - y0 > config.max_crop_px:
+        out[y0:y1, x0:x1] = _segment_reduced(img, t, prev_image, p_full if use_prob else None,
+                                             (x0, y0, x1, y1), config, seed, timings)
+        return out
+
     crop = np.ascontiguousarray(img[y0:y1, x0:x1])
     h, w = sub.shape
     xt = np.empty((3, h * w), dtype=np.float32)  # colours, one channel per row
@@ -407,6 +416,46 @@ def segment_frame(
     # full frame's result (see postprocess: the outside is one background region joined to
     # the image border, like the crop's 1-px padding).
     out[y0:y1, x0:x1] = postprocess(fg.reshape(h, w), sub)
+    clock.lap("post")
+    return out
+
+
+def _segment_reduced(
+    img: np.ndarray,
+    t: np.ndarray,
+    prev_image: np.ndarray | None,
+    prob: np.ndarray | None,
+    box: tuple[int, int, int, int],
+    config: SilhouetteConfig,
+    seed: int,
+    timings: dict[str, float] | None,
+) -> np.ndarray:
+    """Segment the crop ``box`` at ``config.max_crop_px`` rows, return its mask at full size.
+
+    The crop's image, previous image and probabilities are resized with area
+    averaging and its trimap with nearest neighbours; the reduced labelling is
+    upsampled bilinearly (threshold 0.5), the full-size trimap's hard labels are
+    put back and the crop is post-processed at full size.
+    """
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    scale = config.max_crop_px / h
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+
+    def small(a: np.ndarray, nearest: bool = False) -> np.ndarray:
+        interp = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
+        return cv2.resize(np.ascontiguousarray(a[y0:y1, x0:x1]), size, interpolation=interp)
+
+    sub = t[y0:y1, x0:x1]
+    reduced = segment_frame(
+        small(img), small(t, nearest=True),
+        prev_image=None if prev_image is None else small(prev_image),
+        prob=None if prob is None else np.clip(small(prob), 0.0, 1.0),
+        config=replace(config, max_crop_px=0), seed=seed, margin_px=0, timings=timings)
+    clock = _Clock(timings)
+    up = cv2.resize(reduced.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
+    up = (up | (sub == FG)) & (sub != BG)
+    out = postprocess(up, sub)
     clock.lap("post")
     return out
 
