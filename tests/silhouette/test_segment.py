@@ -20,7 +20,7 @@ from torchcap.silhouette import (
     segment_frame,
     temporal_gradient,
 )
-from torchcap.silhouette.segment import _band_graph
+from torchcap.silhouette.segment import _band_graph, _edge_weights
 
 DAVIS_TEST_FRAMES = (0, 20, 40, 60, 80)
 RED = np.array([30.0, 30.0, 200.0])  # BGR
@@ -167,9 +167,8 @@ def test_band_graph_uses_pairwise_weights(seed: int):
     labels = rng.choice(np.array([BG, FG, PROB_BG]), size=(h, w), p=[0.3, 0.3, 0.4])
     hard_fg, hard_bg = labels == FG, labels == BG
     planes = np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32)
-    i, j, wij, extra_bg, extra_fg = _band_graph(
-        planes, hard_fg, hard_bg, 50.0, static=g < 8.0, motion_weight=25.0
-    )
+    w32 = _edge_weights(planes, 50.0, g < 8.0, 25.0, np.float32)
+    i, j, wij, extra_bg, extra_fg = _band_graph(w32, hard_fg, hard_bg)
     ids = -np.ones((h, w), int)
     band = ~(hard_fg | hard_bg)
     ids[band] = np.arange(int(band.sum()))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import cv2
 import maxflow
@@ -79,8 +80,8 @@ def temporal_gradient(image_bgr: np.ndarray, prev_image: np.ndarray) -> np.ndarr
     prev = _check_image(prev_image, "prev_image")
     if prev.shape != img.shape:
         raise ShapeError(f"prev_image {prev.shape} and image {img.shape} must have the same shape")
-    diff = np.abs(img.astype(np.int16) - prev.astype(np.int16))
-    return diff.max(axis=2).astype(np.float64)
+    d = cv2.absdiff(img, prev)
+    return np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]).astype(np.float64)
 
 
 def _shifted_pairs(a: np.ndarray, dy: int, dx: int) -> tuple[tuple[slice, slice], np.ndarray]:
@@ -90,6 +91,55 @@ def _shifted_pairs(a: np.ndarray, dy: int, dx: int) -> tuple[tuple[slice, slice]
     xs = slice(max(0, -dx), w - max(0, dx))
     q = a[dy:h, max(0, dx) : w - max(0, -dx)]
     return (ys, xs), q
+
+
+def _edge_weights(
+    planes: np.ndarray,
+    smoothness: float,
+    static: np.ndarray | None,
+    motion_weight: float,
+    dtype: type[np.floating[Any]],
+) -> list[np.ndarray]:
+    """The pairwise weights of :func:`pairwise_weights`, one array per direction.
+
+    Args:
+        planes: ``(3, H, W)`` image, one colour channel per plane (integer values).
+        smoothness: GrabCut's ``gamma``.
+        static: Bool ``(H, W)``, pixels whose temporal gradient is below the
+            threshold, or ``None`` for no motion term.
+        motion_weight: Weight added between two static neighbours.
+        dtype: ``np.float32`` or ``np.float64``, the precision of the weights.
+
+    Returns:
+        For each ``(dy, dx)`` of :data:`NEIGHBOUR_OFFSETS`, the weights of the
+        edges from the pixels ``sl`` of :func:`_shifted_pairs` to their
+        neighbours, shape of ``planes[0][sl]``.
+    """
+    sqs = []
+    total = 0.0
+    for dy, dx in NEIGHBOUR_OFFSETS:
+        sl, q = _shifted_pairs(planes[0], dy, dx)
+        sq = np.subtract(planes[0][sl], q, dtype=dtype)
+        sq *= sq
+        d = np.empty_like(sq)
+        for c in (1, 2):
+            sl, q = _shifted_pairs(planes[c], dy, dx)
+            np.subtract(planes[c][sl], q, out=d)
+            d *= d
+            sq += d  # exact: integers below 2**24
+        sqs.append(sq)
+        total += float(sq.sum(dtype=np.float64))  # exact
+    n_pairs = sum(sq.size for sq in sqs)
+    mean_sq = total / n_pairs if n_pairs else 0.0
+    beta = 1.0 / (2.0 * mean_sq) if mean_sq > 0 else 0.0
+    for (dy, dx), wk in zip(NEIGHBOUR_OFFSETS, sqs, strict=True):  # in place: sq -> weight
+        wk *= dtype(-beta)
+        np.exp(wk, out=wk)
+        wk *= dtype(smoothness / float(np.hypot(dy, dx)))
+        if static is not None and motion_weight > 0:
+            sl, q_static = _shifted_pairs(static, dy, dx)
+            np.add(wk, dtype(motion_weight), out=wk, where=static[sl] & q_static)
+    return sqs
 
 
 def pairwise_weights(
@@ -126,7 +176,7 @@ def pairwise_weights(
         ShapeError: If the image or gradient has a wrong shape.
         ConfigError: If ``smoothness`` or ``motion_weight`` is negative.
     """
-    img = _check_image(image_bgr, "image_bgr").astype(np.float64)
+    img = _check_image(image_bgr, "image_bgr")
     if smoothness < 0 or motion_weight < 0:
         raise ConfigError(
             f"smoothness and motion_weight must be >= 0, got {smoothness}, {motion_weight}"
@@ -138,25 +188,12 @@ def pairwise_weights(
         if g.shape != (h, w):
             raise ShapeError(f"gradient {g.shape} must have the image's (H, W) {(h, w)}")
         static = g < motion_threshold
-    sq = np.zeros((len(NEIGHBOUR_OFFSETS), h, w))
-    valid = np.zeros((len(NEIGHBOUR_OFFSETS), h, w), dtype=bool)
-    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
-        sl, q = _shifted_pairs(img, dy, dx)
-        d = img[sl] - q
-        sq[k][sl] = np.einsum("yxc,yxc->yx", d, d)
-        valid[k][sl] = True
-    n_pairs = int(valid.sum())
-    mean_sq = float(sq[valid].sum() / n_pairs) if n_pairs else 0.0
-    beta = 1.0 / (2.0 * mean_sq) if mean_sq > 0 else 0.0
-    out = np.zeros_like(sq)
-    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
-        dist = float(np.hypot(dy, dx))
-        out[k] = np.where(valid[k], smoothness * np.exp(-beta * sq[k]) / dist, 0.0)
-        if static is not None and motion_weight > 0:
-            sl, q_static = _shifted_pairs(static, dy, dx)
-            both = np.zeros((h, w), dtype=bool)
-            both[sl] = static[sl] & q_static
-            out[k] += np.where(both, motion_weight, 0.0)
+    planes = img.transpose(2, 0, 1).astype(np.float64)
+    out = np.zeros((len(NEIGHBOUR_OFFSETS), h, w))
+    weights = _edge_weights(planes, smoothness, static, motion_weight, np.float64)
+    for k, ((dy, dx), wk) in enumerate(zip(NEIGHBOUR_OFFSETS, weights, strict=True)):
+        sl, _ = _shifted_pairs(out[k], dy, dx)
+        out[k][sl] = wk
     return out
 
 
@@ -369,9 +406,8 @@ def segment_frame(
     clock = _Clock(timings)
     static = None
     if prev_image is not None and config.motion_weight > 0:
-        # Same as temporal_gradient(...) < motion_threshold, without the float64 image.
-        d = cv2.absdiff(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
-        static = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2]) < config.motion_threshold
+        grad = temporal_gradient(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
+        static = grad < config.motion_threshold
     n = int(unc.sum())
     prior_fg = np.zeros(n)
     prior_bg = np.zeros(n)
@@ -380,14 +416,10 @@ def segment_frame(
         prior_fg = -config.person_prob_weight * np.log(p)
         prior_bg = -config.person_prob_weight * np.log(1.0 - p)
 
-    ei, ej, ew, extra_bg, extra_fg = _band_graph(
-        xt.reshape(3, h, w),
-        hard_fg,
-        sub == BG,
-        config.smoothness,
-        static=static,
-        motion_weight=config.motion_weight,
+    weights = _edge_weights(
+        xt.reshape(3, h, w), config.smoothness, static, config.motion_weight, np.float32
     )
+    ei, ej, ew, extra_bg, extra_fg = _band_graph(weights, hard_fg, sub == BG)
     graph = _BandCut(n, ei, ej, ew)
     clock.lap("graph")
 
@@ -476,31 +508,19 @@ class _Clock:
 
 
 def _band_graph(
-    planes: np.ndarray,
-    hard_fg: np.ndarray,
-    hard_bg: np.ndarray,
-    smoothness: float,
-    *,
-    static: np.ndarray | None = None,
-    motion_weight: float = 0.0,
+    weights: list[np.ndarray], hard_fg: np.ndarray, hard_bg: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The min-cut graph restricted to the uncertain pixels, with its pairwise weights.
+    """The min-cut graph restricted to the uncertain pixels.
 
-    The weights are those of :func:`pairwise_weights` (``beta`` from all neighbour
-    pairs of the image), computed in float32 and used only for the edges with at
-    least one uncertain end. Hard-constrained pixels are not nodes: an edge from
-    an uncertain pixel ``p`` to a hard foreground pixel becomes part of ``p``'s
-    cost of being background (and to a hard background pixel, of being
-    foreground), which leaves the minimum cut of the full grid unchanged.
+    Hard-constrained pixels are not nodes: an edge from an uncertain pixel ``p``
+    to a hard foreground pixel becomes part of ``p``'s cost of being background
+    (and to a hard background pixel, of being foreground), which leaves the
+    minimum cut of the full grid unchanged.
 
     Args:
-        planes: ``float32 (3, H, W)`` image (or crop), one colour channel per plane.
+        weights: The pairwise weights per direction (:func:`_edge_weights`).
         hard_fg: Bool ``(H, W)``, pixels fixed to foreground.
         hard_bg: Bool ``(H, W)``, pixels fixed to background.
-        smoothness: GrabCut's ``gamma`` (``>= 0``).
-        static: Bool ``(H, W)``, the static pixels of the motion cue (temporal
-            gradient below the threshold), or ``None`` for no motion term.
-        motion_weight: Weight added between two static neighbours (``>= 0``).
 
     Returns:
         ``(i, j, w, extra_bg, extra_fg)``: the node pairs ``i, j (E,)`` and
@@ -509,28 +529,11 @@ def _band_graph(
         extra costs ``extra_bg`` and ``extra_fg`` of labelling it background and
         foreground.
     """
-    _, h, w = planes.shape
+    h, w = hard_fg.shape
     band = ~(hard_fg | hard_bg)
     index = np.full((h, w), -1, dtype=np.int32)
     n = int(band.sum())
     index[band] = np.arange(n, dtype=np.int32)
-    sqs = []
-    total = 0.0
-    for dy, dx in NEIGHBOUR_OFFSETS:
-        sl, q = _shifted_pairs(planes[0], dy, dx)
-        sq = planes[0][sl] - q
-        sq *= sq
-        d = np.empty_like(sq)
-        for c in (1, 2):
-            sl, q = _shifted_pairs(planes[c], dy, dx)
-            np.subtract(planes[c][sl], q, out=d)
-            d *= d
-            sq += d  # exact: integers below 2**24
-        sqs.append(sq)
-        total += float(sq.sum(dtype=np.float64))  # exact, as in pairwise_weights
-    n_pairs = sum(sq.size for sq in sqs)
-    mean_sq = total / n_pairs if n_pairs else 0.0
-    beta = 1.0 / (2.0 * mean_sq) if mean_sq > 0 else 0.0
     ii: list[np.ndarray] = []
     jj: list[np.ndarray] = []
     ww: list[np.ndarray] = []
@@ -538,19 +541,12 @@ def _band_graph(
     bg_w: list[np.ndarray] = []
     fg_at: list[np.ndarray] = []  # node ids, and the weights added to their foreground cost
     fg_w: list[np.ndarray] = []
-    for k, (dy, dx) in enumerate(NEIGHBOUR_OFFSETS):
+    for (dy, dx), wk in zip(NEIGHBOUR_OFFSETS, weights, strict=True):
         sl, q_index = _shifted_pairs(index, dy, dx)
         p_index = index[sl]
         pb, qb = p_index >= 0, q_index >= 0
         if not (pb.any() or qb.any()):
             continue
-        wk = sqs[k]
-        wk *= np.float32(-beta)
-        np.exp(wk, out=wk)
-        wk *= np.float32(smoothness / float(np.hypot(dy, dx)))
-        if static is not None and motion_weight > 0:
-            _, q_static = _shifted_pairs(static, dy, dx)
-            np.add(wk, np.float32(motion_weight), out=wk, where=static[sl] & q_static)
         _, q_fg = _shifted_pairs(hard_fg, dy, dx)
         _, q_bg = _shifted_pairs(hard_bg, dy, dx)
         p_fg, p_bg = hard_fg[sl], hard_bg[sl]
