@@ -147,16 +147,22 @@ def test_fit_stage_names(capsys: pytest.CaptureFixture[str]) -> None:
 # --------------------------------------------------------------- end to end
 
 
-@pytest.mark.slow
-def test_segment_davis_with_ground_truth_model_masks(tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def _davis_frames(tmp_path: Path, n: int) -> tuple[Path, Path]:
+    """Folders linking DAVIS dance-twirl's first ``n`` images and their ground-truth masks."""
     davis = require_shared(*DAVIS)
     imgs, anns = tmp_path / "img", tmp_path / "ann"
     imgs.mkdir()
     anns.mkdir()
-    for i in range(4):
+    for i in range(n):
         (imgs / f"{i:05d}.jpg").symlink_to(davis / "JPEGImages" / f"{i:05d}.jpg")
         (anns / f"{i:05d}.png").symlink_to(davis / "Annotations" / f"{i:05d}.png")
+    return imgs, anns
+
+
+@pytest.mark.slow
+def test_segment_davis_with_ground_truth_model_masks(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    imgs, anns = _davis_frames(tmp_path, 4)
     out = tmp_path / "out"
     assert main(["segment", "--images", str(imgs), "--model-masks", str(anns), "--gt-masks",
                  str(anns), "--out", str(out), "--quiet"]) == 0
@@ -180,13 +186,7 @@ def test_segment_davis_full_chain_from_real_detections(tmp_path: Path,
     """Real BlazePose detections (with person-probability maps) -> batch pose -> trimap ->
     torchcap's GrabCut, scored against DAVIS's masks."""
     require_default_models()
-    davis = require_shared(*DAVIS)
-    imgs, anns = tmp_path / "img", tmp_path / "ann"
-    imgs.mkdir()
-    anns.mkdir()
-    for i in range(12):
-        (imgs / f"{i:05d}.jpg").symlink_to(davis / "JPEGImages" / f"{i:05d}.jpg")
-        (anns / f"{i:05d}.png").symlink_to(davis / "Annotations" / f"{i:05d}.png")
+    imgs, anns = _davis_frames(tmp_path, 12)
     det = tmp_path / "det.npz"
     assert main(["detect", "--images", str(imgs), "--out", str(det), "--segmentation",
                  "--fps", "24", "--quiet"]) == 0
