@@ -131,16 +131,8 @@ def parse_stages(value: str | Sequence[str]) -> tuple[str, ...]:
         >>> parse_stages("silhouette")
         ('pose', 'silhouette')
     """
-    parts = value.split(",") if isinstance(value, str) else list(value)
-    names = [p.strip().lower() for p in parts if p.strip()]
-    if not names:
-        raise ConfigError(f"--stages needs at least one stage; valid stages: {', '.join(STAGES)}")
-    for name in names:
-        if name not in STAGES:
-            raise ConfigError(f"unknown stage {name!r} in --stages; valid stages: "
-                              f"{', '.join(STAGES)}")
-    wanted = set(names)
-    for name in names:
+    wanted = set(parse_stages_raw(value))
+    for name in tuple(wanted):
         wanted.update(STAGE_REQUIRES.get(name, ()))
     return tuple(s for s in STAGES if s in wanted)
 
@@ -155,9 +147,14 @@ def parse_stages_raw(value: str | Sequence[str]) -> tuple[str, ...]:
         >>> parse_stages_raw("silhouette")
         ('silhouette',)
     """
-    parse_stages(value)
     parts = value.split(",") if isinstance(value, str) else list(value)
-    names = {p.strip().lower() for p in parts if p.strip()}
+    names = [p.strip().lower() for p in parts if p.strip()]
+    if not names:
+        raise ConfigError(f"--stages needs at least one stage; valid stages: {', '.join(STAGES)}")
+    for name in names:
+        if name not in STAGES:
+            raise ConfigError(f"unknown stage {name!r} in --stages; valid stages: "
+                              f"{', '.join(STAGES)}")
     return tuple(s for s in STAGES if s in names)
 
 
