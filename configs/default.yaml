@@ -24,6 +24,7 @@ pose:                      # batch-based pose estimation (stage 3)
   pck_radius: 0.1          # PCK radius as a fraction of the 2D bounding-box height
   min_confidence: 0.3      # 2D joints below this confidence carry no data term
   huber_px: 10.0           # Huber threshold per joint: pixels in 2D, huber_px/sqrt(w3d) m in 3D (0 = off)
+  swap_cost: 0.05          # cost of relabelling a limb pair left<->right in one frame (0 = never relabel)
   max_iterations: 30
   ftol: 1.0e-3             # stop a window when one step lowers its cost by less than this fraction
 

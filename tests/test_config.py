@@ -53,6 +53,8 @@ def test_bad_values(tmp_path):
         load_config(overrides=["pose.w3d=true"])
     with pytest.raises(ConfigError, match="non-negative"):
         load_config(overrides=["surface.w_arap=-1"])
+    with pytest.raises(ConfigError, match="pose.swap_cost must be non-negative"):
+        load_config(overrides=["pose.swap_cost=-0.1"])
     with pytest.raises(ConfigError, match="section.key=value"):
         parse_override("pose.window")
     with pytest.raises(ConfigError, match="section.key"):

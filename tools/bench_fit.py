@@ -61,6 +61,28 @@ def scores(est: Any, gt: torch.Tensor) -> dict[str, float]:
             "init_ms": 1000 * est.timings["init"] / j.shape[0]}
 
 
+LABELS = {"full": "E2d + E3d + Ed (ours)",
+          "per_frame": "per frame, no Ed (baseline)",
+          "per_frame_sides": "per frame, no Ed, sides relabelled as ours",
+          "no_sides": "no left/right relabelling (ablation)",
+          "no_e3d": "no E3d (ablation)"}
+
+
+def relabelled(det: Any) -> Any:
+    """``det`` with its 2D limb pairs relabelled as the batch stage does (``consistent_sides``)."""
+    import dataclasses
+
+    from torchcap.config import PoseConfig
+    from torchcap.pose import consistent_sides, swap_sides
+
+    cfg = PoseConfig()
+    j2, c2 = torch.from_numpy(det.joints2d), torch.from_numpy(det.conf2d)
+    marks = consistent_sides(j2, c2, torch.from_numpy(det.valid), cost=cfg.swap_cost,
+                             min_confidence=cfg.min_confidence)
+    return dataclasses.replace(det, joints2d=swap_sides(j2, marks).numpy(),
+                               conf2d=swap_sides(c2, marks).numpy())
+
+
 def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
     from torchcap.camera.camera import Camera
     from torchcap.config import PoseConfig
@@ -93,11 +115,16 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
             row: dict[str, Any] = {"name": name, "frames": int(truth.shape[0])}
             for key, cfg, per_frame in (("full", PoseConfig(), False),
                                         ("per_frame", PoseConfig(), True),
+                                        ("per_frame_sides", PoseConfig(), True),
+                                        ("no_sides", PoseConfig(swap_cost=0.0), False),
                                         ("no_e3d", PoseConfig(w3d=0.0), False)):
-                est = estimate_motion(det, rig.skeleton, cam, cfg, per_frame=per_frame)
+                data = relabelled(det) if key == "per_frame_sides" else det
+                est = estimate_motion(data, rig.skeleton, cam, cfg, per_frame=per_frame)
                 row[key] = scores(est, truth)
+                if key == "full":
+                    row["swapped"] = tuple(int(x) for x in est.swapped.sum(0))
             rows.append(row)
-            print(name, {k: row[k] for k in ("full", "per_frame", "no_e3d")}, flush=True)
+            print(name, {k: row[k] for k in LABELS}, flush=True)
     return rows
 
 
@@ -213,7 +240,11 @@ def real_video(data: Path) -> dict[str, Any] | None:
     single = estimate_motion(det, template.skeleton, camera, PoseConfig(), per_frame=True)
     n = full.joints3d.shape[0]
     conf = det.conf2d >= PoseConfig().min_confidence
-    err = np.linalg.norm(full.detector_joints2d.numpy() - det.joints2d, axis=-1)
+    from torchcap.pose import swap_sides
+
+    # against the detections as the fit used them (limb pairs relabelled where it swapped them)
+    used = swap_sides(torch.from_numpy(det.joints2d), torch.from_numpy(full.swapped)).numpy()
+    err = np.linalg.norm(full.detector_joints2d.numpy() - used, axis=-1)
     return {"frames": n, "found": int(det.valid.sum()),
             "reproj_px": float(err[conf & det.valid[:, None]].mean()),
             "detect_ms": 1000 * t_det / n,
@@ -255,18 +286,22 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
         "| sequence | fit | root-relative | camera space | PA | accel | reproj (px) |",
         "|---|---|---|---|---|---|---|",
     ]
-    labels = {"full": "E2d + E3d + Ed (ours)", "per_frame": "per frame, no Ed (baseline)",
-              "no_e3d": "no E3d (ablation)"}
     for row in syn:
-        for key, label in labels.items():
+        for key, label in LABELS.items():
             s = row[key]
             lines.append(f"| {row['name']} ({row['frames']} frames) | {label} | {s['rr']:.1f} | "
                          f"{s['cam']:.1f} | {s['pa']:.1f} | {s['accel']:.2f} | "
                          f"{s['reproj']:.2f} |")
     if syn:
         ratio = [r["full"]["accel"] / r["per_frame"]["accel"] for r in syn]
+        sides = [r["full"]["accel"] / r["per_frame_sides"]["accel"] for r in syn]
         lines += ["", "Acceleration error, ours / per-frame: "
-                  + ", ".join(f"{x:.2f}" for x in ratio) + " (target <= 0.5)."]
+                  + ", ".join(f"{x:.2f}" for x in ratio) + " (target <= 0.5); against per-frame "
+                  "fitting of the relabelled detections: " + ", ".join(f"{x:.2f}" for x in sides)
+                  + "."]
+        swaps = [r["swapped"] for r in syn]
+        lines += ["", "Frames with a limb pair relabelled (arms, legs): "
+                  + ", ".join(f"{a}, {b}" for a, b in swaps) + "."]
     if h is not None:
         lines += ["", f"Human3.6M, {h['frames']} frames fitted one by one (E2d + E3d, no Ed, "
                   "default template sized from the detections), 12 limb joints: camera space "

@@ -57,6 +57,7 @@ class PoseConfig:
     pck_radius: float = 0.1
     min_confidence: float = 0.3
     huber_px: float = 10.0
+    swap_cost: float = 0.05
     max_iterations: int = 30
     ftol: float = 1e-3
 
@@ -134,6 +135,7 @@ class Config:
         _require(0 <= p.overlap < p.window, "pose.overlap must be in [0, pose.window)")
         _require(1 <= p.dct_k <= p.window, "pose.dct_k must be in [1, pose.window]")
         _require(0.0 <= p.pck_threshold <= 1.0, "pose.pck_threshold must be in [0, 1]")
+        _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
         _require(self.surface.graph_nodes >= 4, "surface.graph_nodes must be >= 4")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")

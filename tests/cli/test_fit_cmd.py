@@ -163,7 +163,7 @@ def test_fit_end_to_end_on_synth(tmp_path: Path, real_models: Path,
         shapes = {"params": (n, 33), "joints3d": (n, 16, 3), "joints2d": (n, 16, 2),
                   "K": (3, 3), "joint_names": (16,), "param_names": (33,), "fps": (),
                   "frame": (), "valid": (n,), "e2d": (n,), "e3d": (n,), "ed": (n,),
-                  "use3d": (n,), "detector_joints2d": (n, 16, 2)}
+                  "use3d": (n,), "detector_joints2d": (n, 16, 2), "sides_swapped": (n, 2)}
         assert set(z.files) == set(shapes)
         for key, shape in shapes.items():
             assert z[key].shape == shape, key
@@ -274,7 +274,8 @@ def test_non_finite_motion_is_refused_naming_the_frame() -> None:
             else:
                 energies[key][int(frame)] = float("inf")
         return MotionEstimate(valid=np.ones(n, bool), energies=energies,
-                              use3d=np.ones(n, bool), init=arrays["params"].clone(),
+                              use3d=np.ones(n, bool), swapped=np.zeros((n, 2), bool),
+                              init=arrays["params"].clone(),
                               detector_joints2d=arrays["joints2d"].clone(),
                               timings={}, **arrays)
 

@@ -286,6 +286,7 @@ def motion_arrays(est: Any, skeleton: Skeleton, camera: Camera, fps: float) -> d
         check_finite_frames(f"energy {key}", e)
         arrays[key] = e
     arrays["use3d"] = _numpy(est.use3d).astype(bool).reshape(n)
+    arrays["sides_swapped"] = _numpy(est.swapped).astype(bool).reshape(n, 2)
     arrays["valid"] = _numpy(est.valid).astype(bool).reshape(n)
     arrays["K"] = camera.K.detach().cpu().double().numpy()
     arrays["joint_names"] = np.asarray(skeleton.joint_names)

@@ -2,19 +2,24 @@
 
 :func:`estimate_motion` solves MonoPerfCap's window energy ``E2d + w3d E3d +
 wd Ed`` with Levenberg-Marquardt over overlapping windows;
-:func:`default_template_for` sizes the default template from the detections.
+:func:`default_template_for` sizes the default template from the detections;
+:func:`consistent_sides` relabels limb pairs whose left and right the detector
+swapped for a few frames.
 """
 
 from torchcap.pose.actor import default_template_for, estimate_bone_lengths, scale_template
 from torchcap.pose.data import PoseData, prepare, rescale_to_bones, root_translation
 from torchcap.pose.dct import dct_basis, dct_null_space
 from torchcap.pose.estimate import MotionEstimate, estimate_motion, initialise, param_scales
+from torchcap.pose.sides import SIDE_GROUPS, consistent_sides, swap_sides
 from torchcap.pose.windows import blend_weights, window_spans
 
 __all__ = [
+    "SIDE_GROUPS",
     "MotionEstimate",
     "PoseData",
     "blend_weights",
+    "consistent_sides",
     "dct_basis",
     "dct_null_space",
     "default_template_for",
@@ -26,5 +31,6 @@ __all__ = [
     "rescale_to_bones",
     "root_translation",
     "scale_template",
+    "swap_sides",
     "window_spans",
 ]

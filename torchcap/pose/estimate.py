@@ -46,6 +46,7 @@ from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
 from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
 from torchcap.pose.dct import dct_basis
+from torchcap.pose.sides import SIDE_GROUPS, consistent_sides, swap_sides
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
@@ -72,6 +73,10 @@ class MotionEstimate:
         energies: ``{"e2d", "e3d", "ed"}``: per-frame terms, ``(N,)`` numpy
             (px^2, m^2 and the weighted DCT residual of the frame).
         use3d: ``(N,)`` bool numpy, ``w_f``.
+        swapped: ``(N, G)`` bool numpy: the limb pairs of
+            :data:`~torchcap.pose.sides.SIDE_GROUPS` whose left and right 2D
+            detections were exchanged before fitting (see
+            :func:`~torchcap.pose.sides.consistent_sides`).
         init: ``(N, 33)`` the initialisation (for diagnostics).
         timings: Seconds: ``prepare``, ``init``, ``solve``, ``total``.
     """
@@ -83,6 +88,7 @@ class MotionEstimate:
     valid: np.ndarray
     energies: dict[str, np.ndarray]
     use3d: np.ndarray
+    swapped: np.ndarray
     init: torch.Tensor
     timings: dict[str, float]
 
@@ -263,7 +269,8 @@ def estimate_motion(
         config: :class:`~torchcap.config.PoseConfig` (default values when ``None``).
         per_frame: Fit every frame alone, ``E2d + w3d E3d`` without ``Ed`` (one
             batch of independent problems): the baseline without temporal
-            coupling, and the mode for unrelated single images (``N >= 1``).
+            coupling, and the mode for unrelated single images (``N >= 1``);
+            it leaves the left/right labels as detected.
         progress: Called as ``progress(frames_done, total)`` after each window.
 
     Returns:
@@ -278,8 +285,16 @@ def estimate_motion(
     sk = _float64(skeleton)
     model = model_joints(detections)
     bones = bone_lengths_of(_apply(model, sk.rest_joints))
-    data = prepare(detections.joints2d, detections.conf2d,  # type: ignore[attr-defined]
-                   detections.joints3d, detections.valid,  # type: ignore[attr-defined]
+    j2 = torch.as_tensor(np.asarray(detections.joints2d))  # type: ignore[attr-defined]
+    c2 = torch.as_tensor(np.asarray(detections.conf2d))  # type: ignore[attr-defined]
+    found = torch.as_tensor(np.asarray(detections.valid))  # type: ignore[attr-defined]
+    swapped = torch.zeros(j2.shape[0], len(SIDE_GROUPS), dtype=torch.bool)
+    if not per_frame and cfg.swap_cost > 0 and j2.dim() == 3 and c2.dim() == 2 \
+            and found.dim() == 1:
+        swapped = consistent_sides(j2, c2, found, cost=cfg.swap_cost,
+                                   min_confidence=cfg.min_confidence)
+        j2, c2 = swap_sides(j2, swapped), swap_sides(c2, swapped)
+    data = prepare(j2, c2, detections.joints3d, found,  # type: ignore[attr-defined]
                    bones, camera, min_confidence=cfg.min_confidence,
                    pck_threshold=cfg.pck_threshold, pck_radius=cfg.pck_radius)
     n = data.num_frames
@@ -332,7 +347,7 @@ def estimate_motion(
         params=params, joints3d=joints, joints2d=j2d, detector_joints2d=det2d,
         valid=data.valid.numpy(),
         energies={"e2d": e2d.numpy(), "e3d": e3d.numpy(), "ed": ed},
-        use3d=data.use3d.numpy(), init=init,
+        use3d=data.use3d.numpy(), swapped=swapped.numpy(), init=init,
         timings={"prepare": t1 - t0, "init": t2 - t1, "solve": t3 - t2,
                  "total": time.perf_counter() - t0})
 
