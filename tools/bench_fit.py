@@ -246,6 +246,7 @@ def real_video(data: Path) -> dict[str, Any] | None:
     used = swap_sides(torch.from_numpy(det.joints2d), torch.from_numpy(full.swapped)).numpy()
     err = np.linalg.norm(full.detector_joints2d.numpy() - used, axis=-1)
     return {"frames": n, "found": int(det.valid.sum()),
+            "swapped": tuple(int(x) for x in full.swapped.sum(0)),
             "reproj_px": float(err[conf & det.valid[:, None]].mean()),
             "detect_ms": 1000 * t_det / n,
             "solve_ms": 1000 * full.timings["solve"] / n,
@@ -300,8 +301,8 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
                   "fitting of the relabelled detections: " + ", ".join(f"{x:.2f}" for x in sides)
                   + "."]
         swaps = [r["swapped"] for r in syn]
-        lines += ["", "Frames with a limb pair relabelled (arms, legs): "
-                  + ", ".join(f"{a}, {b}" for a, b in swaps) + "."]
+        lines += ["", "Frames whose limb pairs the batch stage relabelled (arms/legs), per "
+                  "sequence: " + ", ".join(f"{a}/{b}" for a, b in swaps) + "."]
     if h is not None:
         lines += ["", f"Human3.6M, {h['frames']} frames fitted one by one (E2d + E3d, no Ed, "
                   "default template sized from the detections), 12 limb joints: camera space "
@@ -311,7 +312,8 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
         lines += [
             "", f"Real video `jumping_jacks.mp4` ({real['frames']} frames 1920x1080, person "
             f"found in {real['found']}): mean reprojection error against the detections "
-            f"{real['reproj_px']:.2f} px (target <= 8 px).", "",
+            f"{real['reproj_px']:.2f} px (target <= 8 px); limb pairs relabelled in "
+            f"{real['swapped'][0]} (arms) and {real['swapped'][1]} (legs) frames.", "",
             "| batch stage, 300-frame clip | ms per frame |", "|---|---|",
             f"| torchcap batch LM, 50-frame windows (solve; target <= 15) | "
             f"{real['solve_ms']:.1f} |",
