@@ -68,3 +68,15 @@ def require_default_models() -> Path:
             pytest.fail(msg)
         pytest.skip(msg)
     return models_dir()
+
+
+def detect_video(path: Path) -> object:
+    """The default detector run on every frame of a video (a ``DetectionResult``)."""
+    from torchcap.detect.frames import VideoFrames
+    from torchcap.detect.pipeline import JointDetector
+
+    frames = VideoFrames(path)
+    try:
+        return JointDetector.from_spec(None).run(frames)
+    finally:
+        frames.close()

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import detect_video
 
 from torchcap.camera.camera import Camera
 from torchcap.config import PoseConfig
@@ -113,18 +114,12 @@ def test_default_template_for_scales_to_the_detections(
 
 def test_real_detections_of_a_synthetic_clip(tmp_path: Path) -> None:
     """The chain on a rendered video: real BlazePose detections, then the batch stage."""
-    from torchcap.detect.frames import VideoFrames
-    from torchcap.detect.pipeline import JointDetector
     from torchcap.rig.template import Template
     from torchcap.synth import SynthOptions, synthesize
 
     out = tmp_path / "seq"
     synthesize(out, None, SynthOptions(frames=30, size=(480, 360), motion="walk", seed=1))
-    frames = VideoFrames(out / "video.mp4")
-    try:
-        det = JointDetector.from_spec(None).run(frames)
-    finally:
-        frames.close()
+    det = detect_video(out / "video.mp4")
     cam = Camera.from_file(out / "camera.json")
     template = Template.load(out / "template.npz")
     est = estimate_motion(det, template.skeleton, cam, PoseConfig())

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import detect_video
 
 from torchcap.camera.camera import Camera
 from torchcap.config import PoseConfig
@@ -140,8 +141,6 @@ def test_estimate_motion_relabels_before_fitting() -> None:
 
 def test_real_blazepose_swaps_on_a_rendered_jumping_jack(tmp_path: Path) -> None:
     """BlazePose reads a back view for a few frames of this clip; the relabelling finds them."""
-    from torchcap.detect.frames import VideoFrames
-    from torchcap.detect.pipeline import JointDetector
     from torchcap.eval import root_relative_mpjpe
     from torchcap.rig.template import Template
     from torchcap.synth import SynthOptions, synthesize
@@ -149,11 +148,7 @@ def test_real_blazepose_swaps_on_a_rendered_jumping_jack(tmp_path: Path) -> None
     out = tmp_path / "jj"
     synthesize(out, None, SynthOptions(motion="jumping_jack", frames=24, cloth="loose", seed=5,
                                        pitch_deg=10.0, size=(640, 360)))
-    frames = VideoFrames(out / "video.mp4")
-    try:
-        det = JointDetector.from_spec(None).run(frames)
-    finally:
-        frames.close()
+    det = detect_video(out / "video.mp4")
     cam = Camera.from_file(out / "camera.json")
     with np.load(out / "gt.npz") as gt:
         truth = torch.from_numpy(gt["joints3d"])
