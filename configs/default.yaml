@@ -37,7 +37,7 @@ silhouette:                # GrabCut with motion cues (stage 4)
   smoothness: 50.0         # contrast-sensitive pairwise weight (GrabCut's gamma)
   motion_weight: 50.0      # pairwise weight of the temporal-gradient motion cue
   motion_threshold: 8.0    # temporal colour gradient below this (0-255 scale) counts as small
-  person_prob_weight: 3.0  # weak unary -w log p from the detector's person probability (0 = off)
+  person_prob_weight: 30.0 # unary -w log p from the detector's person probability (0 = off)
   max_crop_px: 540         # crops taller than this are segmented at this many rows (0 = never)
 
 refine:                    # silhouette pose refinement (stage 5)

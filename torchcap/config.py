@@ -74,7 +74,7 @@ class SilhouetteConfig:
     smoothness: float = 50.0
     motion_weight: float = 50.0
     motion_threshold: float = 8.0
-    person_prob_weight: float = 3.0
+    person_prob_weight: float = 30.0
     max_crop_px: int = 540
 
 

@@ -43,6 +43,12 @@ outputs:
   segmentation:         # (N, 1, 256, 256) logits, crop frame
     tensor: 2
     activation: sigmoid
+    # Person-probability maps (only computed when asked for, e.g. by the silhouette stage) are
+    # averaged over crops of 1, 0.85 and 0.7 times the tracked ROI and their mirror images:
+    # 5 more model runs per frame, in one batch. On DAVIS dance-twirl the map > 0.5 scores IoU
+    # 0.858 against 0.843 for the tracked crop alone (tools/bench_segment.py).
+    scales: [1.0, 0.85, 0.7]
+    flip: true
   heatmaps:             # (N, 39, 64, 64) logits
     tensor: 3
     layout: NCHW

@@ -199,8 +199,8 @@ def test_segment_davis_full_chain_from_real_detections(tmp_path: Path,
                      "--overwrite"]) == 0
         assert "12 frames 854x480" in capsys.readouterr().out
         scores[seg] = json.loads((out / "segment.json").read_text())["mean_iou"]
-    # Measured: torchcap 0.863, cv2.grabCut 0.743 on these 12 frames (BENCHMARKS.md: all 90).
-    assert scores["torchcap"] > 0.84 and scores["torchcap"] > scores["opencv"] + 0.05, scores
+    # Measured: torchcap 0.879, cv2.grabCut 0.745 on these 12 frames (BENCHMARKS.md: all 90).
+    assert scores["torchcap"] > 0.86 and scores["torchcap"] > scores["opencv"] + 0.05, scores
 
 
 def _motion_from_gt(syn: Path) -> Path:

@@ -72,6 +72,11 @@ def test_unknown_key_lists_valid_ones(tmp_path: Path):
         (lambda d: d.update(keypoints=["a", "a"]), "distinct"),
         (lambda d: d["outputs"]["landmarks"].update(fields={"x": 0, "y": 7}), "below the stride"),
         (lambda d: d.pop("mapping"), "mapping"),
+        (lambda d: d["outputs"]["segmentation"].update(scales=[0.8]), "must include 1.0"),
+        (lambda d: d["outputs"]["segmentation"].update(scales=0.8), "list of crop sizes"),
+        (lambda d: d["outputs"]["segmentation"].update(scales=[1.0, 0.1]), "outside"),
+        (lambda d: d["outputs"]["segmentation"].update(flip="yes"), "true or false"),
+        (lambda d: d["outputs"]["segmentation"].update(mirror=True), "unknown key 'mirror'"),
     ],
 )
 def test_invalid_values(tmp_path: Path, edit, match):

@@ -213,13 +213,14 @@ def test_person_prob_weight_changes_borderline_pixels():
     patch[40:56, 82:90] = True  # textured background next to the disc's right edge
     patch &= tri == PROB_BG
     prob = np.where(patch, 1.0, 0.5)
-    base = segment_frame(img, tri, prob=prob)  # weight 0 (default): prob is ignored
+    off = replace(SilhouetteConfig(), person_prob_weight=0.0)
+    base = segment_frame(img, tri, prob=prob, config=off)  # weight 0: prob is ignored
     np.testing.assert_array_equal(base, segment_frame(img, tri))
     assert not base[patch].any()
     weak = replace(SilhouetteConfig(), person_prob_weight=1.0)  # too weak against the colours
     np.testing.assert_array_equal(segment_frame(img, tri, prob=prob, config=weak), base)
-    strong = replace(SilhouetteConfig(), person_prob_weight=30.0)
-    out = segment_frame(img, tri, prob=prob, config=strong)
+    out = segment_frame(img, tri, prob=prob)  # the default weight, 30
+    assert SilhouetteConfig().person_prob_weight == 30.0
     assert out[patch].all()
     assert (out & ~patch & ~base).sum() < 0.2 * patch.sum()  # the change stays at the patch
     assert not out[tri == BG].any() and out[tri == FG].all()

@@ -161,10 +161,21 @@ class WorldSpec:
 
 @dataclass(frozen=True)
 class SegmentationSpec:
-    """A person-probability output ``(N, 1, h, w)`` or ``(N, h, w)`` in the crop frame."""
+    """A person-probability output ``(N, 1, h, w)`` or ``(N, h, w)`` in the crop frame.
+
+    Attributes:
+        tensor: The output.
+        activation: Applied to the raw output.
+        scales: Test-time augmentation: the map is the average over crops of these
+            sizes (fractions of the tracked ROI, same centre and angle); ``(1.0,)``
+            is the tracked crop alone.
+        flip: Also average the maps of the mirrored crops.
+    """
 
     tensor: str | int
     activation: str
+    scales: tuple[float, ...] = (1.0,)
+    flip: bool = False
 
 
 @dataclass(frozen=True)
@@ -372,6 +383,24 @@ def _score(d: dict[str, Any], where: str, key: str) -> tuple[str | int, str]:
             y.choice(d.get("activation", default), ACTIVATIONS, f"{w}.activation"))
 
 
+def _segmentation(d: dict[str, Any], where: str) -> SegmentationSpec:
+    w = f"{where}: outputs.segmentation"
+    y.check_keys(d, ("tensor", "activation", "scales", "flip"), w)
+    base = _score({k: v for k, v in d.items() if k in ("tensor", "activation")}, where,
+                  "segmentation")
+    raw = d.get("scales", [1.0])
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f"{w}.scales: expected a list of crop sizes such as [1.0, 0.85], "
+                          f"got {raw!r}")
+    scales = tuple(y.number(v, f"{w}.scales", lo=0.25, hi=4.0) for v in raw)
+    if 1.0 not in scales:
+        raise ConfigError(f"{w}.scales must include 1.0 (the tracked crop), got {list(scales)}")
+    flip = d.get("flip", False)
+    if not isinstance(flip, bool):
+        raise ConfigError(f"{w}.flip: expected true or false, got {flip!r}")
+    return SegmentationSpec(*base, scales=tuple(dict.fromkeys(scales)), flip=flip)
+
+
 def _roi(d: dict[str, Any], where: str, count: int) -> RoiSpec:
     w = f"{where}: roi"
     y.check_keys(d, ("scale", "tracking", "center", "scale_point", "min_score",
@@ -484,7 +513,7 @@ def load_spec(path: str | os.PathLike[str] | None = None) -> DetectorSpec:
         raise ConfigError(f"{where}: decoding 'heatmaps' needs outputs.heatmaps.method argmax "
                           "or soft_argmax")
     score = ScoreSpec(*_score(sc_d, where, "score")) if sc_d is not None else None
-    seg = SegmentationSpec(*_score(sg_d, where, "segmentation")) if sg_d is not None else None
+    seg = _segmentation(sg_d, where) if sg_d is not None else None
     world = _world(wo_d, where) if wo_d is not None else None
     count = landmarks.count if landmarks is not None else len(keypoints)
     roi = _roi(y.section(data, "roi", where, required=False) or {}, where, count)

@@ -14,8 +14,9 @@ import contextlib
 import time
 from collections.abc import Iterator
 
-STAGES = ("decode", "crop", "model", "decode_output", "detector")
-"""Stages of the detection pipeline, in processing order."""
+STAGES = ("decode", "crop", "model", "segmentation_views", "decode_output", "detector")
+"""Stages of the detection pipeline, in processing order (``segmentation_views``: the extra
+model runs of the person-probability map's test-time augmentation)."""
 
 
 class StageTimer:

@@ -15,6 +15,7 @@ The rules (issue 4, MediaPipe's pose tracking):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from torchcap.detect.roi import (
     roi_from_points,
     rotate_xy,
 )
+from torchcap.detect.seg_tta import augmentation_views, combine_views, scaled_roi
 from torchcap.detect.timing import StageTimer
 from torchcap.errors import ShapeError
 
@@ -158,7 +160,32 @@ class PoseTracker:
         with self.timer.stage("decode_output"):
             out = self.regressor.decode(raw)
             rotate = self.spec.world is not None and self.spec.world.rotate_with_roi
-            return frame_pose(out, 0, roi, self.spec.roi.min_score, rotate, detected)
+            pose = frame_pose(out, 0, roi, self.spec.roi.min_score, rotate, detected)
+        if pose.valid and pose.segmentation is not None and self.spec.segmentation is not None:
+            pose = self._augmented_segmentation(frame, roi, pose)
+        return pose
+
+    def _augmented_segmentation(self, frame: np.ndarray, roi: Roi, pose: FramePose) -> FramePose:
+        """``pose`` with its person-probability map averaged over the spec's extra views."""
+        seg_spec = self.spec.segmentation
+        views = [] if seg_spec is None else augmentation_views(seg_spec.scales, seg_spec.flip)
+        if not views or pose.segmentation is None:
+            return pose
+        inp = self.spec.input
+        with self.timer.stage("crop"):
+            patches = []
+            for scale, mirrored in views:
+                patch = crop(frame, scaled_roi(roi, scale), inp.width, inp.height,
+                             inp.sample_offset)
+                patches.append(patch[:, ::-1] if mirrored else patch)
+            tensor = preprocess(np.stack(patches), self.spec)
+        with self.timer.stage("segmentation_views"):
+            extra = self.regressor.decode(self.regressor.run(tensor)).segmentation
+        if extra is None:
+            return pose
+        with self.timer.stage("decode_output"):
+            seg = combine_views(pose.segmentation, list(extra), roi, views)
+        return dataclasses.replace(pose, segmentation=seg)
 
     def next_roi(self, pose: FramePose) -> Roi | None:
         """The ROI for the next frame from a valid pose, or ``None`` when it is unusable."""

@@ -12,7 +12,7 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
   assigned to its most likely component.
 * **Unary.** ``-log p(colour | GMM)`` for the uncertain regions ``T_uf`` and
   ``T_ub``; hard constraints for ``T_f`` (foreground) and ``T_b`` (background).
-  Optionally a weak person-probability term ``-w·log(p)`` / ``-w·log(1 - p)``
+  Optionally a person-probability term ``-w·log(p)`` / ``-w·log(1 - p)``
   with ``w = config.person_prob_weight``.
 * **Pairwise.** GrabCut's contrast-sensitive 8-neighbour Potts weights
   ``gamma·exp(-beta·|c_p - c_q|²)/dist`` (:func:`pairwise_weights`) with
