@@ -320,7 +320,9 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
         f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
         f"Command: `python tools/bench_segment.py --frames {args.frames} --speed-frames "
         f"{args.speed_frames}`, {datetime.date.today()} (allocator as the `torchcap` command "
-        "sets it). Default silhouette config (configs/default.yaml).",
+        "sets it). Default silhouette config (configs/default.yaml); person-probability maps "
+        "from the default detector spec (averaged over crops of 1, 0.85 and 0.7 times the "
+        "ROI and their mirror images).",
     ]
     if dv is not None:
         c, g = dv["chain"], dv["gt"]
