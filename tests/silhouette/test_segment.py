@@ -14,6 +14,7 @@ from torchcap.silhouette import (
     FG,
     NEIGHBOUR_OFFSETS,
     PROB_BG,
+    crop_box,
     make_trimap,
     pairwise_weights,
     radii_for,
@@ -240,6 +241,23 @@ def test_segment_too_few_samples_returns_trimap_foreground():
     tri = np.full(img.shape[:2], FG, np.uint8)  # no background to model
     tri[0, 0] = BG
     np.testing.assert_array_equal(segment_frame(img, tri), tri == FG)
+
+
+def test_prob_is_read_only_around_the_person():
+    img, truth = red_disc_scene()
+    tri = make_trimap(truth, np.zeros_like(truth), 2, 4)
+    x0, y0, x1, y1 = crop_box(tri, 16)
+    assert x0 > 0 or y0 > 0 or x1 < tri.shape[1] or y1 < tri.shape[0]
+    prob = np.full(tri.shape, 0.5)
+    far = prob.copy()
+    far[:y0] = np.nan  # never read: outside the crop around dilate(M)
+    far[:, :x0] = np.nan
+    np.testing.assert_array_equal(segment_frame(img, tri, prob=far),
+                                  segment_frame(img, tri, prob=prob))
+    near = prob.copy()
+    near[(y0 + y1) // 2, (x0 + x1) // 2] = np.nan
+    with pytest.raises(ShapeError, match="around the person"):
+        segment_frame(img, tri, prob=near)
 
 
 def test_segment_shape_and_config_errors():

@@ -338,7 +338,7 @@ def segment_frame(
         trimap: ``uint8 (H, W)`` trimap (:mod:`torchcap.silhouette.trimap`).
         prev_image: ``uint8 (H, W, 3)`` previous frame for the motion cue;
             ``None`` (first frame, single image): no motion term.
-        prob: ``(H, W)`` person probability in ``[0, 1]`` for the weak unary
+        prob: ``(H, W)`` person probability in ``[0, 1]`` for the unary
             (``config.person_prob_weight``); ignored when the weight is 0.
         config: GMM components, iterations, smoothness and motion parameters.
         seed: Seed of OpenCV's RNG for the k-means initialisation.
@@ -368,18 +368,19 @@ def segment_frame(
                 f"prev_image {prev.shape} and image {img.shape} must have the same shape"
             )
     use_prob = prob is not None and config.person_prob_weight > 0
-    p_full = None
-    if prob is not None:
-        p_full = np.asarray(prob, dtype=np.float64)
-        if p_full.shape != t.shape:
-            raise ShapeError(f"prob {p_full.shape} and trimap {t.shape} must have the same (H, W)")
-        if not np.isfinite(p_full).all() or p_full.min() < 0 or p_full.max() > 1:
-            raise ShapeError("prob must hold finite person probabilities in [0, 1]")
+    if prob is not None and np.shape(prob) != t.shape:
+        raise ShapeError(f"prob {np.shape(prob)} and trimap {t.shape} must have the same (H, W)")
 
     out = np.zeros(t.shape, dtype=bool)
     x0, y0, x1, y1 = crop_box(t, margin_px)
     if x1 <= x0:
         return out
+    p_crop = None  # only the crop is read (and checked): full frames need not be converted
+    if prob is not None:
+        p_crop = np.asarray(np.asarray(prob)[y0:y1, x0:x1], dtype=np.float64)
+        if not np.isfinite(p_crop).all() or p_crop.min() < 0 or p_crop.max() > 1:
+            raise ShapeError("prob must hold finite person probabilities in [0, 1] around "
+                             "the person")
     sub = t[y0:y1, x0:x1]
     fg0 = (sub == FG) | (sub == PROB_FG)
     n_fg = int(fg0.sum())
@@ -390,7 +391,7 @@ def segment_frame(
         return postprocess(out, t)
 
     if config.max_crop_px and y1 - y0 > config.max_crop_px:
-        out[y0:y1, x0:x1] = _segment_reduced(img, t, prev_image, p_full if use_prob else None,
+        out[y0:y1, x0:x1] = _segment_reduced(img, t, prev_image, p_crop if use_prob else None,
                                              (x0, y0, x1, y1), config, seed, timings)
         return out
 
@@ -411,8 +412,8 @@ def segment_frame(
     n = int(unc.sum())
     prior_fg = np.zeros(n)
     prior_bg = np.zeros(n)
-    if use_prob and p_full is not None:
-        p = np.clip(p_full[y0:y1, x0:x1][uncertain], PROB_EPS, 1.0 - PROB_EPS)
+    if use_prob and p_crop is not None:
+        p = np.clip(p_crop[uncertain], PROB_EPS, 1.0 - PROB_EPS)
         prior_fg = -config.person_prob_weight * np.log(p)
         prior_bg = -config.person_prob_weight * np.log(1.0 - p)
 
@@ -456,13 +457,15 @@ def _segment_reduced(
     img: np.ndarray,
     t: np.ndarray,
     prev_image: np.ndarray | None,
-    prob: np.ndarray | None,
+    prob_crop: np.ndarray | None,
     box: tuple[int, int, int, int],
     config: SilhouetteConfig,
     seed: int,
     timings: dict[str, float] | None,
 ) -> np.ndarray:
     """Segment the crop ``box`` at ``config.max_crop_px`` rows, return its mask at full size.
+
+    ``prob_crop`` is the probability map of the crop only (float64).
 
     The crop's image, previous image and probabilities are resized with area
     averaging and its trimap with nearest neighbours; the reduced labelling is
@@ -474,15 +477,16 @@ def _segment_reduced(
     scale = config.max_crop_px / h
     size = (max(1, round(w * scale)), max(1, round(h * scale)))
 
-    def small(a: np.ndarray, nearest: bool = False) -> np.ndarray:
+    def small(a: np.ndarray, nearest: bool = False, cropped: bool = False) -> np.ndarray:
         interp = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
-        return cv2.resize(np.ascontiguousarray(a[y0:y1, x0:x1]), size, interpolation=interp)
+        part = a if cropped else a[y0:y1, x0:x1]
+        return cv2.resize(np.ascontiguousarray(part), size, interpolation=interp)
 
     sub = t[y0:y1, x0:x1]
     reduced = segment_frame(
         small(img), small(t, nearest=True),
         prev_image=None if prev_image is None else small(prev_image),
-        prob=None if prob is None else np.clip(small(prob), 0.0, 1.0),
+        prob=None if prob_crop is None else np.clip(small(prob_crop, cropped=True), 0.0, 1.0),
         config=replace(config, max_crop_px=0), seed=seed, margin_px=0, timings=timings)
     clock = _Clock(timings)
     up = cv2.resize(reduced.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
