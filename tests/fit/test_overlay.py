@@ -125,3 +125,45 @@ def test_bad_inputs(tmp_path: Path, template: Template) -> None:
     finally:
         frames.close()
     assert not (tmp_path / "o.mp4").exists()
+
+
+def test_overlay_keeps_the_model_masks_of_the_silhouette_stage(tmp_path: Path,
+                                                                template: Template) -> None:
+    """The coverage the overlay rasterises is the silhouette stage's M, bit for bit."""
+    from torchcap.silhouette.masks import CroppedMasks
+    from torchcap.silhouette.stage import model_masks
+
+    video = write_video(tmp_path / "in.mp4", frames=4)
+    cam = Camera.from_fov(W, H, 55.0)
+    params = facing_params(4)
+    params[2, 2] = -3.0  # frame 2 behind the camera: an empty M
+    params[3, 0] = 2.2  # frame 3 partly out of view
+    coverage = CroppedMasks(W, H)
+    frames = VideoFrames(video)
+    try:
+        write_fit_overlay(tmp_path / "overlay.mp4", frames, template, params, cam, 30.0,
+                          coverage=coverage)
+    finally:
+        frames.close()
+    assert len(coverage) == 4
+    plain = list(model_masks(template, params, cam))
+    kept = list(model_masks(template, params, cam, given=coverage))
+    for i, ((m, r), (mk, rk)) in enumerate(zip(plain, kept, strict=True)):
+        np.testing.assert_array_equal(coverage.full(i), m)
+        np.testing.assert_array_equal(mk, m)
+        np.testing.assert_array_equal(rk, r)
+    assert plain[0][0].sum() > 20 and not plain[2][0].any() and 0 < plain[3][0].sum()
+    # Fewer kept masks than frames: the rest are rasterised.
+    short = CroppedMasks(W, H)
+    short.add(*_box_and_crop(plain[0][0]))
+    tail = list(model_masks(template, params, cam, given=short))
+    for (m, _), (mt, _) in zip(plain, tail, strict=True):
+        np.testing.assert_array_equal(mt, m)
+    with pytest.raises(ShapeError, match="given model masks are 32x24"):
+        list(model_masks(template, params, cam, given=CroppedMasks(32, 24)))
+
+
+def _box_and_crop(mask: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray]:
+    ys, xs = np.nonzero(mask)
+    box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+    return box, mask[box[1]:box[3], box[0]:box[2]]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -29,6 +30,9 @@ from torchcap.render import overlay, projected_box, rasterize, shade
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template
 
+if TYPE_CHECKING:
+    from torchcap.silhouette.masks import CroppedMasks
+
 OVERLAY_ALPHA = 0.5
 """Opacity of the rendered template over the frame."""
 
@@ -41,7 +45,8 @@ _JOINT_COLOUR = (40, 230, 40)  # BGR
 def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Tensor,
                          camera: Camera, colors: torch.Tensor | None = None,
                          alpha: float = OVERLAY_ALPHA, *,
-                         normals: torch.Tensor | None = None) -> np.ndarray:
+                         normals: torch.Tensor | None = None,
+                         coverage: CroppedMasks | None = None) -> np.ndarray:
     """Blend the shaded mesh over a BGR frame (in place) and return the frame.
 
     Args:
@@ -52,16 +57,22 @@ def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Te
         colors: Optional per-vertex RGB ``(V, 3)`` in ``[0, 1]``.
         alpha: Opacity of the render.
         normals: Optional unit vertex normals ``(V, 3)`` (default: from the mesh).
+        coverage: Receives the mesh's coverage of the frame (the model mask ``M``
+            of the silhouette stage), one entry per call.
 
     Returns:
         ``frame``.
     """
     box = projected_box(verts, camera)
     if box is None:
+        if coverage is not None:
+            coverage.add(None, None)
         return frame
     x0, y0, x1, y1 = box
     sub = camera.crop(box)
     frags = rasterize(verts, faces, sub)
+    if coverage is not None:
+        coverage.add(box, frags.mask.detach().cpu().numpy())
     if not bool(frags.mask.any()):
         return frame
     crop = frame[y0:y1, x0:x1]
@@ -110,6 +121,7 @@ def write_fit_overlay(
     progress: Callable[[int, int], None] | None = None,
     *,
     valid: np.ndarray | None = None,
+    coverage: CroppedMasks | None = None,
 ) -> int:
     """Write the overlay video (mp4v codec) atomically.
 
@@ -126,6 +138,8 @@ def write_fit_overlay(
         progress: Called as ``progress(done, total)`` after each frame.
         valid: Optional ``(N,)`` bool; frames where it is False are labelled
             ``no detection``.
+        coverage: Receives every written frame's model mask ``M`` (see
+            :func:`~torchcap.silhouette.stage.model_masks`, ``given``).
 
     Returns:
         The number of frames written.
@@ -165,7 +179,7 @@ def write_fit_overlay(
             out = np.ascontiguousarray(frame.copy())
             with torch.no_grad():
                 render_template_over(out, verts_chunk[c], faces, camera, colors,
-                                     normals=normals_chunk[c])
+                                     normals=normals_chunk[c], coverage=coverage)
             note = "" if valid is None or bool(valid[i]) else "  no detection"
             draw_skeleton(out, joints_chunk[c], f"frame {i}{note}")
             writer.write(out)

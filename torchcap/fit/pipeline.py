@@ -519,11 +519,17 @@ def run_fit(
 
     t0 = time.perf_counter()
     frames = open_frames(video, images)
+    # the overlay rasterises the template in every frame: the silhouette stage's M, kept
+    coverage = None
+    if "silhouette" in stage_names:
+        from torchcap.silhouette.masks import CroppedMasks
+
+        coverage = CroppedMasks(width, height)
     try:
         overlay_bar = Progress(n, "overlay", enabled=not quiet)
         write_fit_overlay(out_dir.claim(OVERLAY_NAME), frames, tmpl, params, camera, fps,
                           lambda done, total: overlay_bar.update(done - overlay_bar.done),
-                          valid=arrays["valid"])
+                          valid=arrays["valid"], coverage=coverage)
         overlay_bar.close()
     finally:
         frames.close()
@@ -537,7 +543,8 @@ def run_fit(
         prob = detections.segmentation
         _, sil_files = silhouette_step(
             out_dir, lambda: open_frames(video, images),
-            model_masks(tmpl, params, camera, cfg.silhouette), n, fps, cfg.silhouette, seg_name,
+            model_masks(tmpl, params, camera, cfg.silhouette, given=coverage), n, fps,
+            cfg.silhouette, seg_name,
             prob=prob, quiet=quiet, timings=timings, log=say,
             resume_key=silhouette_key(source, params, camera, cfg, seg_name, prob))
         files.extend(sil_files)

@@ -41,6 +41,7 @@ from torchcap.render import projected_box, rasterize, skeleton_mask
 from torchcap.rig.joints import NUM_PARAMS
 from torchcap.rig.template import Template
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
+from torchcap.silhouette.masks import CroppedMasks
 from torchcap.silhouette.segment import segment_frame
 from torchcap.silhouette.trimap import make_trimap, radii_for
 
@@ -168,6 +169,8 @@ def model_masks(
     params: torch.Tensor | np.ndarray,
     camera: Camera,
     config: SilhouetteConfig = SilhouetteConfig(),  # noqa: B008 (frozen dataclass)
+    *,
+    given: CroppedMasks | None = None,
 ) -> Iterator[FrameMasks]:
     """Per frame, the model mask ``M`` and the skeleton mask ``R`` of the posed template.
 
@@ -181,6 +184,9 @@ def model_masks(
         params: Pose parameters ``(N, 33)``, camera frame.
         camera: The camera (the masks have its size).
         config: ``bone_radius`` (and the other fractions, unused here).
+        given: ``M`` of the first ``len(given)`` frames, already rasterised
+            (``torchcap fit`` keeps them from ``overlay.mp4``); the template is
+            then only posed and rasterised for the frames beyond.
 
     Yields:
         ``(M, R)``, bool ``(H, W)`` each, for frames ``0 .. N - 1``.
@@ -194,17 +200,27 @@ def model_masks(
     if not bool(torch.isfinite(p).all()):
         frame = int(torch.nonzero(~torch.isfinite(p).all(1))[0, 0])
         raise ShapeError(f"params of frame {frame} are not finite (NaN or inf); fix the motion")
+    if given is not None and (given.width, given.height) != (camera.width, camera.height):
+        raise ShapeError(f"given model masks are {given.width}x{given.height} but the camera is "
+                         f"{camera.width}x{camera.height}")
+    known = 0 if given is None else len(given)
     dtype = template.vertices.dtype
     faces = template.faces
     size = (camera.width, camera.height)
     for start in range(0, int(p.shape[0]), POSE_CHUNK):
         chunk = p[start : start + POSE_CHUNK].to(dtype)
+        verts: torch.Tensor | None = None  # posed only for frames without a given M
         with torch.no_grad():
-            verts = template.pose(chunk)
             joints = template.skeleton(chunk).joints.to(camera.K.dtype)
             joints2d = camera.project(joints)
         for c in range(int(chunk.shape[0])):
-            m = model_mask(verts[c], faces, camera)
+            if given is not None and start + c < known:
+                m = given.full(start + c)
+            else:
+                if verts is None:
+                    with torch.no_grad():
+                        verts = template.pose(chunk)
+                m = model_mask(verts[c], faces, camera)
             r = np.zeros_like(m)
             if m.any():
                 bone_px = radii_for(m, config)[0]
