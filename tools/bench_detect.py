@@ -164,28 +164,44 @@ def bench_batches(det, calls: int = 20) -> dict[int, float]:
     return out
 
 
-def bench_segmentation_iou(models_log) -> float:
-    """Mean IoU of the person-probability maps (> 0.5) with DAVIS's ground-truth masks."""
+def bench_segmentation_iou(models_log) -> dict[str, float]:
+    """Person-probability maps (> 0.5) against DAVIS's ground-truth masks, and their cost.
+
+    The default spec's maps (averaged over its extra crops and mirror images) beside
+    the tracked crop's map alone (the baseline), in the same run: mean IoU and
+    end-to-end ms per frame of ``run(..., segmentation=True)``.
+    """
+    import dataclasses
+
     import cv2
 
     from torchcap.detect import ImageFrames, JointDetector
+    from torchcap.detect.spec import load_spec
     from torchcap.paths import shared_data_dir
 
     root = shared_data_dir() / "davis" / "dance-twirl"
-    if not root.exists():
-        return float("nan")
-    det = JointDetector.from_spec(None, segmentation=True, log=models_log)
-    res = det.run(ImageFrames(root / "JPEGImages"), segmentation=True)
+    spec = load_spec(None)
+    if not root.exists() or spec.segmentation is None:
+        return {}
+    plain = dataclasses.replace(spec, segmentation=dataclasses.replace(
+        spec.segmentation, scales=(1.0,), flip=False))
     masks = sorted((root / "Annotations").glob("*.png"))
-    ious = []
-    for k, f in enumerate(masks[: res.num_frames]):
-        gt = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) > 127
-        seg = res.segmentation[k] if res.segmentation is not None else None
-        if seg is None:
-            return float("nan")
-        pr = cv2.resize(seg, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_LINEAR) > 127
-        ious.append((gt & pr).sum() / max((gt | pr).sum(), 1))
-    return float(np.mean(ious))
+    out: dict[str, float] = {}
+    for key, sp in (("davis_iou", spec), ("davis_iou_plain", plain)):
+        det = JointDetector.from_spec(sp, segmentation=True, log=models_log)
+        t0 = time.perf_counter()
+        res = det.run(ImageFrames(root / "JPEGImages"), segmentation=True)
+        out[key.replace("iou", "ms")] = 1000.0 * (time.perf_counter() - t0) / res.num_frames
+        if res.segmentation is None:
+            return {}
+        ious = []
+        for k, f in enumerate(masks[: res.num_frames]):
+            gt = np.asarray(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)) > 127
+            pr = np.asarray(cv2.resize(res.segmentation[k], (gt.shape[1], gt.shape[0]),
+                                       interpolation=cv2.INTER_LINEAR)) > 127
+            ious.append((gt & pr).sum() / max((gt | pr).sum(), 1))
+        out[key] = float(np.mean(ious))
+    return out
 
 
 def bench_accuracy(det) -> dict[str, float]:
@@ -270,10 +286,14 @@ def _accuracy_text(a: dict[str, float]) -> str:
             "| max frame-to-frame turn of the 3D hip / shoulder axes (a swap turns ~180) | "
             f"{a['jj_axis_turn_max']:.1f} deg |",
         ]
-    if np.isfinite(a.get("davis_iou", float("nan"))):
-        lines += ["", "| dance-twirl (DAVIS), 90 frames | value |", "|---|---|",
-                  "| person-probability map (`--segmentation`) > 0.5 vs ground-truth masks, "
-                  f"mean IoU | {a['davis_iou']:.3f} |"]
+    if "davis_iou" in a:
+        lines += ["", "| dance-twirl (DAVIS), 90 frames, person-probability maps "
+                  "(`--segmentation`) > 0.5 vs ground-truth masks | mean IoU | ms per frame, "
+                  "detection with the maps |", "|---|---|---|",
+                  "| default spec: averaged over crops of 1, 0.85, 0.7 x the ROI and their "
+                  f"mirror images | {a['davis_iou']:.3f} | {a['davis_ms']:.1f} |",
+                  "| baseline: the tracked crop's map alone | "
+                  f"{a['davis_iou_plain']:.3f} | {a['davis_ms_plain']:.1f} |"]
     return "\n".join(lines)
 
 
@@ -289,7 +309,7 @@ def main() -> int:
     rows = bench_speed(det, args.repeats)
     acc = bench_accuracy(det)
     batches = bench_batches(det)
-    acc["davis_iou"] = bench_segmentation_iou(lambda m: print(m, file=sys.stderr))
+    acc.update(bench_segmentation_iou(lambda m: print(m, file=sys.stderr)))
     wall = time.perf_counter() - wall0
     others = (_cpu_busy_seconds() - busy0) - (_own_cpu_seconds() - own0)
     share = others / wall if wall > 0 else float("nan")  # cores' worth used by other processes
