@@ -317,3 +317,64 @@ def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
     calls[:] = [1] * 5  # no more crashes: the counter is past five
     assert main([*argv, "--out", str(fit), "--set", "silhouette.iterations=2"]) == 0
     assert "resuming" not in capsys.readouterr().err and len(calls) == 5 + 6
+
+
+def test_segment_resumes_an_interrupted_run(tmp_path: Path, shots: tuple[Path, np.ndarray],
+                                            monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from torchcap.silhouette import stage
+
+    d, truth = shots
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    model = np.stack([cv2.dilate(t.astype(np.uint8), k).astype(bool) for t in truth])
+    np.savez(tmp_path / "model.npz", **pack_masks(model))  # type: ignore[arg-type]
+    argv = ["segment", "--images", str(d), "--model-masks", str(tmp_path / "model.npz")]
+    assert main([*argv, "--out", str(tmp_path / "clean"), "--quiet"]) == 0
+    monkeypatch.setattr(stage, "CHUNK_FRAMES", 1)
+    real = stage.segment_frame
+    calls = []
+
+    def crash_on_the_third(*args: object, **kwargs: object) -> np.ndarray:
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(stage, "segment_frame", crash_on_the_third)
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out), "--quiet"]) == 130
+    assert sorted(p.name for p in (out / "silhouettes.parts").iterdir()) == [
+        "0000000.npz", "0000001.npz"]
+    calls[:] = [1] * 3  # past the crash
+    capsys.readouterr()
+    assert main([*argv, "--out", str(out)]) == 0
+    assert "silhouette: resuming after 2 frames" in capsys.readouterr().err
+    assert len(calls) == 3 + 1  # only the last frame was segmented again
+    with np.load(out / "silhouettes.npz") as a, np.load(tmp_path / "clean" /
+                                                         "silhouettes.npz") as b:
+        assert (unpack_masks(a) == unpack_masks(b)).all()
+    assert not (out / "silhouettes.parts").exists()
+
+
+def test_silhouette_key_covers_the_template_and_given_masks() -> None:
+    import torch
+
+    from torchcap.camera.camera import Camera
+    from torchcap.config import load_config
+    from torchcap.fit.pipeline import silhouette_key
+    from torchcap.rig.template import Template
+
+    cfg, cam = load_config(None, []), Camera.from_fov(64, 48, 55.0)
+    params = torch.zeros(3, 33, dtype=torch.float64)
+    src = {"path": "/x.mp4", "size": 1}
+    a, b = Template.default(), Template.default(1.6)
+    key = silhouette_key(src, params, cam, cfg, "torchcap", None, template=a)
+    assert key == silhouette_key(src, params, cam, cfg, "torchcap", None,
+                                 template=Template.default())
+    assert key != silhouette_key(src, params, cam, cfg, "torchcap", None, template=b)
+    assert key != silhouette_key(src, params, cam, cfg, "opencv", None, template=a)
+    masks = np.zeros((3, 48, 64), dtype=bool)
+    other = masks.copy()
+    other[1, 10, 10] = True
+    assert silhouette_key(src, None, None, cfg, "torchcap", None, model_masks=masks) != \
+        silhouette_key(src, None, None, cfg, "torchcap", None, model_masks=other)

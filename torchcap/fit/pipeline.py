@@ -344,17 +344,21 @@ def messenger(log: Callable[[str], Any] | None, quiet: bool) -> Callable[[str], 
     return say
 
 
-def silhouette_key(source: dict[str, Any], params: torch.Tensor, camera: Camera, cfg: Config,
-                   segmenter: str, prob: np.ndarray | None) -> str:
+def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: Camera | None,
+                   cfg: Config, segmenter: str, prob: np.ndarray | None, *,
+                   template: Template | None = None,
+                   model_masks: np.ndarray | None = None) -> str:
     """The checkpoint key of the silhouette stage: a hash of everything its masks depend on.
 
     Args:
         source: Fingerprint of the input (:func:`~torchcap.fit.cache.video_fingerprint`).
-        params: The fitted poses ``(N, 33)``.
-        camera: The camera.
+        params: The fitted poses ``(N, 33)`` (``None`` with given model masks).
+        camera: The camera (``None`` with given model masks).
         cfg: The resolved configuration (its ``silhouette`` section counts).
         segmenter: The segmenter name.
         prob: The person-probability maps, or ``None``.
+        template: The posed template (its mesh, rig and skinning shape ``M``).
+        model_masks: Given model masks ``(N, H, W)`` replacing the posed template's.
 
     Returns:
         A hex SHA-256 digest.
@@ -363,10 +367,15 @@ def silhouette_key(source: dict[str, Any], params: torch.Tensor, camera: Camera,
     h.update(json.dumps({"source": source, "segmenter": segmenter, "torchcap": __version__,
                          "silhouette": dataclasses.asdict(cfg.silhouette)},
                         sort_keys=True, default=str).encode())
-    h.update(np.ascontiguousarray(params.detach().cpu().numpy()).tobytes())
-    h.update(np.ascontiguousarray(camera.K.detach().cpu().numpy()).tobytes())
-    if prob is not None:
-        h.update(np.ascontiguousarray(prob).tobytes())
+    for array in (params, None if camera is None else camera.K):
+        h.update(b"-" if array is None else
+                 np.ascontiguousarray(array.detach().cpu().numpy()).tobytes())
+    if template is not None:
+        for name, value in sorted(template.state_dict().items()):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
+    for extra in (prob, model_masks):
+        h.update(b"-" if extra is None else np.ascontiguousarray(extra).tobytes())
     return h.hexdigest()
 
 
@@ -546,7 +555,8 @@ def run_fit(
             model_masks(tmpl, params, camera, cfg.silhouette, given=coverage), n, fps,
             cfg.silhouette, seg_name,
             prob=prob, quiet=quiet, timings=timings, log=say,
-            resume_key=silhouette_key(source, params, camera, cfg, seg_name, prob))
+            resume_key=silhouette_key(source, params, camera, cfg, seg_name, prob,
+                                      template=tmpl))
         files.extend(sil_files)
 
     t0 = time.perf_counter()

@@ -286,6 +286,9 @@ def run_segment(
     template sized from the detections, else from the motion's ``joints3d``),
     or ``detections`` (the batch pose estimation runs first). Person
     probabilities of the detections are passed to the segmenter when present.
+    Like ``torchcap fit``, it checkpoints every
+    :data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames and resumes an
+    interrupted run with the same inputs (:func:`silhouette_step`).
 
     Args:
         video: The video file; exactly one of ``video`` and ``images``.
@@ -313,7 +316,8 @@ def run_segment(
         TorchcapError: On bad input, with a one-line message (missing inputs,
             frame counts that differ, a bad segmenter name, ...).
     """
-    from torchcap.fit.pipeline import load_template, messenger, open_frames
+    from torchcap.fit.cache import images_fingerprint, video_fingerprint
+    from torchcap.fit.pipeline import load_template, messenger, open_frames, silhouette_key
     from torchcap.io.masks import load_masks
 
     t_start = time.perf_counter()
@@ -335,6 +339,8 @@ def run_segment(
     try:
         name, width, height, fps, count = (frames.name, frames.width, frames.height, frames.fps,
                                            frames.count)
+        fingerprint = (video_fingerprint(video) if video is not None
+                       else images_fingerprint(frames.name, getattr(frames, "files", None)))
     finally:
         frames.close()
     exact = count if images is not None else None  # a video's count is only an estimate
@@ -377,6 +383,8 @@ def run_segment(
                                  "at the video's size")
         masks = [(m, None) for m in given]
         n, source = len(given), "model-masks"
+        key_inputs: dict[str, Any] = {"params": None, "camera": None, "template": None,
+                                      "model_masks": given}
     else:
         mot = _read_motion(motion) if motion is not None else None
         camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
@@ -419,6 +427,7 @@ def run_segment(
             source = "detections"
         n = int(params.shape[0])
         masks = model_masks(tmpl, params, camera, cfg.silhouette)
+        key_inputs = {"params": params, "camera": camera, "template": tmpl, "model_masks": None}
 
     if gt is not None:
         _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
@@ -426,8 +435,12 @@ def run_segment(
     if prob is not None and len(prob) != n:
         raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps but "
                              f"{n} frames")
+    key = silhouette_key(fingerprint, key_inputs["params"], key_inputs["camera"], cfg, seg_name,
+                         prob, template=key_inputs["template"],
+                         model_masks=key_inputs["model_masks"])
     result, files = silhouette_step(out_dir, open_source, masks, n, fps, cfg.silhouette, seg_name,
-                                    prob=prob, quiet=quiet, timings=timings)
+                                    prob=prob, quiet=quiet, timings=timings, resume_key=key,
+                                    log=say)
     iou = None
     if gt is not None:
         iou = mask_iou(result.masks, gt)
