@@ -7,22 +7,10 @@ from typing import Any
 
 import yaml
 
+from torchcap.cli.options import add_config_options
 from torchcap.config import load_config
 
-
-def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """Add ``--config FILE`` and repeatable ``--set key=value`` to a parser."""
-    parser.add_argument(
-        "--config", metavar="FILE", help="YAML config (default configs/default.yaml)"
-    )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one value, e.g. --set pose.window=40 (repeatable)",
-    )
+__all__ = ["add_config_options", "add_config_parser"]
 
 
 def add_config_parser(sub: Any) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from torchcap.cli.options import add_config_options, add_output_options, add_segmenter_option
 from torchcap.errors import ConfigError
 
 
@@ -42,21 +43,12 @@ def add_fit_parser(sub: Any) -> None:
     parser.add_argument("--out", metavar="DIR",
                         help="output folder (default: <video stem>_torchcap/ beside the video, "
                         "or <images folder>_torchcap/)")
-    parser.add_argument("--config", metavar="FILE", help="config YAML (default: "
-                        "configs/default.yaml)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="override a config value, e.g. "
-                        "pose.window=40 (repeatable)")
+    add_config_options(parser)
     parser.add_argument("--stages", default="pose",
                         help="comma list of stages to run: pose (default), silhouette (GrabCut "
                         "silhouettes from the fitted model; runs pose too)")
-    parser.add_argument("--segmenter", default="torchcap",
-                        help="silhouette segmenter: torchcap (GrabCut with the motion cue, "
-                        "default) or opencv (cv2.grabCut)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="write into a folder holding files torchcap did not write (they are "
-                        "left untouched)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_segmenter_option(parser)
+    add_output_options(parser)
     parser.set_defaults(func=_fit)
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from torchcap.cli.options import add_config_options, add_output_options, add_segmenter_option
+
 
 def add_segment_parser(sub: Any) -> None:
     """Register ``segment`` on the subcommand action ``sub``."""
@@ -38,22 +40,14 @@ def add_segment_parser(sub: Any) -> None:
                         "camera.fov_deg)")
     parser.add_argument("--fov", metavar="DEG", help="horizontal field of view in degrees")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--segmenter", default="torchcap",
-                        help="torchcap (GrabCut with the motion cue, default) or opencv")
+    add_segmenter_option(parser)
     parser.add_argument("--model-masks", metavar="M",
                         help="model masks replacing the rasterised template: an .npz of packed "
                         "masks or a folder of PNG masks sorted by name (>127 = foreground)")
     parser.add_argument("--gt-masks", metavar="G",
                         help="ground-truth masks (same formats): print and write the IoU")
-    parser.add_argument("--config", metavar="FILE",
-                        help="config YAML (default: configs/default.yaml)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="override a config value, e.g. "
-                        "silhouette.iterations=5 (repeatable)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="write into a folder holding files torchcap did not write (they are "
-                        "left untouched)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_config_options(parser)
+    add_output_options(parser)
     parser.set_defaults(func=_segment)
 
 

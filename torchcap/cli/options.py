@@ -1,0 +1,35 @@
+"""Command-line options shared by several subcommands (one definition, one help text)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config FILE`` and repeatable ``--set key=value`` to a parser."""
+    parser.add_argument(
+        "--config", metavar="FILE", help="YAML config (default configs/default.yaml)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one value, e.g. --set pose.window=40 (repeatable)",
+    )
+
+
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--overwrite`` and ``--quiet`` (commands writing into an output folder)."""
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a folder holding files torchcap did not write (they are "
+                        "left untouched)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_segmenter_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--segmenter`` (checked where it is used, for torchcap's one-line error)."""
+    parser.add_argument("--segmenter", default="torchcap",
+                        help="silhouette segmenter: torchcap (GrabCut with the motion cue, "
+                        "default) or opencv (cv2.grabCut)")
