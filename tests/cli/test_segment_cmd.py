@@ -272,12 +272,32 @@ def test_fit_with_the_silhouette_stage(tmp_path: Path,
     assert json.loads((out / "segment.json").read_text())["mean_iou"] > 0.6
 
 
+def _interrupt_segmentation(monkeypatch: pytest.MonkeyPatch, at: int, chunk: int) -> list[int]:
+    """Checkpoint every ``chunk`` frames and stop the run (Ctrl-C) at segmentation call ``at``.
+
+    Returns the list of calls made (clear it to count again; it stops only at ``at``).
+    """
+    from torchcap.silhouette import stage
+
+    monkeypatch.setattr(stage, "CHUNK_FRAMES", chunk)
+    real = stage.segment_frame
+    calls: list[int] = []
+
+    def crash(*args: object, **kwargs: object) -> np.ndarray:
+        calls.append(1)
+        if len(calls) == at:
+            raise KeyboardInterrupt  # the user stops the run
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(stage, "segment_frame", crash)
+    return calls
+
+
 @pytest.mark.slow
 def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     require_default_models()
-    from torchcap.silhouette import stage
 
     syn, fit, clean = tmp_path / "S", tmp_path / "F", tmp_path / "C"
     assert main(["synth", "--out", str(syn), "--frames", "6", "--size", "240x180",
@@ -285,17 +305,7 @@ def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
     argv = ["fit", "--video", str(syn / "video.mp4"), "--intrinsics", str(syn / "camera.json"),
             "--template", str(syn / "template.npz"), "--stages", "pose,silhouette"]
     assert main([*argv, "--out", str(clean), "--quiet"]) == 0
-    monkeypatch.setattr(stage, "CHUNK_FRAMES", 2)
-    real = stage.segment_frame
-    calls = []
-
-    def crash_on_the_fifth(*args: object, **kwargs: object) -> np.ndarray:
-        calls.append(1)
-        if len(calls) == 5:
-            raise KeyboardInterrupt  # the user stops the run during frame 4
-        return real(*args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(stage, "segment_frame", crash_on_the_fifth)
+    calls = _interrupt_segmentation(monkeypatch, at=5, chunk=2)  # during frame 4
     assert main([*argv, "--out", str(fit), "--quiet"]) == 130  # "torchcap: interrupted"
     parts = sorted(p.name for p in (fit / "silhouettes.parts").iterdir())
     assert parts == ["0000000.npz", "0000002.npz"] and not (fit / "silhouettes.npz").exists()
@@ -311,7 +321,6 @@ def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
     manifest = json.loads((fit / MANIFEST_NAME).read_text())
     assert not any(f.startswith("silhouettes.parts") for f in manifest["files"])
     # Other settings do not reuse them: the key differs.
-    monkeypatch.setattr(stage, "segment_frame", crash_on_the_fifth)
     calls.clear()
     assert main([*argv, "--out", str(fit), "--quiet"]) == 130
     calls[:] = [1] * 5  # no more crashes: the counter is past five
@@ -322,7 +331,6 @@ def test_fit_resumes_an_interrupted_silhouette_stage(tmp_path: Path,
 def test_segment_resumes_an_interrupted_run(tmp_path: Path, shots: tuple[Path, np.ndarray],
                                             monkeypatch: pytest.MonkeyPatch,
                                             capsys: pytest.CaptureFixture[str]) -> None:
-    from torchcap.silhouette import stage
 
     d, truth = shots
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
@@ -330,17 +338,7 @@ def test_segment_resumes_an_interrupted_run(tmp_path: Path, shots: tuple[Path, n
     np.savez(tmp_path / "model.npz", **pack_masks(model))  # type: ignore[arg-type]
     argv = ["segment", "--images", str(d), "--model-masks", str(tmp_path / "model.npz")]
     assert main([*argv, "--out", str(tmp_path / "clean"), "--quiet"]) == 0
-    monkeypatch.setattr(stage, "CHUNK_FRAMES", 1)
-    real = stage.segment_frame
-    calls = []
-
-    def crash_on_the_third(*args: object, **kwargs: object) -> np.ndarray:
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(stage, "segment_frame", crash_on_the_third)
+    calls = _interrupt_segmentation(monkeypatch, at=3, chunk=1)
     out = tmp_path / "out"
     assert main([*argv, "--out", str(out), "--quiet"]) == 130
     assert sorted(p.name for p in (out / "silhouettes.parts").iterdir()) == [
