@@ -29,7 +29,7 @@ pose:                      # batch-based pose estimation (stage 3)
   ftol: 1.0e-3             # stop a window when one step lowers its cost by less than this fraction
 
 silhouette:                # GrabCut with motion cues (stage 4)
-  bone_radius: 0.012       # skeleton mask R: bone radius, fraction of person height in pixels
+  bone_radius: 0.008       # skeleton mask R: bone radius, fraction of person height in pixels
   erode: 0.02              # erosion of M for T_f, fraction of person height in pixels
   dilate: 0.08             # dilation of M for T_ub (room for loose clothing), fraction of height
   gmm_components: 5        # colour GMM components, foreground and background (paper)

@@ -66,7 +66,7 @@ class PoseConfig:
 class SilhouetteConfig:
     """Silhouette extraction (stage 4); sizes are fractions of the person's height in pixels."""
 
-    bone_radius: float = 0.012
+    bone_radius: float = 0.008
     erode: float = 0.02
     dilate: float = 0.08
     gmm_components: int = 5
