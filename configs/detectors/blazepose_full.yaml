@@ -48,7 +48,8 @@ outputs:
     # 5 more model runs per frame, in one batch (+96 ms per frame on the 2-core CI machine, 1080p
     # jumping_jacks.mp4; set `scales: [1.0]` and `flip: false` to skip them). On DAVIS
     # dance-twirl the map > 0.5 scores IoU 0.858 against 0.843 for the tracked crop alone, and
-    # the silhouettes 0.850 against 0.839 (tools/bench_segment.py; the latter measured once).
+    # the silhouettes 0.850 against 0.839 (bone_radius 0.012; tools/bench_segment.py, the latter
+    # measured once).
     scales: [1.0, 0.85, 0.7]
     flip: true
   heatmaps:             # (N, 39, 64, 64) logits
