@@ -195,6 +195,46 @@ def open_frames(video: str | os.PathLike[str] | None,
     return ImageFrames(images, fps=DEFAULT_IMAGE_FPS)
 
 
+@dataclasses.dataclass(frozen=True)
+class SourceInfo:
+    """What ``fit`` and ``segment`` read of their input before the run.
+
+    Attributes:
+        name: The input's name for messages.
+        width: Frame width.
+        height: Frame height.
+        fps: Frame rate.
+        count: Frame count (a video's is an estimate), or ``None`` when unknown.
+        fingerprint: Identity of the input for caches and checkpoints
+            (:func:`~torchcap.fit.cache.video_fingerprint` or ``images_fingerprint``).
+    """
+
+    name: str
+    width: int
+    height: int
+    fps: float
+    count: int | None
+    fingerprint: dict[str, Any]
+
+
+def probe_source(video: str | os.PathLike[str] | None,
+                 images: str | os.PathLike[str] | None) -> SourceInfo:
+    """Open the input of ``--video`` or ``--images`` once for its :class:`SourceInfo`.
+
+    Raises:
+        ConfigError: If both or neither is given.
+        InputFileError: If the input is missing or unreadable.
+    """
+    frames = open_frames(video, images)
+    try:
+        fingerprint = (video_fingerprint(video) if video is not None
+                       else images_fingerprint(frames.name, getattr(frames, "files", None)))
+        return SourceInfo(frames.name, frames.width, frames.height, frames.fps, frames.count,
+                          fingerprint)
+    finally:
+        frames.close()
+
+
 def resolve_camera(width: int, height: int, *, intrinsics: str | os.PathLike[str] | None = None,
                    fov: float | None = None, config: Config | None = None) -> Camera:
     """The camera: an intrinsics file, or ``fov`` (default ``camera.fov_deg``) and the frame size.
@@ -444,14 +484,9 @@ def run_fit(
     cfg = load_config(config, list(overrides))
     if intrinsics is not None and fov is not None:
         raise ConfigError("pass --intrinsics or --fov, not both")
-    frames = open_frames(video, images)
-    try:
-        name, width, height, fps, count = (frames.name, frames.width, frames.height, frames.fps,
-                                           frames.count)
-        source = (video_fingerprint(video) if video is not None
-                  else images_fingerprint(frames.name, getattr(frames, "files", None)))
-    finally:
-        frames.close()
+    info = probe_source(video, images)
+    name, width, height, fps, count = info.name, info.width, info.height, info.fps, info.count
+    source = info.fingerprint
     if count is not None and count < MIN_FRAMES:
         raise InputFileError(f"{name} has {count} frame; torchcap fit needs at least "
                              f"{MIN_FRAMES} frames")
@@ -575,6 +610,7 @@ __all__ = [
     "STAGES",
     "STAGE_REQUIRES",
     "FitSummary",
+    "SourceInfo",
     "check_finite_frames",
     "config_yaml",
     "default_out_dir",
@@ -585,6 +621,7 @@ __all__ = [
     "open_frames",
     "parse_stages",
     "parse_stages_raw",
+    "probe_source",
     "resolve_camera",
     "run_fit",
     "silhouette_key",

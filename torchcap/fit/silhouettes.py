@@ -316,8 +316,13 @@ def run_segment(
         TorchcapError: On bad input, with a one-line message (missing inputs,
             frame counts that differ, a bad segmenter name, ...).
     """
-    from torchcap.fit.cache import images_fingerprint, video_fingerprint
-    from torchcap.fit.pipeline import load_template, messenger, open_frames, silhouette_key
+    from torchcap.fit.pipeline import (
+        load_template,
+        messenger,
+        open_frames,
+        probe_source,
+        silhouette_key,
+    )
     from torchcap.io.masks import load_masks
 
     t_start = time.perf_counter()
@@ -335,14 +340,8 @@ def run_segment(
                           "the model masks of the motion)")
     if intrinsics is not None and fov is not None:
         raise ConfigError("pass --intrinsics or --fov, not both")
-    frames = open_frames(video, images)
-    try:
-        name, width, height, fps, count = (frames.name, frames.width, frames.height, frames.fps,
-                                           frames.count)
-        fingerprint = (video_fingerprint(video) if video is not None
-                       else images_fingerprint(frames.name, getattr(frames, "files", None)))
-    finally:
-        frames.close()
+    info = probe_source(video, images)
+    name, width, height, fps, count = info.name, info.width, info.height, info.fps, info.count
     exact = count if images is not None else None  # a video's count is only an estimate
 
     def open_source() -> FrameSource:
@@ -373,6 +372,7 @@ def run_segment(
         say(f"segment: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
             "write; they are left untouched")
     timings: dict[str, float] = {}
+    prob = det.segmentation if det is not None else None
     masks: Iterable[FrameMasks]
     if model_masks_path is not None:
         given = load_masks(model_masks_path, what="--model-masks")
@@ -383,8 +383,8 @@ def run_segment(
                                  "at the video's size")
         masks = [(m, None) for m in given]
         n, source = len(given), "model-masks"
-        key_inputs: dict[str, Any] = {"params": None, "camera": None, "template": None,
-                                      "model_masks": given}
+        key = silhouette_key(info.fingerprint, None, None, cfg, seg_name, prob,
+                             model_masks=given)
     else:
         mot = _read_motion(motion) if motion is not None else None
         camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
@@ -427,17 +427,13 @@ def run_segment(
             source = "detections"
         n = int(params.shape[0])
         masks = model_masks(tmpl, params, camera, cfg.silhouette)
-        key_inputs = {"params": params, "camera": camera, "template": tmpl, "model_masks": None}
+        key = silhouette_key(info.fingerprint, params, camera, cfg, seg_name, prob, template=tmpl)
 
     if gt is not None:
         _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
-    prob = det.segmentation if det is not None else None
     if prob is not None and len(prob) != n:
         raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps but "
                              f"{n} frames")
-    key = silhouette_key(fingerprint, key_inputs["params"], key_inputs["camera"], cfg, seg_name,
-                         prob, template=key_inputs["template"],
-                         model_masks=key_inputs["model_masks"])
     result, files = silhouette_step(out_dir, open_source, masks, n, fps, cfg.silhouette, seg_name,
                                     prob=prob, quiet=quiet, timings=timings, resume_key=key,
                                     log=say)
