@@ -188,10 +188,9 @@ def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResul
     Returns:
         The joined parts, or ``None`` when there is none to use.
     """
-    names = sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
     parts: list[SilhouetteResult] = []
     frame = 0
-    for name in names:
+    for name in _part_names(out_dir):
         path = out_dir.file(name)
         try:
             with np.load(path) as z:
@@ -207,9 +206,14 @@ def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResul
     return concat_results(parts) if parts else None
 
 
+def _part_names(out_dir: OutputDir) -> list[str]:
+    """The checkpoint files torchcap wrote in ``out_dir`` (relative names), in frame order."""
+    return sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
+
+
 def drop_parts(out_dir: OutputDir) -> None:
     """Delete the checkpoints of :func:`silhouette_step` (only files torchcap wrote)."""
-    for name in sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/")):
+    for name in _part_names(out_dir):
         out_dir.file(name).unlink(missing_ok=True)
     folder = out_dir.file(PARTS_DIR)
     if folder.is_dir() and not any(folder.iterdir()):

@@ -21,8 +21,10 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
   are both below ``config.motion_threshold`` get ``config.motion_weight`` more,
   so static regions keep one label (the static background stays background
   where its colour resembles the person's).
-* **Min-cut** with PyMaxflow's grid graph, ``config.iterations`` rounds of
-  (refit the mixtures, cut), then :func:`~torchcap.silhouette.grabcut.postprocess`.
+* **Min-cut** with PyMaxflow over the uncertain pixels only (hard-constrained
+  neighbours become terminal costs, :func:`_band_graph`), ``config.iterations``
+  rounds of (refit the mixtures, cut) on one graph whose search trees are
+  reused (:class:`_BandCut`), then :func:`~torchcap.silhouette.grabcut.postprocess`.
 """
 
 from __future__ import annotations
@@ -45,9 +47,6 @@ NEIGHBOUR_OFFSETS: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (1, 1), (1, -1
 
 COV_RIDGE = 0.01
 """Added to the diagonal of every GMM covariance (colour units², 0-255 scale)."""
-
-HARD = 1e9
-"""Terminal capacity of the hard constraints (``T_f``, ``T_b``): never cut in practice."""
 
 MAX_GMM_SAMPLES = 4000
 """Colour samples per side the mixtures are fitted to (a random subset of larger regions)."""
