@@ -15,7 +15,8 @@ pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)
   dct_k: 8                 # lowest DCT frequencies kept; the rest is penalised (paper)
-  w3d: 3000.0              # weight of E3d (metres^2) against E2d (pixels^2): 1.8 cm ~ 1 px
+  w3d: 1500.0              # weight of E3d (metres^2) against E2d (pixels^2): 2.6 cm ~ 1 px
+  e3d_align: parts         # E3d translations: parts (torso + one per limb) or global (paper: one per frame)
   wd: 100.0                # weight of the DCT null-space penalty Ed
   lambda_t: 10.0           # Lambda for root translation rows of S_B (per metre)
   lambda_r: 10.0           # Lambda for root rotation rows

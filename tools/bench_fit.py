@@ -65,6 +65,7 @@ LABELS = {"full": "E2d + E3d + Ed (ours)",
           "per_frame": "per frame, no Ed (baseline)",
           "per_frame_sides": "per frame, no Ed, sides relabelled as ours",
           "no_sides": "no left/right relabelling (ablation)",
+          "global_e3d": "paper's E3d, one translation per frame, w3d 3000 (ablation)",
           "no_e3d": "no E3d (ablation)"}
 
 
@@ -117,6 +118,8 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                                         ("per_frame", PoseConfig(), True),
                                         ("per_frame_sides", PoseConfig(), True),
                                         ("no_sides", PoseConfig(swap_cost=0.0), False),
+                                        ("global_e3d", PoseConfig(e3d_align="global",
+                                                                  w3d=3000.0), False),
                                         ("no_e3d", PoseConfig(w3d=0.0), False)):
                 data = relabelled(det) if key == "per_frame_sides" else det
                 est = estimate_motion(data, rig.skeleton, cam, cfg, per_frame=per_frame)
@@ -183,6 +186,7 @@ def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
 
     from torchcap.config import PoseConfig
     from torchcap.pose import estimate
+    from torchcap.pose.alignment import align_joints, e3d_operator
     from torchcap.pose.data import bone_lengths_of, prepare
 
     cfg = PoseConfig()
@@ -194,11 +198,12 @@ def scipy_window(det: Any, skeleton: Any, camera: Any) -> float:
     model = estimate.model_joints(det)
     init = estimate.initialise(data, sk, camera, model)
     lam = estimate.param_scales(cfg)
-    fn = estimate._frame_residual(sk, camera, 1.0 / lam, model)
+    align = e3d_operator(cfg.e3d_align)
+    fn = estimate._frame_residual(sk, camera, 1.0 / lam, model, align)
     m = data.num_frames
     sw2d = (data.conf2d / 16).sqrt() / math.sqrt(m)
     sw3d = math.sqrt(cfg.w3d / 16) * data.use3d.double() / math.sqrt(m)
-    d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
+    d3d = align_joints(data.joints3d, align)
     null = estimate.dct_basis(m, m)[:, cfg.dct_k:]
     w_d = math.sqrt(cfg.wd / m)
 

@@ -41,6 +41,10 @@ class TemplateConfig:
     max_influences: int = 4
 
 
+E3D_ALIGNMENTS = ("global", "parts")
+"""Values of ``pose.e3d_align`` (:mod:`torchcap.pose.alignment`)."""
+
+
 @dataclass(frozen=True)
 class PoseConfig:
     """Batch-based pose estimation (stage 3)."""
@@ -48,7 +52,8 @@ class PoseConfig:
     window: int = 50
     overlap: int = 10
     dct_k: int = 8
-    w3d: float = 3000.0
+    w3d: float = 1500.0
+    e3d_align: str = "parts"
     wd: float = 100.0
     lambda_t: float = 10.0
     lambda_r: float = 10.0
@@ -136,6 +141,8 @@ class Config:
         _require(1 <= p.dct_k <= p.window, "pose.dct_k must be in [1, pose.window]")
         _require(0.0 <= p.pck_threshold <= 1.0, "pose.pck_threshold must be in [0, 1]")
         _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
+        _require(p.e3d_align in E3D_ALIGNMENTS,
+                 f"pose.e3d_align must be one of {', '.join(E3D_ALIGNMENTS)}, got {p.e3d_align!r}")
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
         _require(self.surface.graph_nodes >= 4, "surface.graph_nodes must be >= 4")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")

@@ -40,18 +40,21 @@ def truth() -> tuple[Skeleton, torch.Tensor, torch.Tensor]:
     return sk, params, sk(params).joints
 
 
-def test_exact_detections_are_recovered(truth: tuple[Skeleton, torch.Tensor, torch.Tensor]
-                                        ) -> None:
+@pytest.mark.parametrize("alignment", ["global", "parts"])
+def test_exact_detections_are_recovered(truth: tuple[Skeleton, torch.Tensor, torch.Tensor],
+                                        alignment: str) -> None:
     sk, params, joints = truth
-    est = estimate_motion(_detections(joints), sk, CAM, PoseConfig())
+    est = estimate_motion(_detections(joints), sk, CAM, PoseConfig(e3d_align=alignment))
     assert est.params.shape == (60, 33) and est.joints3d.shape == (60, 16, 3)
     assert est.joints2d.shape == (60, 16, 2) and est.use3d.all() and est.valid.all()
-    assert float(mpjpe(est.joints3d, joints).max()) < 0.01  # 1 cm, two windows blended
+    err = mpjpe(est.joints3d, joints)  # two windows blended; Ed pulls most at the clip's ends
+    assert float(err.mean()) < 0.005 and float(err.max()) < 0.02
     assert float(np.sqrt(est.energies["e2d"].mean())) < 1.0  # pixels
     torch.testing.assert_close(est.joints2d, CAM.project(est.joints3d))
     lo, hi = sk.lower, sk.upper
     assert bool(((est.params[:, 6:] >= lo[6:] - 1e-9) & (est.params[:, 6:] <= hi[6:] + 1e-9)).all())
     assert set(est.energies) == {"e2d", "e3d", "ed"}
+    assert float(np.sqrt(est.energies["e3d"].mean())) < 0.01  # metres
     assert set(est.timings) >= {"init", "solve", "total"}
 
 

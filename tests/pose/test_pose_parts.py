@@ -139,8 +139,10 @@ def test_prepare_weights_and_pck_sense() -> None:
                 min_confidence=0.3, pck_threshold=0.5, pck_radius=0.1)
 
 
-def test_frame_jacobian_matches_autograd() -> None:
+@pytest.mark.parametrize("alignment", ["global", "parts"])
+def test_frame_jacobian_matches_autograd(alignment: str) -> None:
     from torchcap.pose import estimate as est
+    from torchcap.pose.alignment import e3d_operator
     from torchcap.solve.jacobians import block_jacobian
 
     sk = Skeleton.default(dtype=torch.float64)
@@ -148,8 +150,9 @@ def test_frame_jacobian_matches_autograd() -> None:
     model = torch.eye(16, dtype=torch.float64)
     model[0] = 0.0
     model[0, 10] = model[0, 13] = 0.5  # a detector pelvis between the hips
-    fn = est._frame_residual(sk, CAM, 1.0 / lam, model)
-    jac = est._frame_jacobian(sk, CAM, 1.0 / lam, model)
+    align = e3d_operator(alignment)
+    fn = est._frame_residual(sk, CAM, 1.0 / lam, model, align)
+    jac = est._frame_jacobian(sk, CAM, 1.0 / lam, model, align)
     assert jac is not None
     gen = torch.Generator().manual_seed(2)
     y = 0.3 * torch.randn(2, 5, 33, generator=gen, dtype=torch.float64) * lam

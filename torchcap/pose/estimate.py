@@ -8,11 +8,13 @@ the pose parameters ``S_B`` (``|B| x 33``) minimise
 * ``E2d = mean_{f, i} c_fi |Pi(J_i(S_f)) - d2d_fi|^2``: the full perspective
   projection ``Pi`` of the :class:`~torchcap.camera.Camera` (pixels^2),
   weighted by the detection confidences ``c``;
-* ``E3d = mean_f (w_f / 16) sum_i |J_i(S_f) - (d3d_fi + t_f)|^2`` (metres^2):
-  ``d3d`` the root-relative 3D detections rescaled to the actor's bones, and
-  ``t_f`` eliminated in closed form (the mean offset), so the term compares
-  the two skeletons centred on their joint means; ``w_f`` from
-  :func:`~torchcap.pose.data.prepare`;
+* ``E3d = mean_f (w_f / 16) sum_i |(A J(S_f))_i - (A d3d_f)_i|^2`` (metres^2):
+  ``d3d`` the root-relative 3D detections rescaled to the actor's bones, ``A``
+  the operator of ``config.e3d_align`` (:mod:`torchcap.pose.alignment`) that
+  eliminates the unknown translations in closed form: ``"global"`` is the
+  paper's ``|J_i - (d3d_i + t_f)|^2`` (both skeletons centred on their joint
+  means), ``"parts"`` (default) frees one translation for the torso and one per
+  limb; ``w_f`` from :func:`~torchcap.pose.data.prepare`;
 * ``Ed = (1 / |B|) |Lambda S_B Null(DCT)|_F^2`` with ``Lambda = diag(lambda_t,
   lambda_R, lambda_Theta)``: the part of each parameter's trajectory outside the
   ``K`` lowest DCT frequencies. The solver works on scaled variables
@@ -44,6 +46,7 @@ from torchcap.config import PoseConfig
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
+from torchcap.pose.alignment import align_joints, e3d_operator
 from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
 from torchcap.pose.dct import dct_basis
 from torchcap.pose.sides import SIDE_GROUPS, consistent_sides, swap_sides
@@ -172,8 +175,14 @@ GROUP = 3
 
 
 def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
-                    model: torch.Tensor | None = None) -> Callable[..., torch.Tensor]:
-    """The per-frame residual rows ``(B, R, 96)``: 2D joints (16 x 3, padded) then 3D (16 x 3)."""
+                    model: torch.Tensor | None = None, align: torch.Tensor | None = None
+                    ) -> Callable[..., torch.Tensor]:
+    """The per-frame residual rows ``(B, R, 96)``: 2D joints (16 x 3, padded) then 3D (16 x 3).
+
+    ``align`` is the E3d operator ``A`` (:func:`~torchcap.pose.alignment.e3d_operator`,
+    default ``"global"``); ``d3d`` must already be ``A`` applied to the detections.
+    """
+    a3 = e3d_operator("global") if align is None else align
 
     def fn(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
            sw3d: torch.Tensor) -> torch.Tensor:
@@ -183,15 +192,15 @@ def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
             joints = _apply(model, joints)
         r2 = (camera.project(joints) - d2d) * sw2d[..., None]
         r2 = torch.cat([r2, torch.zeros_like(r2[..., :1])], -1)
-        rel = joints - joints.mean(-2, keepdim=True)
-        r3 = (rel - d3d) * sw3d[..., None, None]
+        r3 = (align_joints(joints, a3) - d3d) * sw3d[..., None, None]
         return torch.cat([r2.flatten(-2), r3.flatten(-2)], -1)
 
     return fn
 
 
 def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
-                    model: torch.Tensor | None = None) -> Callable[..., torch.Tensor] | None:
+                    model: torch.Tensor | None = None, align: torch.Tensor | None = None
+                    ) -> Callable[..., torch.Tensor] | None:
     """Analytic Jacobian ``(B, R, 96, 33)`` of :func:`_frame_residual` (pinhole cameras).
 
     ``None`` for a camera with lens distortion (autograd then differentiates the
@@ -201,6 +210,7 @@ def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
         return None
     k = camera.K.double()
     fx, fy = float(k[0, 0]), float(k[1, 1])
+    a3 = e3d_operator("global") if align is None else align
 
     def jac(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
             sw3d: torch.Tensor) -> torch.Tensor:
@@ -217,7 +227,7 @@ def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
         dv = fy * (dj[..., 1, :] - (yy * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
         w2 = sw2d[..., None]
         j2 = torch.stack([du * w2, dv * w2, torch.zeros_like(du)], -2)  # (B, R, 16, 3, P)
-        j3 = (dj - dj.mean(-3, keepdim=True)) * sw3d[..., None, None, None]
+        j3 = torch.einsum("ij,...jkp->...ikp", a3.to(dj), dj) * sw3d[..., None, None, None]
         out = torch.cat([j2.flatten(-3, -2), j3.flatten(-3, -2)], -2)  # (B, R, 96, P)
         return out * inv
 
@@ -305,13 +315,14 @@ def estimate_motion(
     t2 = time.perf_counter()
 
     lam = param_scales(cfg)
-    fn = _frame_residual(sk, camera, 1.0 / lam, model)
-    jac = _frame_jacobian(sk, camera, 1.0 / lam, model)
+    align = e3d_operator(cfg.e3d_align)
+    fn = _frame_residual(sk, camera, 1.0 / lam, model, align)
+    jac = _frame_jacobian(sk, camera, 1.0 / lam, model, align)
     # Square-root weights: the mean over the 16 joints here, the mean over a window's
     # frames (1 / sqrt(|B|)) where each window is solved.
     sw2d = (data.conf2d / NUM_JOINTS).sqrt()
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
-    d3d = data.joints3d - data.joints3d.mean(-2, keepdim=True)
+    d3d = align_joints(data.joints3d, align)
     lower, upper = sk.lower * lam, sk.upper * lam
     lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
     if per_frame:
@@ -336,8 +347,8 @@ def estimate_motion(
         det = _apply(model, joints)
         det2d = camera.project(det)
         e2d = ((det2d - data.joints2d).square().sum(-1) * data.conf2d).mean(-1)
-        rel = det - det.mean(-2, keepdim=True)
-        e3d = ((rel - d3d).square().sum(-1)).mean(-1) * data.use3d.to(torch.float64)
+        e3d = ((align_joints(det, align) - d3d).square().sum(-1)).mean(-1) \
+            * data.use3d.to(torch.float64)
         ed = _dct_energy(params, spans, weights, cfg, lam)
     bad = nonfinite_frames(params)
     if bool(bad.any()):
