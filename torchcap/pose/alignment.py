@@ -47,7 +47,7 @@ def e3d_operator(alignment: str, dtype: torch.dtype = torch.float64) -> torch.Te
     """The operator ``A`` ``(16, 16)`` of an alignment (module doc).
 
     Row ``i`` of ``A J`` is joint ``i``'s residual position: ``A`` applies to
-    joint arrays ``(..., 16, 3)`` as ``torch.einsum("ij,...jk->...ik", A, J)``
+    joint arrays ``(..., 16, 3)`` as the matrix product ``A @ J``
     (:func:`align_joints`).
 
     Args:
@@ -94,4 +94,4 @@ def align_joints(joints: torch.Tensor, operator: torch.Tensor) -> torch.Tensor:
     """
     if joints.dim() < 2 or tuple(joints.shape[-2:]) != (NUM_JOINTS, 3):
         raise ShapeError(f"joints must be (..., {NUM_JOINTS}, 3), got {tuple(joints.shape)}")
-    return torch.einsum("ij,...jk->...ik", operator.to(joints), joints)
+    return operator.to(joints) @ joints

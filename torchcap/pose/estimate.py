@@ -114,7 +114,7 @@ def model_joints(detections: object) -> torch.Tensor:
 
 def _apply(m: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
     """``(..., 16, 3)`` skeleton joints to the detector's joints."""
-    return torch.einsum("ij,...jk->...ik", m.to(joints), joints)
+    return m.to(joints) @ joints  # (16, 16) @ (..., 16, 3): a batched matmul, no einsum copies
 
 
 def param_scales(config: PoseConfig) -> torch.Tensor:
@@ -174,6 +174,11 @@ GROUP = 3
 ``(u, v, 0)``, so that one robust kernel acts on whole joints of either term."""
 
 
+def _mix_joints(m: torch.Tensor, dj: torch.Tensor) -> torch.Tensor:
+    """``m (16, 16)`` over the joint axis of ``dj (..., 16, 3, P)``."""
+    return (m @ dj.flatten(-2)).unflatten(-1, dj.shape[-2:])
+
+
 def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
                     model: torch.Tensor | None = None, align: torch.Tensor | None = None
                     ) -> Callable[..., torch.Tensor]:
@@ -219,15 +224,15 @@ def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
                                      skeleton.dof_axes, skeleton._dof_joint)
         if model is not None:
             m = model.to(y)
-            joints = torch.einsum("ij,...jk->...ik", m, joints)
-            dj = torch.einsum("ij,...jkp->...ikp", m, dj)
+            joints = m @ joints
+            dj = _mix_joints(m, dj)
         x, yy, z = joints.unbind(-1)
         iz = 1.0 / z
         du = fx * (dj[..., 0, :] - (x * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
         dv = fy * (dj[..., 1, :] - (yy * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
         w2 = sw2d[..., None]
         j2 = torch.stack([du * w2, dv * w2, torch.zeros_like(du)], -2)  # (B, R, 16, 3, P)
-        j3 = torch.einsum("ij,...jkp->...ikp", a3.to(dj), dj) * sw3d[..., None, None, None]
+        j3 = _mix_joints(a3.to(dj), dj) * sw3d[..., None, None, None]
         out = torch.cat([j2.flatten(-3, -2), j3.flatten(-3, -2)], -2)  # (B, R, 96, P)
         return out * inv
 
