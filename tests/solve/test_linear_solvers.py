@@ -147,3 +147,78 @@ def test_cholesky_retries_with_more_damping():
     torch.testing.assert_close(
         step.step, torch.tensor([[2.0, 0.0]], dtype=torch.float64), atol=1e-6, rtol=0
     )
+
+
+def _with_bases(case, *bases):
+    from torchcap.solve import SubspaceResidual
+
+    n = case.problem.num_variables
+    linear = [SubspaceResidual(b, sqrt_weight=3.0 + i, name=f"sub{i}") for i, b in enumerate(bases)]
+    return Problem(n, blocks=case.problem.blocks, linear=linear, block_size=33)
+
+
+def test_separable_coupling_is_detected_in_any_column_order(window_case):
+    from torchcap.pose.dct import dct_basis
+    from torchcap.solve.linear.block import _Separable
+
+    d = dct_basis(12, 4, torch.float64)
+    v = torch.kron(d, torch.eye(33, dtype=torch.float64))
+    s = -torch.eye(v.shape[1], dtype=torch.float64)
+    perm = torch.randperm(v.shape[1], generator=torch.Generator().manual_seed(1))
+    sep = _Separable.detect(v[:, perm], s, 33)
+    assert sep is not None
+    torch.testing.assert_close(sep.coef @ sep.coef.T, d @ d.T)  # D, in some column order
+    # a column touching two unknowns, unequal column counts, or per-unknown coefficients
+    mixed = v.clone()
+    mixed[0, 1] = 0.5
+    assert _Separable.detect(mixed, s, 33) is None
+    assert _Separable.detect(v[:, 1:], s[1:, 1:], 33) is None
+    other = v.clone()
+    other[:, 33] = torch.roll(other[:, 33], 33)  # unknown 0, DCT column 1: frames shifted
+    assert _Separable.detect(other, s, 33) is None
+    assert _Separable.detect(v[:-1], s, 33) is None  # N not a multiple of d
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_block_step_with_separable_and_general_bases_equals_dense(window_case, masked):
+    from torchcap.pose.dct import dct_basis
+
+    case = window_case()
+    x, args = case.x0, (case.targets,)
+    free = None
+    if masked:
+        free = torch.ones_like(x, dtype=torch.bool)
+        free[:, ::5] = False
+    n = case.problem.num_variables
+    gen = torch.Generator().manual_seed(3)
+    eye = torch.eye(33, dtype=torch.float64)
+    dct = dct_basis(12, 5, torch.float64)
+    kron = torch.kron(dct[:, :3], eye)
+    perm = torch.randperm(kron.shape[1], generator=gen)
+    general, _ = torch.linalg.qr(torch.randn(n, 40, generator=gen, dtype=torch.float64))
+    # one separable term; two with different weights (S not a multiple of I); a general one
+    for bases in ((kron[:, perm],), (kron, torch.kron(dct[:, 3:], eye)), (general,)):
+        problem = _with_bases(case, *bases)
+        block = _one_step(problem, x, args, "block", free)
+        dense = _one_step(problem, x, args, "cholesky", free)
+        assert bool(block.ok.all())
+        torch.testing.assert_close(block.step, dense.step, atol=1e-9, rtol=1e-9)
+
+
+def test_separable_and_general_woodbury_paths_agree(window_case):
+    from torchcap.solve.linear.block import BlockSolver
+
+    case = window_case()
+    x, args = case.x0, (case.targets,)
+    cfg = LMConfig(linear_solver="block")
+    ev = Evaluator(case.problem, x, cfg)
+    ev.resolve_modes(x, args)
+    lin = ev.linearize(x, args)
+    scale = lin.diagonal().clamp(min=1e-9)
+    lam = torch.full((1,), 1e-3, dtype=x.dtype)
+    fast = BlockSolver(ev, cfg)
+    assert fast._separable is not None
+    slow = BlockSolver(ev, cfg)
+    slow._separable = None
+    torch.testing.assert_close(fast.solve(lin, lam, scale, None).step,
+                               slow.solve(lin, lam, scale, None).step, atol=1e-10, rtol=1e-10)

@@ -14,6 +14,15 @@ by the Woodbury identity -- the Schur complement of the bordered system
 That is ``P`` Cholesky factorisations of ``d x d`` blocks and one ``r x r`` solve per
 problem, instead of one ``N x N`` factorisation. With other linear terms (a general
 constant ``C``) the solver assembles ``H + C`` densely and uses Cholesky.
+
+**Separable coupling.** When ``U = D ⊗ I_d`` up to a column order (``D (P, k)``: every
+column of ``U`` touches one unknown of each frame, and each of the ``d`` unknowns has
+the same ``k`` coefficient columns over the frames, as a DCT basis per trajectory
+has), ``A^-1 U`` is never formed: with the per-frame inverses ``A_p^-1`` (``d`` right-
+hand sides instead of ``r = k d``),
+``U^T A^-1 U = sum_p (D_p D_p^T) ⊗ A_p^-1`` is one ``(k^2 x P) (P x d^2)`` product and
+``U^T z``, ``U t`` are ``(k x P) (P x d)`` products: about ``k^2`` times fewer operations
+than the dense ``(r x N) (N x r)`` product (:class:`_Separable`).
 """
 
 from __future__ import annotations
@@ -64,6 +73,7 @@ class BlockSolver(LinearSolver):
         n = evaluator.n
         self.u = torch.cat(us, dim=1) if us else like.new_zeros(n, 0)
         self.s = torch.block_diag(*ss) if ss else like.new_zeros(0, 0)
+        self._separable = _Separable.detect(self.u, self.s, d)
 
     def solve(
         self,
@@ -101,7 +111,10 @@ class BlockSolver(LinearSolver):
         rhs = masked_rhs(lin, free).reshape(b, p, d, 1)
         z = torch.cholesky_solve(rhs, chol)[..., 0]  # A^-1 b, (B, P, d)
         r = self.u.shape[1]
-        if r:
+        if r and self._separable is not None:
+            z, ok_w = self._separable.correct(z, chol, fr)
+            ok = ok & ok_w
+        elif r:
             u = self.u.reshape(1, p, d, r)
             if fr is not None:
                 u = torch.where(fr[..., None], u, torch.zeros((), dtype=u.dtype, device=u.device))
@@ -120,3 +133,79 @@ class BlockSolver(LinearSolver):
         if free is not None:
             step = torch.where(free, step, torch.zeros_like(step))
         return LinearSolution(step, used, ok)
+
+
+class _Separable:
+    """``U = D ⊗ I_d`` up to a column order, and the Woodbury correction that uses it.
+
+    Args:
+        coef: ``D``, ``(P, k)``.
+        s: ``S`` with rows and columns in the order ``(unknown j, column a)``, ``(r, r)``.
+    """
+
+    def __init__(self, coef: torch.Tensor, s: torch.Tensor) -> None:
+        self.coef = coef
+        p, k = coef.shape
+        self.pairs = (coef[:, :, None] * coef[:, None, :]).reshape(p, k * k)  # D_p D_p^T
+        self.s = s
+
+    @classmethod
+    def detect(cls, u: torch.Tensor, s: torch.Tensor, d: int) -> _Separable | None:
+        """The structure of ``u (N, r)`` with ``N = P d``, or ``None`` when it has another."""
+        n, r = u.shape
+        if r == 0 or n % d:
+            return None
+        u3 = u.reshape(n // d, d, r)
+        touched = (u3 != 0).any(0)  # (d, r): the unknowns each column touches
+        if not bool((touched.sum(0) == 1).all()):
+            return None
+        unknown = touched.to(torch.int64).argmax(0)  # (r,)
+        counts = torch.bincount(unknown, minlength=d)
+        k = int(counts[0])
+        if k == 0 or not bool((counts == k).all()):
+            return None
+        order = torch.argsort(unknown, stable=True).reshape(d, k)  # order[j, a]: a column
+        rows = torch.arange(d)[:, None]
+        coef = u3[:, rows, order]  # (P, d, k): unknown j's coefficient columns
+        # Pair every unknown's columns with unknown 0's, whatever the column order.
+        same = (coef[..., :, None] == coef[:, :1, None, :]).all(0)  # (d, k, k)
+        if not bool((same.sum(-1) == 1).all() & (same.sum(-2) == 1).all()):
+            return None
+        match = same.to(torch.int64).argmax(-1)  # unknown j's column a is unknown 0's match[j, a]
+        order = torch.empty_like(order).scatter_(1, match, order)
+        coef = u3[:, rows, order]
+        flat = order.reshape(-1)
+        return cls(coef[:, 0].contiguous(), s[flat][:, flat])
+
+    def correct(self, z: torch.Tensor, chol: torch.Tensor, free: torch.Tensor | None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``z - A^-1 U (I + S U^T A^-1 U)^-1 S U^T z`` (module doc), and which solves held.
+
+        Args:
+            z: ``A^-1 b``, ``(B, P, d)``.
+            chol: Cholesky factors of the blocks of ``A``, ``(B, P, d, d)``.
+            free: Free unknowns ``(B, P, d)`` (the masked ``U``), or ``None``.
+
+        Returns:
+            The corrected ``(B, P, d)`` and a ``(B,)`` bool, False where the
+            ``r x r`` system was singular.
+        """
+        b, p, d = z.shape
+        k = self.coef.shape[1]
+        eye = torch.eye(d, dtype=z.dtype, device=z.device).expand(b, p, d, d)
+        ainv = torch.cholesky_solve(eye, chol)  # (B, P, d, d)
+        q, zf = ainv, z
+        if free is not None:
+            zero = torch.zeros((), dtype=z.dtype, device=z.device)
+            q = torch.where(free[..., :, None] & free[..., None, :], ainv, zero)
+            zf = torch.where(free, z, zero)
+        # U^T A^-1 U in (j, a) order: sum_p D_p[a] D_p[a'] A_p^-1[j, j'].
+        g = (self.pairs.T @ q.reshape(b, p, d * d)).reshape(b, k, k, d, d)
+        uty = g.permute(0, 3, 1, 4, 2).reshape(b, d * k, d * k)
+        utz = (self.coef.T @ zf).transpose(1, 2).reshape(b, d * k)  # U^T z
+        cap = torch.eye(d * k, dtype=z.dtype, device=z.device) + self.s @ uty
+        t, info = torch.linalg.solve_ex(cap, (utz @ self.s.T)[..., None])
+        ut = self.coef @ t[..., 0].reshape(b, d, k).transpose(1, 2)  # U t, (B, P, d)
+        if free is not None:
+            ut = torch.where(free, ut, torch.zeros((), dtype=ut.dtype, device=ut.device))
+        return z - (ainv @ ut[..., None])[..., 0], info == 0
