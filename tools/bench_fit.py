@@ -4,7 +4,11 @@ Measured, each beside its baseline in the same run:
 
 1. **Synthetic sequences** from ``torchcap synth`` (real BlazePose detections
    on the rendered video, then the batch stage): full energy; per-frame fitting
-   without Ed (the baseline for the acceleration error); without E3d.
+   without Ed (the baseline for the acceleration error); without E3d; the
+   paper's E3d (one translation per frame). Four more **validation sequences**
+   (procedural walks and waves, both templates, other views) compare the default
+   E3d alignment with the paper's, so that its choice rests on more than the
+   three sequences above.
 2. **Human3.6M frames** (../shared/data/h36m): each frame alone, E2d + E3d,
    its own camera; the default template sized from the detections.
 3. **Real video** (../shared/data/video/jumping_jacks.mp4, 300 frames):
@@ -128,6 +132,48 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                     row["swapped"] = tuple(int(x) for x in est.swapped.sum(0))
             rows.append(row)
             print(name, {k: row[k] for k in LABELS}, flush=True)
+    return rows
+
+
+VALIDATION = (
+    ("procedural walk, default template, loose shirt, yaw 30", None,
+     dict(motion="walk", cloth="loose", seed=11, yaw_deg=30.0)),
+    ("procedural walk, MakeHuman, skirt, yaw -45, fov 45", "makehuman_hm08",
+     dict(motion="walk", cloth="skirt", seed=12, yaw_deg=-45.0, fov_deg=45.0)),
+    ("procedural wave, default template, loose shirt, pitch 15", None,
+     dict(motion="wave", cloth="loose", seed=13, pitch_deg=15.0)),
+    ("procedural wave, MakeHuman, loose shirt, yaw 75", "makehuman_hm08",
+     dict(motion="wave", cloth="loose", seed=14, yaw_deg=75.0)),
+)
+"""Validation sequences: name, template (a mesh under ../shared/data/mesh, or the default),
+and ``SynthOptions`` besides the frame count."""
+
+
+def validation(frames: int, data: Path) -> list[dict[str, Any]]:
+    """The default E3d alignment and the paper's on the :data:`VALIDATION` sequences."""
+    from torchcap.camera.camera import Camera
+    from torchcap.config import PoseConfig
+    from torchcap.pose import estimate_motion
+    from torchcap.rig.template import Template
+    from torchcap.synth import SynthOptions, synthesize
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, mesh, opts) in enumerate(VALIDATION):
+            out = Path(tmp) / f"val{i}"
+            template = Template.load(data / "mesh" / mesh) if mesh else None
+            synthesize(out, template, SynthOptions(frames=frames, **opts))
+            det = detect_video(out / "video.mp4")
+            cam = Camera.from_file(out / "camera.json")
+            rig = Template.load(out / "template.npz")
+            with np.load(out / "gt.npz") as gt:
+                truth = torch.from_numpy(gt["joints3d"])
+            row: dict[str, Any] = {"name": name, "frames": int(truth.shape[0])}
+            for key, cfg in (("full", PoseConfig()),
+                             ("global_e3d", PoseConfig(e3d_align="global", w3d=3000.0))):
+                row[key] = scores(estimate_motion(det, rig.skeleton, cam, cfg), truth)
+            rows.append(row)
+            print(name, {k: row[k] for k in ("full", "global_e3d")}, flush=True)
     return rows
 
 
@@ -278,7 +324,8 @@ def whole_fit(data: Path) -> dict[str, Any] | None:
 
 
 def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, Any] | None,
-           frames: int, whole: dict[str, Any] | None = None) -> str:
+           frames: int, whole: dict[str, Any] | None = None,
+           val: list[dict[str, Any]] | None = None) -> str:
     lines = [
         f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
         f"Command: `python tools/bench_fit.py --frames {frames}`, {datetime.date.today()} "
@@ -308,6 +355,21 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
         swaps = [r["swapped"] for r in syn]
         lines += ["", "Frames whose limb pairs the batch stage relabelled (arms/legs), per "
                   "sequence: " + ", ".join(f"{a}/{b}" for a, b in swaps) + "."]
+    if val:
+        lines += ["", "Validation sequences (`torchcap synth`, same set-up; they chose the "
+                  "default E3d alignment and w3d): errors in mm, root-relative / camera space.",
+                  "", "| sequence | ours (E3d by parts, w3d 1500) | paper's E3d (w3d 3000) |",
+                  "|---|---|---|"]
+        for row in val:
+            f, g = row["full"], row["global_e3d"]
+            lines.append(f"| {row['name']} ({row['frames']} frames) | {f['rr']:.1f} / "
+                         f"{f['cam']:.1f} | {g['rr']:.1f} / {g['cam']:.1f} |")
+        every = syn + val
+        lines += ["", f"Mean over all {len(every)} synthetic sequences, root-relative / camera: "
+                  f"ours {np.mean([r['full']['rr'] for r in every]):.1f} / "
+                  f"{np.mean([r['full']['cam'] for r in every]):.1f} mm, paper's E3d "
+                  f"{np.mean([r['global_e3d']['rr'] for r in every]):.1f} / "
+                  f"{np.mean([r['global_e3d']['cam'] for r in every]):.1f} mm."]
     if h is not None:
         lines += ["", f"Human3.6M, {h['frames']} frames fitted one by one (E2d + E3d, no Ed, "
                   "default template sized from the detections), 12 limb joints: camera space "
@@ -342,7 +404,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
     parser.add_argument("--skip", default="",
-                        help="comma list of synthetic,h36m,real,whole to skip")
+                        help="comma list of synthetic,validation,h36m,real,whole to skip")
     args = parser.parse_args()
     from torchcap._alloc import keep_large_blocks
     from torchcap.paths import shared_data_dir
@@ -351,13 +413,14 @@ def main() -> int:
     data = shared_data_dir()
     skip = set(filter(None, args.skip.split(",")))
     syn = synthetic(args.frames, data) if "synthetic" not in skip else []
+    val = validation(args.frames, data) if "validation" not in skip else []
     h = h36m(data) if "h36m" not in skip else None
     print("h36m", h, flush=True)
     real = real_video(data) if "real" not in skip else None
     print("real", real, flush=True)
     whole = whole_fit(data) if "whole" not in skip else None
     print("whole", whole, flush=True)
-    body = report(syn, h, real, args.frames, whole)
+    body = report(syn, h, real, args.frames, whole, val)
     print(body)
     if args.write:
         path = write_section("bench_fit", "## Batch pose estimation (`tools/bench_fit.py`)", body)
