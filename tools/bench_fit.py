@@ -88,12 +88,28 @@ def relabelled(det: Any) -> Any:
                                conf2d=swap_sides(c2, marks).numpy())
 
 
-def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
+def rendered(out: Path, template: Any, opts: Any) -> tuple[Any, Any, Any, torch.Tensor]:
+    """Render a ``torchcap synth`` sequence into ``out`` and detect it.
+
+    Returns:
+        ``(detections, camera, the rendered template, ground-truth joints (N, 16, 3))``.
+    """
     from torchcap.camera.camera import Camera
+    from torchcap.rig.template import Template
+    from torchcap.synth import synthesize
+
+    synthesize(out, template, opts)
+    det = detect_video(out / "video.mp4")
+    with np.load(out / "gt.npz") as gt:
+        truth = torch.from_numpy(gt["joints3d"])
+    return det, Camera.from_file(out / "camera.json"), Template.load(out / "template.npz"), truth
+
+
+def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
     from torchcap.config import PoseConfig
     from torchcap.pose import estimate_motion
     from torchcap.rig.template import Template
-    from torchcap.synth import SynthOptions, synthesize
+    from torchcap.synth import SynthOptions
 
     bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
     mh = data / "mesh" / "makehuman_hm08"
@@ -109,14 +125,8 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, tpl_path, opts) in enumerate(cases):
-            out = Path(tmp) / f"seq{i}"
             template = Template.load(tpl_path) if tpl_path is not None else None
-            synthesize(out, template, opts)
-            det = detect_video(out / "video.mp4")
-            cam = Camera.from_file(out / "camera.json")
-            rig = Template.load(out / "template.npz")
-            with np.load(out / "gt.npz") as gt:
-                truth = torch.from_numpy(gt["joints3d"])
+            det, cam, rig, truth = rendered(Path(tmp) / f"seq{i}", template, opts)
             row: dict[str, Any] = {"name": name, "frames": int(truth.shape[0])}
             for key, cfg, per_frame in (("full", PoseConfig(), False),
                                         ("per_frame", PoseConfig(), True),
@@ -151,23 +161,17 @@ and ``SynthOptions`` besides the frame count."""
 
 def validation(frames: int, data: Path) -> list[dict[str, Any]]:
     """The default E3d alignment and the paper's on the :data:`VALIDATION` sequences."""
-    from torchcap.camera.camera import Camera
     from torchcap.config import PoseConfig
     from torchcap.pose import estimate_motion
     from torchcap.rig.template import Template
-    from torchcap.synth import SynthOptions, synthesize
+    from torchcap.synth import SynthOptions
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, mesh, opts) in enumerate(VALIDATION):
-            out = Path(tmp) / f"val{i}"
             template = Template.load(data / "mesh" / mesh) if mesh else None
-            synthesize(out, template, SynthOptions(frames=frames, **opts))
-            det = detect_video(out / "video.mp4")
-            cam = Camera.from_file(out / "camera.json")
-            rig = Template.load(out / "template.npz")
-            with np.load(out / "gt.npz") as gt:
-                truth = torch.from_numpy(gt["joints3d"])
+            det, cam, rig, truth = rendered(Path(tmp) / f"val{i}", template,
+                                            SynthOptions(frames=frames, **opts))
             row: dict[str, Any] = {"name": name, "frames": int(truth.shape[0])}
             for key, cfg in (("full", PoseConfig()),
                              ("global_e3d", PoseConfig(e3d_align="global", w3d=3000.0))):
