@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
+from helpers import detect_video, require_default_models
 
 from torchcap.config import E3D_ALIGNMENTS, PoseConfig, load_config
 from torchcap.errors import ConfigError, ShapeError
@@ -83,3 +87,31 @@ def test_bad_input() -> None:
         align_joints(torch.zeros(15, 3), e3d_operator("parts"))
     with pytest.raises(ShapeError, match=r"joints must be"):
         align_joints(torch.zeros(3), e3d_operator("parts"))
+
+
+def test_parts_beat_the_global_form_on_real_detections_of_a_rendered_clip(tmp_path: Path
+                                                                          ) -> None:
+    """A rendered 24-frame wave through real BlazePose: E3d by parts (the default) gives a
+    lower root-relative error than the paper's single translation (its old weight, 3000)."""
+    from torchcap.camera.camera import Camera
+    from torchcap.eval import root_relative_mpjpe
+    from torchcap.pose import estimate_motion
+    from torchcap.rig.template import Template
+    from torchcap.synth import SynthOptions, synthesize
+
+    require_default_models()
+    out = tmp_path / "wave"
+    synthesize(out, None, SynthOptions(motion="wave", frames=24, cloth="loose", seed=13,
+                                       pitch_deg=15.0, size=(640, 360)))
+    det = detect_video(out / "video.mp4")
+    cam = Camera.from_file(out / "camera.json")
+    rig = Template.load(out / "template.npz").skeleton
+    with np.load(out / "gt.npz") as gt:
+        truth = torch.from_numpy(gt["joints3d"])
+    errors = {}
+    for name, cfg in (("parts", PoseConfig()),
+                      ("global", PoseConfig(e3d_align="global", w3d=3000.0))):
+        errors[name] = float(root_relative_mpjpe(
+            estimate_motion(det, rig, cam, cfg).joints3d, truth).mean())
+    # Measured: 47.2 mm by parts, 53.6 mm global.
+    assert errors["parts"] < errors["global"] - 0.003, errors
