@@ -141,8 +141,7 @@ class Config:
         _require(1 <= p.dct_k <= p.window, "pose.dct_k must be in [1, pose.window]")
         _require(0.0 <= p.pck_threshold <= 1.0, "pose.pck_threshold must be in [0, 1]")
         _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
-        _require(p.e3d_align in E3D_ALIGNMENTS,
-                 f"pose.e3d_align must be one of {', '.join(E3D_ALIGNMENTS)}, got {p.e3d_align!r}")
+        check_e3d_align(p.e3d_align)
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
         _require(self.surface.graph_nodes >= 4, "surface.graph_nodes must be >= 4")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
@@ -161,6 +160,12 @@ class Config:
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise ConfigError(message)
+
+
+def check_e3d_align(name: str) -> None:
+    """Raise :class:`ConfigError` unless ``name`` is one of :data:`E3D_ALIGNMENTS`."""
+    _require(name in E3D_ALIGNMENTS,
+             f"pose.e3d_align must be one of {', '.join(E3D_ALIGNMENTS)}, got {name!r}")
 
 
 def _convert(value: Any, kind: type, where: str) -> Any:

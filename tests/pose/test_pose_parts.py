@@ -164,4 +164,4 @@ def test_frame_jacobian_matches_autograd(alignment: str) -> None:
     ref = block_jacobian(lambda z: fn(z, *args), y, "forward")[1]
     torch.testing.assert_close(jac(y, *args), ref, atol=1e-9, rtol=1e-9)
     distorted = Camera(500.0, 500.0, 320.0, 240.0, 640, 480, distortion=[0.1, 0, 0, 0, 0])
-    assert est._frame_jacobian(sk, distorted, 1.0 / lam) is None  # autograd then
+    assert est._frame_jacobian(sk, distorted, 1.0 / lam, None, align) is None  # autograd then

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import torch
 
-from torchcap.config import E3D_ALIGNMENTS
-from torchcap.errors import ConfigError, ShapeError
+from torchcap.config import check_e3d_align
+from torchcap.errors import ShapeError
 from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS
 
 TORSO_JOINTS: tuple[str, ...] = (
@@ -65,21 +65,18 @@ def e3d_operator(alignment: str, dtype: torch.dtype = torch.float64) -> torch.Te
         >>> bool(torch.allclose(a.sum(1), torch.zeros(16, dtype=a.dtype)))
         True
     """
-    eye = torch.eye(NUM_JOINTS, dtype=dtype)
+    check_e3d_align(alignment)
     if alignment == "global":
-        return eye - 1.0 / NUM_JOINTS
-    if alignment == "parts":
-        a = torch.zeros(NUM_JOINTS, NUM_JOINTS, dtype=dtype)
-        torso = [JOINT_INDEX[n] for n in TORSO_JOINTS]
-        for i in torso:
-            a[i, torso] = -1.0 / len(torso)
-            a[i, i] += 1.0
-        for joint, root in LIMB_ROOTS.items():
-            a[JOINT_INDEX[joint], JOINT_INDEX[joint]] = 1.0
-            a[JOINT_INDEX[joint], JOINT_INDEX[root]] = -1.0
-        return a
-    raise ConfigError(f"pose.e3d_align must be one of {', '.join(E3D_ALIGNMENTS)}, "
-                      f"got {alignment!r}")
+        return torch.eye(NUM_JOINTS, dtype=dtype) - 1.0 / NUM_JOINTS
+    a = torch.zeros(NUM_JOINTS, NUM_JOINTS, dtype=dtype)  # "parts"
+    torso = [JOINT_INDEX[n] for n in TORSO_JOINTS]
+    for i in torso:
+        a[i, torso] = -1.0 / len(torso)
+        a[i, i] += 1.0
+    for joint, root in LIMB_ROOTS.items():
+        a[JOINT_INDEX[joint], JOINT_INDEX[joint]] = 1.0
+        a[JOINT_INDEX[joint], JOINT_INDEX[root]] = -1.0
+    return a
 
 
 def align_joints(joints: torch.Tensor, operator: torch.Tensor) -> torch.Tensor:

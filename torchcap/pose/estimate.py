@@ -180,14 +180,13 @@ def _mix_joints(m: torch.Tensor, dj: torch.Tensor) -> torch.Tensor:
 
 
 def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
-                    model: torch.Tensor | None = None, align: torch.Tensor | None = None
+                    model: torch.Tensor | None, align: torch.Tensor
                     ) -> Callable[..., torch.Tensor]:
     """The per-frame residual rows ``(B, R, 96)``: 2D joints (16 x 3, padded) then 3D (16 x 3).
 
-    ``align`` is the E3d operator ``A`` (:func:`~torchcap.pose.alignment.e3d_operator`,
-    default ``"global"``); ``d3d`` must already be ``A`` applied to the detections.
+    ``align`` is the E3d operator ``A`` (:func:`~torchcap.pose.alignment.e3d_operator`);
+    ``d3d`` must already be ``A`` applied to the detections.
     """
-    a3 = e3d_operator("global") if align is None else align
 
     def fn(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
            sw3d: torch.Tensor) -> torch.Tensor:
@@ -197,14 +196,14 @@ def _frame_residual(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
             joints = _apply(model, joints)
         r2 = (camera.project(joints) - d2d) * sw2d[..., None]
         r2 = torch.cat([r2, torch.zeros_like(r2[..., :1])], -1)
-        r3 = (align_joints(joints, a3) - d3d) * sw3d[..., None, None]
+        r3 = (align_joints(joints, align) - d3d) * sw3d[..., None, None]
         return torch.cat([r2.flatten(-2), r3.flatten(-2)], -1)
 
     return fn
 
 
 def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
-                    model: torch.Tensor | None = None, align: torch.Tensor | None = None
+                    model: torch.Tensor | None, align: torch.Tensor
                     ) -> Callable[..., torch.Tensor] | None:
     """Analytic Jacobian ``(B, R, 96, 33)`` of :func:`_frame_residual` (pinhole cameras).
 
@@ -215,7 +214,6 @@ def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
         return None
     k = camera.K.double()
     fx, fy = float(k[0, 0]), float(k[1, 1])
-    a3 = e3d_operator("global") if align is None else align
 
     def jac(y: torch.Tensor, d2d: torch.Tensor, sw2d: torch.Tensor, d3d: torch.Tensor,
             sw3d: torch.Tensor) -> torch.Tensor:
@@ -223,16 +221,15 @@ def _frame_jacobian(skeleton: Skeleton, camera: Camera, inv_scale: torch.Tensor,
         joints, dj = joints_jacobian(y * inv, skeleton.rest_joints.to(y), skeleton._parents,
                                      skeleton.dof_axes, skeleton._dof_joint)
         if model is not None:
-            m = model.to(y)
-            joints = m @ joints
-            dj = _mix_joints(m, dj)
+            joints = _apply(model, joints)
+            dj = _mix_joints(model.to(y), dj)
         x, yy, z = joints.unbind(-1)
         iz = 1.0 / z
         du = fx * (dj[..., 0, :] - (x * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
         dv = fy * (dj[..., 1, :] - (yy * iz)[..., None] * dj[..., 2, :]) * iz[..., None]
         w2 = sw2d[..., None]
         j2 = torch.stack([du * w2, dv * w2, torch.zeros_like(du)], -2)  # (B, R, 16, 3, P)
-        j3 = _mix_joints(a3.to(dj), dj) * sw3d[..., None, None, None]
+        j3 = _mix_joints(align.to(dj), dj) * sw3d[..., None, None, None]
         out = torch.cat([j2.flatten(-3, -2), j3.flatten(-3, -2)], -2)  # (B, R, 96, P)
         return out * inv
 

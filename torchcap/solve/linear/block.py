@@ -111,7 +111,7 @@ class BlockSolver(LinearSolver):
         rhs = masked_rhs(lin, free).reshape(b, p, d, 1)
         z = torch.cholesky_solve(rhs, chol)[..., 0]  # A^-1 b, (B, P, d)
         r = self.u.shape[1]
-        if r and self._separable is not None:
+        if self._separable is not None:  # only ever found for r > 0
             z, ok_w = self._separable.correct(z, chol, fr)
             ok = ok & ok_w
         elif r:
