@@ -70,7 +70,12 @@ LABELS = {"full": "E2d + E3d + Ed (ours)",
           "per_frame_sides": "per frame, no Ed, sides relabelled as ours",
           "no_sides": "no left/right relabelling (ablation)",
           "global_e3d": "paper's E3d, one translation per frame, w3d 3000 (ablation)",
-          "no_e3d": "no E3d (ablation)"}
+          "no_e3d": "no E3d (ablation)",
+          "exact_2d": "detector oracle: exact 2D joints (ground truth projected), BlazePose 3D",
+          "exact_3d": "detector oracle: BlazePose 2D, exact root-relative 3D joints"}
+"""Rows per synthetic sequence. The two oracles replace one detector output by the ground
+truth (the detector's joints of the true skeleton), so they split the error between the
+detector's 2D, its 3D and the fit itself; no detector can give them."""
 
 
 def relabelled(det: Any) -> Any:
@@ -86,6 +91,25 @@ def relabelled(det: Any) -> Any:
                              min_confidence=cfg.min_confidence)
     return dataclasses.replace(det, joints2d=swap_sides(j2, marks).numpy(),
                                conf2d=swap_sides(c2, marks).numpy())
+
+
+def with_exact(det: Any, camera: Any, truth: torch.Tensor, part: str) -> Any:
+    """``det`` with its 2D (``part="2d"``, confidence 1) or 3D (``"3d"``) joints exact.
+
+    The exact joints are the detector's joints of the true skeleton (``model_joints``
+    applied to the ground truth), so the fit's own mapping sees exactly what it models.
+    """
+    import dataclasses
+
+    from torchcap.pose.estimate import model_joints
+
+    joints = model_joints(det) @ truth.double()  # (N, 16, 3) detector joints, camera frame
+    if part == "2d":
+        uv = camera.project(joints).numpy().astype(det.joints2d.dtype)
+        conf = np.where(det.valid[:, None], 1.0, 0.0) * np.ones_like(det.conf2d)
+        return dataclasses.replace(det, joints2d=uv, conf2d=conf.astype(det.conf2d.dtype))
+    rel = (joints - joints[:, :1]).numpy().astype(det.joints3d.dtype)
+    return dataclasses.replace(det, joints3d=rel)
 
 
 def rendered(out: Path, template: Any, opts: Any) -> tuple[Any, Any, Any, torch.Tensor]:
@@ -134,8 +158,12 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                                         ("no_sides", PoseConfig(swap_cost=0.0), False),
                                         ("global_e3d", PoseConfig(e3d_align="global",
                                                                   w3d=3000.0), False),
-                                        ("no_e3d", PoseConfig(w3d=0.0), False)):
-                data = relabelled(det) if key == "per_frame_sides" else det
+                                        ("no_e3d", PoseConfig(w3d=0.0), False),
+                                        ("exact_2d", PoseConfig(), False),
+                                        ("exact_3d", PoseConfig(), False)):
+                data = (relabelled(det) if key == "per_frame_sides"
+                        else with_exact(det, cam, truth, key[-2:]) if key.startswith("exact")
+                        else det)
                 est = estimate_motion(data, rig.skeleton, cam, cfg, per_frame=per_frame)
                 row[key] = scores(est, truth)
                 if key == "full":
@@ -359,6 +387,14 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
         swaps = [r["swapped"] for r in syn]
         lines += ["", "Frames whose limb pairs the batch stage relabelled (arms/legs), per "
                   "sequence: " + ", ".join(f"{a}/{b}" for a, b in swaps) + "."]
+        lines += ["", "Detector oracles (the last two rows of each sequence), root-relative / "
+                  "camera mm: exact 2D with BlazePose 3D "
+                  + ", ".join(f"{r['exact_2d']['rr']:.1f} / {r['exact_2d']['cam']:.1f}"
+                              for r in syn)
+                  + "; BlazePose 2D with exact 3D "
+                  + ", ".join(f"{r['exact_3d']['rr']:.1f} / {r['exact_3d']['cam']:.1f}"
+                              for r in syn)
+                  + ". They show how much of the error the detector's 2D and 3D cause."]
     if val:
         lines += ["", "Validation sequences (`torchcap synth`, same set-up; they chose the "
                   "default E3d alignment and w3d): errors in mm, root-relative / camera space.",

@@ -13,7 +13,13 @@ Measured, each beside its baseline in the same run:
 
    each with torchcap's segmenter with and without the motion cue and with and
    without the person-probability cue, beside ``cv2.grabCut`` (5 iterations)
-   on the same trimaps, and beside the person-probability map alone (> 0.5).
+   on the same trimaps, and beside the person-probability map alone (> 0.5);
+   * a ceiling of GrabCut's energy on the ground-truth trimaps: colour models
+     fitted on the ground-truth labels themselves and kept fixed
+     (``segment_frame(colour_labels=...)``), with and without the
+     person-probability cue, 5 and 20 components. No segmenter can learn
+     better colour models than these, so the figures bound what the colour
+     term contributes on this clip.
 2. **Synthetic** ``torchcap synth`` sequences: the full chain on the rendered
    video, IoU against ``gt.npz`` masks.
 3. **Speed** per frame at 854x480 and 1080p (the DAVIS frames and their
@@ -116,6 +122,45 @@ def score_variants(frames: list[np.ndarray], masks: list[tuple[np.ndarray, np.nd
     return out
 
 
+KNOWN_COLOURS = (("known_prob", 5, True), ("known", 5, False), ("known_prob_k20", 20, True),
+                 ("known_k20", 20, False))
+"""The known-colour-model ceilings: key, GMM components, person-probability cue."""
+
+
+def known_colours(frames: list[np.ndarray], truth: list[np.ndarray],
+                  prob: np.ndarray | None) -> dict[str, float]:
+    """Mean IoU on ground-truth trimaps with colour models fitted on the ground truth.
+
+    Each frame: the ground-truth trimap (same erode/dilate rule, ``R`` empty), the
+    motion cue from the previous frame, the person-probability map resized as the
+    stage resizes it, and both GMMs fitted once on the frame's ground-truth mask.
+    """
+    from torchcap.config import SilhouetteConfig
+    from torchcap.silhouette import make_trimap, radii_for, segment_frame
+
+    out: dict[str, float] = {}
+    for key, k, use_prob in KNOWN_COLOURS:
+        if use_prob and prob is None:
+            continue
+        cfg = replace(SilhouetteConfig(), gmm_components=k,
+                      person_prob_weight=SilhouetteConfig().person_prob_weight if use_prob
+                      else 0.0)
+        scores = []
+        for i, (img, gt) in enumerate(zip(frames, truth, strict=True)):
+            _, erode_px, dilate_px = radii_for(gt, cfg)
+            tri = make_trimap(gt, np.zeros_like(gt), erode_px, dilate_px)
+            p = None
+            if use_prob and prob is not None:
+                p = cv2.resize(np.asarray(prob[i], dtype=np.uint8), (gt.shape[1], gt.shape[0]),
+                               interpolation=cv2.INTER_LINEAR).astype(np.float64) / 255.0
+            seg = segment_frame(img, tri, prev_image=frames[i - 1] if i else None, prob=p,
+                                config=cfg, colour_labels=gt)
+            scores.append(iou(seg, gt))
+        out[key] = float(np.mean(scores))
+        print(f"  known colours, {k} components, prob {use_prob}: {out[key]:.4f}", flush=True)
+    return out
+
+
 def davis(data: Path) -> dict[str, Any] | None:
     from torchcap.detect.frames import ImageFrames
 
@@ -135,6 +180,8 @@ def davis(data: Path) -> dict[str, Any] | None:
     gt_masks = [(g, np.zeros_like(g)) for g in truth]
     print("DAVIS ground-truth trimaps", flush=True)
     gt = score_variants(frames, gt_masks, det.segmentation, truth)
+    print("DAVIS ground-truth trimaps, colour models fitted on the ground truth", flush=True)
+    gt.update(known_colours(frames, truth, det.segmentation))
     return {"frames": len(frames), "chain": chain, "gt": gt, "det": det, "masks": masks,
             "images": frames, "truth": truth, "params": params, "template": template}
 
@@ -340,6 +387,17 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
             f"{c['prob_only']:.3f} | - |",
             f"| reference: the model mask M itself | {c['model']:.3f} | (1.000) |",
         ]
+        if "known" in g:
+            lines += ["", "Ceiling of GrabCut's energy on the ground-truth trimaps: both colour "
+                      "models fitted once on each frame's ground-truth mask and kept fixed "
+                      "(`segment_frame(colour_labels=...)`), motion cue on, defaults otherwise. "
+                      "No segmenter can learn better colour models, so these bound what the "
+                      "colour term can reach on this clip.", "",
+                      "| colour models known from the ground truth | mean IoU |", "|---|---|"]
+            for key, k, use_prob in KNOWN_COLOURS:
+                if key in g:
+                    cue = "with" if use_prob else "without"
+                    lines.append(f"| {k} components, {cue} the person-prob cue | {g[key]:.3f} |")
     if syn:
         lines += ["", "Synthetic sequences (`torchcap synth`, 854x480; real BlazePose detections "
                   "of the rendered video, batch pose with the sequence's template and camera), "

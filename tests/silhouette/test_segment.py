@@ -334,3 +334,34 @@ def test_tall_crops_are_segmented_at_max_crop_px_rows() -> None:
     for bad in (-1, 2.5):
         with pytest.raises(ConfigError, match="max_crop_px"):
             segment_frame(img, tri, config=replace(SilhouetteConfig(), max_crop_px=bad))
+
+
+def test_colour_labels_fix_the_colour_models():
+    img, truth = red_disc_scene(3)
+    m = disc(*truth.shape, 50, 58, 29)  # the "model": 2 px off and 4 px too big
+    tri = make_trimap(m, np.zeros_like(m), erode_px=6, dilate_px=8)
+    known = segment_frame(img, tri, colour_labels=truth)
+    assert iou(known, truth) > 0.95
+    assert known[tri == FG].all() and not known[tri == BG].any()
+    # Models fitted on the inverted labels call the red band background and the
+    # textured band foreground: the labels, not the trimap, set the colour term.
+    inverted = segment_frame(img, tri, colour_labels=~truth)
+    assert iou(inverted, truth) < iou(known, truth) - 0.15
+    # The same labels give the same cut at a reduced crop size (nearest-resized labels).
+    small = segment_frame(img, tri, colour_labels=truth,
+                          config=replace(SilhouetteConfig(), max_crop_px=40))
+    assert iou(small, truth) > 0.9
+
+
+def test_colour_labels_errors():
+    img, truth = red_disc_scene()
+    tri = make_trimap(truth, np.zeros_like(truth), 2, 4)
+    few = np.zeros_like(truth)
+    few[48, 50:54] = True
+    for labels, match in ((truth[:-1], "colour_labels must be a bool mask"),
+                          (truth.astype(np.uint8), "colour_labels must be a bool mask"),
+                          (few, "4 foreground"),
+                          (np.ones_like(truth), "0 background")):
+        with pytest.raises(ShapeError, match=match) as info:
+            segment_frame(img, tri, colour_labels=labels)
+        assert "\n" not in str(info.value)

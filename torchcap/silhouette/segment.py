@@ -25,6 +25,12 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
   neighbours become terminal costs, :func:`_band_graph`), ``config.iterations``
   rounds of (refit the mixtures, cut) on one graph whose search trees are
   reused (:class:`_BandCut`), then :func:`~torchcap.silhouette.grabcut.postprocess`.
+
+``colour_labels`` replaces the colour models' estimation by known labels: both
+mixtures are fitted once on them and kept fixed, so the cut is GrabCut's energy
+with the best colour models it could learn. It is an evaluation device
+(``tools/bench_segment.py`` fits them on ground-truth masks to bound what the
+colour term can reach), not a segmentation mode.
 """
 
 from __future__ import annotations
@@ -324,6 +330,7 @@ def segment_frame(
     seed: int = 0,
     margin_px: int = DEFAULT_MARGIN_PX,
     timings: dict[str, float] | None = None,
+    colour_labels: np.ndarray | None = None,
 ) -> np.ndarray:
     """Segment the person with torchcap's GrabCut and the motion cue (module doc).
 
@@ -346,13 +353,20 @@ def segment_frame(
             (colour models and unaries), ``"graph"`` (pairwise weights, motion
             cue and graph construction), ``"maxflow"`` and ``"post"``
             (post-processing).
+        colour_labels: Optional bool ``(H, W)`` labels (foreground where True) to
+            fit both colour models on, once, over the crop; they are then kept
+            fixed and one cut is made (module doc). For ceiling experiments with
+            ground-truth masks.
 
     Returns:
         Foreground mask, bool ``(H, W)``, after
         :func:`~torchcap.silhouette.grabcut.postprocess`.
 
     Raises:
-        ShapeError: If an input has a wrong shape, dtype or range, or sizes differ.
+        ShapeError: If an input has a wrong shape, dtype or range, or sizes
+            differ, or ``colour_labels`` marks fewer than
+            :data:`~torchcap.silhouette.grabcut.MIN_SAMPLES` foreground or
+            background pixels in the crop.
         ConfigError: If a config value is out of range.
     """
     img = _check_image(image_bgr, "image_bgr")
@@ -369,11 +383,24 @@ def segment_frame(
     use_prob = prob is not None and config.person_prob_weight > 0
     if prob is not None and np.shape(prob) != t.shape:
         raise ShapeError(f"prob {np.shape(prob)} and trimap {t.shape} must have the same (H, W)")
+    labels = None
+    if colour_labels is not None:
+        labels = np.asarray(colour_labels)
+        if labels.shape != t.shape or labels.dtype != np.bool_:
+            raise ShapeError(f"colour_labels must be a bool mask of shape {t.shape}, got "
+                             f"{labels.dtype} {labels.shape}")
 
     out = np.zeros(t.shape, dtype=bool)
     x0, y0, x1, y1 = crop_box(t, margin_px)
     if x1 <= x0:
         return out
+    if labels is not None:
+        labels = labels[y0:y1, x0:x1]
+        n_lab = int(np.count_nonzero(labels))
+        if n_lab < MIN_SAMPLES or labels.size - n_lab < MIN_SAMPLES:
+            raise ShapeError(f"colour_labels marks {n_lab} foreground and "
+                             f"{labels.size - n_lab} background pixels around the person; "
+                             f"each needs at least {MIN_SAMPLES}")
     p_crop = None  # only the crop is read (and checked): full frames need not be converted
     if prob is not None:
         p_crop = np.asarray(np.asarray(prob)[y0:y1, x0:x1], dtype=np.float64)
@@ -391,7 +418,7 @@ def segment_frame(
 
     if config.max_crop_px and y1 - y0 > config.max_crop_px:
         out[y0:y1, x0:x1] = _segment_reduced(img, t, prev_image, p_crop if use_prob else None,
-                                             (x0, y0, x1, y1), config, seed, timings)
+                                             (x0, y0, x1, y1), config, seed, timings, labels)
         return out
 
     crop = np.ascontiguousarray(img[y0:y1, x0:x1])
@@ -426,14 +453,15 @@ def segment_frame(
     k = int(config.gmm_components)
     cv2.setRNGSeed(int(seed))
     rng = np.random.default_rng(seed)
-    fg = fg0.ravel()
+    fg = fg0.ravel() if labels is None else labels.ravel()
     fg_gmm = _kmeans_gmm(_sample(xt, fg, rng), k)
     bg_gmm = _kmeans_gmm(_sample(xt, ~fg, rng), k)
     xu = np.ascontiguousarray(xt[:, unc])
     hard_fg_flat = hard_fg.ravel()
-    for _ in range(int(config.iterations)):
+    # Known colour models stay fixed, so a second cut would repeat the first.
+    for _ in range(int(config.iterations) if labels is None else 1):
         n_fg = int(np.count_nonzero(fg))
-        if 1 <= n_fg < fg.size:
+        if labels is None and 1 <= n_fg < fg.size:
             xf, xb = _sample(xt, fg, rng), _sample(xt, ~fg, rng)
             fg_gmm.fit(xf.T, fg_gmm.assign(xf), fg_gmm.weights.size)
             bg_gmm.fit(xb.T, bg_gmm.assign(xb), bg_gmm.weights.size)
@@ -461,10 +489,12 @@ def _segment_reduced(
     config: SilhouetteConfig,
     seed: int,
     timings: dict[str, float] | None,
+    labels_crop: np.ndarray | None = None,
 ) -> np.ndarray:
     """Segment the crop ``box`` at ``config.max_crop_px`` rows, return its mask at full size.
 
-    ``prob_crop`` is the probability map of the crop only (float64).
+    ``prob_crop`` is the probability map of the crop only (float64), and
+    ``labels_crop`` the crop's ``colour_labels`` (bool, nearest-neighbour resized).
 
     The crop's image, previous image and probabilities are resized with area
     averaging and its trimap with nearest neighbours; the reduced labelling is
@@ -486,7 +516,9 @@ def _segment_reduced(
         small(img), small(t, nearest=True),
         prev_image=None if prev_image is None else small(prev_image),
         prob=None if prob_crop is None else np.clip(small(prob_crop, cropped=True), 0.0, 1.0),
-        config=replace(config, max_crop_px=0), seed=seed, margin_px=0, timings=timings)
+        config=replace(config, max_crop_px=0), seed=seed, margin_px=0, timings=timings,
+        colour_labels=None if labels_crop is None
+        else small(labels_crop.astype(np.uint8), nearest=True, cropped=True) > 0)
     clock = _Clock(timings)
     up = cv2.resize(reduced.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
     up = (up | (sub == FG)) & (sub != BG)
