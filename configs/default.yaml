@@ -40,8 +40,6 @@ silhouette:                # GrabCut with motion cues (stage 4)
   motion_threshold: 8.0    # temporal colour gradient below this (0-255 scale) counts as small
   person_prob_weight: 30.0 # unary -w log p from the detector's person probability (0 = off)
   max_crop_px: 540         # crops taller than this are segmented at this many rows (0 = never)
-  matting_weight: 0.0      # closed-form matting of the uncertain band after GrabCut, prior weight (0 = off; 0.01 tried)
-  matting_eps: 1.0e-5      # matting window-covariance regulariser (colours in [0, 1])
 
 refine:                    # silhouette pose refinement (stage 5)
   w_stab: 1.0              # stabilisation towards the batch pose

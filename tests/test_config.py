@@ -55,10 +55,6 @@ def test_bad_values(tmp_path):
         load_config(overrides=["surface.w_arap=-1"])
     with pytest.raises(ConfigError, match="pose.swap_cost must be non-negative"):
         load_config(overrides=["pose.swap_cost=-0.1"])
-    with pytest.raises(ConfigError, match="silhouette.matting_weight must be non-negative"):
-        load_config(overrides=["silhouette.matting_weight=-0.01"])
-    with pytest.raises(ConfigError, match="silhouette.matting_eps must be positive"):
-        load_config(overrides=["silhouette.matting_eps=0"])
     with pytest.raises(ConfigError, match="section.key=value"):
         parse_override("pose.window")
     with pytest.raises(ConfigError, match="section.key"):

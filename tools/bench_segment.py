@@ -57,10 +57,7 @@ VARIANTS = {
     "no_prob": "torchcap: motion cue, no person-prob cue",
     "plain": "torchcap: neither cue",
     "opencv": "baseline: cv2.grabCut, 5 iterations (`--segmenter opencv`)",
-    "matting": "torchcap default + closed-form matting (`silhouette.matting_weight` 0.01)",
 }
-MATTING_WEIGHT = 0.01
-"""The matting prior weight the benchmark reports (chosen on 10 DAVIS frames, every 9th)."""
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -103,8 +100,6 @@ def variant_config(key: str) -> Any:
         return replace(base, person_prob_weight=0.0)
     if key == "plain":
         return replace(base, motion_weight=0.0, person_prob_weight=0.0)
-    if key == "matting":
-        return replace(base, matting_weight=MATTING_WEIGHT)
     return base
 
 
@@ -230,7 +225,7 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
                 reader.close()
             masks, _, _ = chain_masks(det, cam.width, cam.height, cam, rig)
             row: dict[str, Any] = {"name": name, "frames": len(truth)}
-            for key in ("full", "no_motion", "no_prob", "opencv", "matting"):
+            for key in ("full", "no_motion", "no_prob", "opencv"):
                 res = extract_silhouettes(images, masks, variant_config(key),
                                           "opencv" if key == "opencv" else "torchcap",
                                           prob=det.segmentation)
@@ -303,9 +298,7 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
     cases = (("854x480", (854, 480), base, True),
              ("1920x1080 (DAVIS resized), default", (1920, 1080), base, True),
              ("1920x1080, max_crop_px 0 (full resolution)", (1920, 1080),
-              replace(base, max_crop_px=0), False),
-             (f"854x480, matting on (weight {MATTING_WEIGHT})", (854, 480),
-              replace(base, matting_weight=MATTING_WEIGHT), False))
+              replace(base, max_crop_px=0), False))
     for label, size, cfg, full in cases:
         masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
                  for i in idx]
@@ -410,12 +403,12 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
                   "of the rendered video, batch pose with the sequence's template and camera), "
                   "mean IoU against `gt.npz` masks:", "",
                   "| sequence | torchcap (default) | no motion cue | no person-prob cue | "
-                  "cv2.grabCut baseline | default + matting | model mask M |",
-                  "|---|---|---|---|---|---|---|"]
+                  "cv2.grabCut baseline | model mask M |",
+                  "|---|---|---|---|---|---|"]
         for r in syn:
             lines.append(f"| {r['name']} ({r['frames']} frames) | {r['full']:.3f} | "
                          f"{r['no_motion']:.3f} | {r['no_prob']:.3f} | {r['opencv']:.3f} | "
-                         f"{r['matting']:.3f} | {r['model']:.3f} |")
+                         f"{r['model']:.3f} |")
     if sp:
         lines += ["", f"Speed, ms per frame ({sp[0]['frames']} DAVIS frames with their "
                   "full-chain trimaps, person-probability and motion cues on), and the mean IoU "
@@ -423,18 +416,15 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
                   "taller than `max_crop_px` = 540 rows are segmented at 540 rows (1080p; 854x480 "
                   "crops are smaller and unaffected).",
                   "", "| frame size | model masks M, R | trimap | GMM | graph | max-flow | "
-                  "matting | post | **torchcap segment** | IoU | baseline cv2.grabCut (5 it.) | "
-                  "its IoU |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "post | **torchcap segment** | IoU | baseline cv2.grabCut (5 it.) | its IoU |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in sp:
             mm = f"{r['model_masks']:.1f}" if "model_masks" in r else "-"
             cv = (f"{r['opencv']:.1f} | {r['iou_cv']:.3f}" if "opencv" in r else "- | -")
-            mat = f"{r['matting']:.1f}" if "matting" in r else "-"
             lines.append(
                 f"| {r['size']} | {mm} | {r['trimap']:.1f} | "
                 f"{r.get('gmm', 0):.1f} | {r.get('graph', 0):.1f} | {r.get('maxflow', 0):.1f} | "
-                f"{mat} | {r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['iou']:.3f} | "
-                f"{cv} |")
+                f"{r.get('post', 0):.1f} | **{r['segment']:.1f}** | {r['iou']:.3f} | {cv} |")
         sp = [r for r in sp if "morph_dt" in r]
         lines += ["", "Trimap morphology, erosion + dilation of M over the full frame (the "
                   "trimap itself works in the box of M): "

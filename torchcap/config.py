@@ -81,8 +81,6 @@ class SilhouetteConfig:
     motion_threshold: float = 8.0
     person_prob_weight: float = 30.0
     max_crop_px: int = 540
-    matting_weight: float = 0.0
-    matting_eps: float = 1e-5
 
 
 @dataclass(frozen=True)
@@ -145,9 +143,6 @@ class Config:
         _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
         check_e3d_align(p.e3d_align)
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
-        _require(self.silhouette.matting_weight >= 0.0,
-                 "silhouette.matting_weight must be non-negative (0 turns matting off)")
-        _require(self.silhouette.matting_eps > 0.0, "silhouette.matting_eps must be positive")
         _require(self.surface.graph_nodes >= 4, "surface.graph_nodes must be >= 4")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.template.height > 0.0, "template.height must be positive")

@@ -5,14 +5,11 @@
 * :mod:`torchcap.silhouette.grabcut`: the OpenCV GrabCut baseline and mask
   post-processing.
 * :mod:`torchcap.silhouette.segment`: torchcap's own GrabCut with the motion cue.
-* :mod:`torchcap.silhouette.matting`: the optional closed-form matting of the
-  uncertain band.
 * :mod:`torchcap.silhouette.stage`: the whole stage over a clip: model masks,
   segmentation with either segmenter, ``silhouettes.npz`` arrays and the contour video.
 """
 
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
-from torchcap.silhouette.matting import matting_laplacian, refine_alpha
 from torchcap.silhouette.segment import (
     NEIGHBOUR_OFFSETS,
     pairwise_weights,
@@ -77,14 +74,12 @@ __all__ = [
     "has_foreground",
     "make_trimap",
     "mask_iou",
-    "matting_laplacian",
     "model_mask",
     "model_masks",
     "pairwise_weights",
     "person_height_px",
     "postprocess",
     "radii_for",
-    "refine_alpha",
     "result_from_arrays",
     "segment_frame",
     "silhouette_arrays",

@@ -25,10 +25,6 @@ crop is background. It follows GrabCut (Rother et al. 2004) with:
   neighbours become terminal costs, :func:`_band_graph`), ``config.iterations``
   rounds of (refit the mixtures, cut) on one graph whose search trees are
   reused (:class:`_BandCut`), then :func:`~torchcap.silhouette.grabcut.postprocess`.
-* **Matting** (optional, ``config.matting_weight > 0``): the uncertain pixels are
-  relabelled by the closed-form matte of :func:`~torchcap.silhouette.matting.refine_alpha`
-  (``alpha > 0.5``), with the person probability as its prior when that cue is
-  on, else the cut's labels.
 
 ``colour_labels`` replaces the colour models' estimation by known labels: both
 mixtures are fitted once on them and kept fixed, so the cut is GrabCut's energy
@@ -50,7 +46,6 @@ import numpy as np
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, ShapeError
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, MIN_SAMPLES, postprocess
-from torchcap.silhouette.matting import refine_alpha
 from torchcap.silhouette.trimap import BG, FG, PROB_BG, PROB_FG, check_trimap, crop_box
 
 NEIGHBOUR_OFFSETS: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -319,14 +314,10 @@ def _check_config(config: SilhouetteConfig) -> None:
     if config.max_crop_px < 0 or int(config.max_crop_px) != config.max_crop_px:
         raise ConfigError(f"silhouette max_crop_px must be an integer >= 0, got "
                           f"{config.max_crop_px}")
-    for name in ("smoothness", "motion_weight", "motion_threshold", "person_prob_weight",
-                 "matting_weight"):
+    for name in ("smoothness", "motion_weight", "motion_threshold", "person_prob_weight"):
         value = float(getattr(config, name))
         if not np.isfinite(value) or value < 0:
             raise ConfigError(f"silhouette {name} must be finite and >= 0, got {value}")
-    eps = float(config.matting_eps)
-    if not np.isfinite(eps) or eps <= 0:
-        raise ConfigError(f"silhouette matting_eps must be finite and > 0, got {eps}")
 
 
 def segment_frame(
@@ -360,8 +351,8 @@ def segment_frame(
         margin_px: Margin of the crop box in pixels (``>= 0``).
         timings: When given, seconds spent are added to its keys ``"gmm"``
             (colour models and unaries), ``"graph"`` (pairwise weights, motion
-            cue and graph construction), ``"maxflow"``, ``"matting"`` (only
-            when it is on) and ``"post"`` (post-processing).
+            cue and graph construction), ``"maxflow"`` and ``"post"``
+            (post-processing).
         colour_labels: Optional bool ``(H, W)`` labels (foreground where True) to
             fit both colour models on, once, over the crop; they are then kept
             fixed and one cut is made (module doc). For ceiling experiments with
@@ -480,13 +471,6 @@ def segment_frame(
         fg = hard_fg_flat.copy()
         fg[unc] = graph.cut(d_fg, d_bg)
         clock.lap("maxflow")
-    if config.matting_weight > 0:
-        prior = p_crop if use_prob and p_crop is not None else fg.reshape(h, w)
-        alpha = refine_alpha(crop.astype(np.float64) / 255.0, uncertain, hard_fg,
-                             np.clip(prior, 0.0, 1.0), float(config.matting_weight),
-                             float(config.matting_eps))
-        fg[unc] = alpha.ravel()[unc] > 0.5
-        clock.lap("matting")
 
     # Everything outside the crop is background, so post-processing the crop alone gives the
     # full frame's result (see postprocess: the outside is one background region joined to
