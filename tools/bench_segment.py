@@ -136,23 +136,21 @@ def known_colours(frames: list[np.ndarray], truth: list[np.ndarray],
     stage resizes it, and both GMMs fitted once on the frame's ground-truth mask.
     """
     from torchcap.config import SilhouetteConfig
-    from torchcap.silhouette import make_trimap, radii_for, segment_frame
+    from torchcap.silhouette import make_trimap, radii_for, resize_prob, segment_frame
 
     out: dict[str, float] = {}
     for key, k, use_prob in KNOWN_COLOURS:
         if use_prob and prob is None:
             continue
-        cfg = replace(SilhouetteConfig(), gmm_components=k,
-                      person_prob_weight=SilhouetteConfig().person_prob_weight if use_prob
-                      else 0.0)
+        base = SilhouetteConfig()
+        cfg = replace(base, gmm_components=k,
+                      person_prob_weight=base.person_prob_weight if use_prob else 0.0)
         scores = []
         for i, (img, gt) in enumerate(zip(frames, truth, strict=True)):
             _, erode_px, dilate_px = radii_for(gt, cfg)
             tri = make_trimap(gt, np.zeros_like(gt), erode_px, dilate_px)
-            p = None
-            if use_prob and prob is not None:
-                p = cv2.resize(np.asarray(prob[i], dtype=np.uint8), (gt.shape[1], gt.shape[0]),
-                               interpolation=cv2.INTER_LINEAR).astype(np.float64) / 255.0
+            p = (resize_prob(prob[i], gt.shape[1], gt.shape[0])
+                 if use_prob and prob is not None else None)
             seg = segment_frame(img, tri, prev_image=frames[i - 1] if i else None, prob=p,
                                 config=cfg, colour_labels=gt)
             scores.append(iou(seg, gt))
@@ -288,7 +286,13 @@ def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, floa
 
 def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
     from torchcap.config import SilhouetteConfig
-    from torchcap.silhouette import grabcut_opencv, make_trimap, postprocess, radii_for
+    from torchcap.silhouette import (
+        grabcut_opencv,
+        make_trimap,
+        postprocess,
+        radii_for,
+        resize_prob,
+    )
     from torchcap.silhouette import segment_frame as seg
 
     base = SilhouetteConfig()
@@ -310,14 +314,13 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
         ious, ious_cv = [], []
         for j, i in enumerate(idx):
             img, prev = _resize(d["images"][i], size), _resize(d["images"][i - 1], size)
-            prob = cv2.resize(d["det"].segmentation[i], size, interpolation=cv2.INTER_LINEAR)
             truth = _resize(d["truth"][i], size, True)
             t0 = time.perf_counter()
             m, r = masks[j]
             _, e, dd = radii_for(m, cfg)
             tri = make_trimap(m, r, e, dd)
             t_tri += time.perf_counter() - t0
-            p = prob.astype(np.float64) / 255.0
+            p = resize_prob(d["det"].segmentation[i], *size)
             t0 = time.perf_counter()
             out = seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
             t_seg += time.perf_counter() - t0

@@ -26,6 +26,7 @@ from torchcap.silhouette import (
     mask_iou,
     model_mask,
     model_masks,
+    resize_prob,
     result_from_arrays,
     silhouette_arrays,
     write_silhouette_video,
@@ -252,3 +253,12 @@ def test_checkpoints_join_and_resume_to_the_same_result() -> None:
         result_from_arrays({"masks": full.packed})
     with pytest.raises(ShapeError, match="no silhouette parts"):
         concat_results([])
+
+
+def test_resize_prob_is_bilinear_on_the_stored_bytes():
+    stored = np.array([[0, 255], [255, 0]], dtype=np.uint8)
+    p = resize_prob(stored, 6, 4)
+    assert p.shape == (4, 6) and p.dtype == np.float64
+    want = cv2.resize(stored, (6, 4), interpolation=cv2.INTER_LINEAR) / 255.0
+    np.testing.assert_array_equal(p, want)
+    assert 0.0 <= p.min() and p.max() <= 1.0 and 0.0 < p[1, 2] < 1.0

@@ -234,7 +234,19 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.count_nonzero(a & b)) / union if union else 1.0
 
 
-def _resize_prob(prob: np.ndarray, width: int, height: int) -> np.ndarray:
+def resize_prob(prob: np.ndarray, width: int, height: int) -> np.ndarray:
+    """A stored ``uint8`` person-probability map at the frame's size, float64 in ``[0, 1]``.
+
+    Bilinear, as the stage feeds the maps of ``detections.npz`` to the segmenter.
+
+    Args:
+        prob: ``(H', W')`` map, 0-255 = 0-1.
+        width: Frame width.
+        height: Frame height.
+
+    Returns:
+        ``(height, width)`` float64.
+    """
     p = cv2.resize(np.asarray(prob, dtype=np.uint8), (width, height),
                    interpolation=cv2.INTER_LINEAR)
     return p.astype(np.float64) / 255.0
@@ -398,7 +410,7 @@ def extract_silhouettes(
                 if probs is not None and i >= probs.shape[0]:
                     raise ShapeError(f"more than {probs.shape[0]} frames but only "
                                      f"{probs.shape[0]} person-probability maps")
-                p = (_resize_prob(probs[i], img.shape[1], img.shape[0])
+                p = (resize_prob(probs[i], img.shape[1], img.shape[0])
                      if use_prob and probs is not None else None)
                 prev = prev_image if prev_image is not None and prev_image.shape == img.shape \
                     else None
