@@ -72,8 +72,8 @@ def require_default_models() -> Path:
 
 def detect_video(path: Path) -> object:
     """The default detector run on every frame of a video (a ``DetectionResult``)."""
-    from torchcap.detect.frames import VideoFrames
     from torchcap.detect.pipeline import JointDetector
+    from torchcap.media.sources import VideoFrames
 
     frames = VideoFrames(path)
     try:

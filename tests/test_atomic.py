@@ -2,7 +2,7 @@ import os
 
 import pytest
 
-from torchcap.io.atomic import atomic_path, atomic_write_text
+from torchcap.atomic import atomic_path, atomic_write_text
 
 
 def test_atomic_write_replaces_and_leaves_no_temp(tmp_path):

@@ -66,13 +66,13 @@ def _machine() -> str:
 
 
 def _source(kind: str, path: Path):
-    from torchcap.detect import ImageFrames, VideoFrames
+    from torchcap.media import ImageFrames, VideoFrames
 
     return VideoFrames(path) if kind == "video" else ImageFrames(path, fps=24.0)
 
 
 def _run_mode(det, mode: str, kind: str, path: Path):
-    from torchcap.detect.timing import StageTimer
+    from torchcap.timing import StageTimer
 
     timer = StageTimer()
     frames = _source(kind, path)
@@ -175,8 +175,9 @@ def bench_segmentation_iou(models_log) -> dict[str, float]:
 
     import cv2
 
-    from torchcap.detect import ImageFrames, JointDetector
+    from torchcap.detect import JointDetector
     from torchcap.detect.spec import load_spec
+    from torchcap.media import ImageFrames
     from torchcap.paths import shared_data_dir
 
     root = shared_data_dir() / "davis" / "dance-twirl"
@@ -205,9 +206,9 @@ def bench_segmentation_iou(models_log) -> dict[str, float]:
 
 
 def bench_accuracy(det) -> dict[str, float]:
-    from torchcap.detect import VideoFrames
     from torchcap.detect.evaluate import axis_turns, swap_margins
     from torchcap.detect.h36m import evaluate_h36m
+    from torchcap.media import VideoFrames
     from torchcap.paths import shared_data_dir
 
     data = shared_data_dir()
@@ -222,7 +223,7 @@ def bench_accuracy(det) -> dict[str, float]:
                    h36m_3d_zflip=1000 * float(acc.err3d_scale_zflip.mean()))
     video = data / "video" / "jumping_jacks.mp4"
     if video.exists():
-        from torchcap.detect.timing import StageTimer
+        from torchcap.timing import StageTimer
 
         timer = StageTimer()
         res = det.run(VideoFrames(video), timer=timer)

@@ -42,8 +42,8 @@ LIMBS = ("left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_e
 
 
 def detect_video(path: Path) -> Any:
-    from torchcap.detect.frames import VideoFrames
     from torchcap.detect.pipeline import JointDetector
+    from torchcap.media.sources import VideoFrames
 
     frames = VideoFrames(path)
     try:

@@ -160,7 +160,7 @@ def known_colours(frames: list[np.ndarray], truth: list[np.ndarray],
 
 
 def davis(data: Path) -> dict[str, Any] | None:
-    from torchcap.detect.frames import ImageFrames
+    from torchcap.media.sources import ImageFrames
 
     root = data.joinpath(*DAVIS)
     if not root.is_dir():
@@ -186,8 +186,8 @@ def davis(data: Path) -> dict[str, Any] | None:
 
 def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
     from torchcap.camera.camera import Camera
-    from torchcap.detect.frames import VideoFrames
     from torchcap.io.masks import unpack_masks
+    from torchcap.media.sources import VideoFrames
     from torchcap.rig.template import Template
     from torchcap.silhouette.stage import extract_silhouettes
     from torchcap.synth import SynthOptions, synthesize

@@ -47,7 +47,7 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
 
 def write_section(name: str, title: str, body: str) -> Path:
     """Replace (or append) the ``name`` section of BENCHMARKS.md with ``title`` and ``body``."""
-    from torchcap.io.atomic import atomic_write_text
+    from torchcap.atomic import atomic_write_text
 
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
     text = BENCHMARKS.read_text() if BENCHMARKS.exists() else "# Benchmarks\n"

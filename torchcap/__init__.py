@@ -6,15 +6,27 @@ Public API (see docs/conventions.md for frames, units and joint order):
 * :class:`LinearBlendSkinning`: sparse-weight skinning;
 * :class:`Template`: mesh + skeleton + skinning, loaders and the default template;
 * :class:`Camera`: pinhole projection through kornia;
-* :mod:`torchcap.functional`: the functional core behind the modules.
+* :mod:`torchcap.functional`: the functional core behind the modules;
+* the pipeline's packages (:mod:`torchcap.solve`, :mod:`torchcap.pose`,
+  :mod:`torchcap.silhouette`, ...) as attributes, imported on first use:
+  ``import torchcap; torchcap.solve.solve(...)``.
+
+Importing torchcap imports :mod:`torchcap.io`, which installs the file-format
+dispatch behind :meth:`Template.load` (docs/architecture.md).
 """
 
+import torchcap.io  # noqa: F401 (installs Template.load's format dispatch)
+from torchcap._lazy import lazy_getattr
 from torchcap._version import __version__
 from torchcap.camera import Camera
 from torchcap.errors import TorchcapError
 from torchcap.functional import FKResult, SkinWeights
 from torchcap.rig import LinearBlendSkinning, Skeleton, Template
 from torchcap.rig.joints import DOFS, JOINT_NAMES, PARAM_NAMES, PARENTS
+
+_PACKAGES = ("camera", "detect", "eval", "fit", "functional", "geometry", "media", "models",
+             "motion", "pose", "render", "rig", "silhouette", "solve", "synth")
+__getattr__ = lazy_getattr(__name__, {name: f"torchcap.{name}" for name in _PACKAGES})
 
 __all__ = [
     "DOFS",

@@ -9,9 +9,9 @@ from detect.tiny import write_video
 from helpers import require_shared
 
 from torchcap.cli.main import main
-from torchcap.detect import VideoFrames
 from torchcap.detect.evaluate import LIMB_JOINTS, axis_turns, swap_margins
 from torchcap.detect.h36m import evaluate_h36m
+from torchcap.media import VideoFrames
 
 pytestmark = pytest.mark.e2e
 

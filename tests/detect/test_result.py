@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from torchcap.detect.mapping import load_mapping
-from torchcap.detect.progress import Progress
 from torchcap.detect.result import DetectionResult, ResultBuilder
 from torchcap.detect.roi import Roi
 from torchcap.detect.spec import load_spec
 from torchcap.detect.tracker import FramePose
 from torchcap.errors import InputFileError
+from torchcap.progress import Progress
 
 SPEC = load_spec()
 

@@ -92,9 +92,9 @@ def test_default_spec_augments_the_map() -> None:
 def test_augmented_maps_score_higher_on_davis(tmp_path: Path, real_models: Path) -> None:
     """12 consecutive DAVIS frames, tracked: measured IoU 0.805 with the views, 0.777 without."""
     from torchcap.detect import JointDetector
-    from torchcap.detect.frames import ImageFrames
     from torchcap.detect.spec import load_spec
-    from torchcap.detect.timing import StageTimer
+    from torchcap.media.sources import ImageFrames
+    from torchcap.timing import StageTimer
 
     davis = require_shared("davis", "dance-twirl")
     frames = range(40, 52)

@@ -3,9 +3,10 @@ from pathlib import Path
 import numpy as np
 from detect.tiny import draw_dots
 
-from torchcap.detect import JointDetector, VideoFrames
-from torchcap.detect.timing import StageTimer
+from torchcap.detect import JointDetector
+from torchcap.media import VideoFrames
 from torchcap.rig.joints import JOINT_INDEX
+from torchcap.timing import StageTimer
 
 
 def _det(spec: Path) -> JointDetector:

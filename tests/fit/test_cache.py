@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from torchcap.detect.frames import VideoFrames
 from torchcap.detect.result import DetectionResult
 from torchcap.detect.spec import default_spec_path
 from torchcap.errors import InputFileError
@@ -25,6 +24,7 @@ from torchcap.fit.cache import (
     video_fingerprint,
 )
 from torchcap.fit.outdir import OutputDir, read_manifest
+from torchcap.media.sources import VideoFrames
 from torchcap.rig.joints import JOINT_NAMES
 
 

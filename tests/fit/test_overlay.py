@@ -12,9 +12,9 @@ import torch
 from helpers import read_video_frames
 
 from torchcap.camera.camera import Camera
-from torchcap.detect.frames import VideoFrames
 from torchcap.errors import ShapeError
 from torchcap.fit.overlay import draw_skeleton, render_template_over, write_fit_overlay
+from torchcap.media.sources import VideoFrames
 from torchcap.render import rasterize
 from torchcap.rig.template import Template
 

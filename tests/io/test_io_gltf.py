@@ -11,7 +11,7 @@ import trimesh
 import yaml
 
 from torchcap.errors import InputFileError, RigError
-from torchcap.io.frames import from_body, to_body
+from torchcap.io.axes import from_body, to_body
 from torchcap.io.gltf import (
     ARRAY_BUFFER,
     BufferBuilder,

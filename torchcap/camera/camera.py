@@ -21,8 +21,8 @@ from kornia.geometry.camera.perspective import project_points, unproject_points
 from torch import nn
 
 from torchcap._checks import check_last_dims
+from torchcap.atomic import atomic_write_text
 from torchcap.errors import InputFileError, ShapeError
-from torchcap.io.atomic import atomic_write_text
 
 DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
 

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchcap.atomic import atomic_path
 from torchcap.errors import ConfigError
-from torchcap.io.atomic import atomic_path
 from torchcap.io.mesh import save_ply
 from torchcap.motion.procedural import DEFAULT_FPS, MOTION_KINDS, procedural_motion
 from torchcap.render.contact_sheet import compute_framing, contact_sheet, render_views, save_png

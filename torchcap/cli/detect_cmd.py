@@ -75,10 +75,10 @@ def parse_point(text: str | None) -> tuple[float, float] | None:
 
 
 def _detect(args: argparse.Namespace) -> int:
-    from torchcap.detect.frames import FrameSource, ImageFrames, VideoFrames
     from torchcap.detect.overlay import open_overlay
     from torchcap.detect.pipeline import JointDetector
-    from torchcap.detect.progress import Progress
+    from torchcap.media.sources import FrameSource, ImageFrames, VideoFrames
+    from torchcap.progress import Progress
 
     if not str(args.out).lower().endswith(".npz"):
         raise InputFileError(f"--out {args.out}: the output must be an .npz file")

@@ -58,7 +58,7 @@ def add_synth_parser(sub: Any) -> None:
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from torchcap.detect.progress import Progress
+    from torchcap.progress import Progress
     from torchcap.rig.template import Template
     from torchcap.synth.sequence import SynthOptions, parse_size, synthesize
 

@@ -5,7 +5,6 @@ any ONNX export can be described by a spec file. See ``torchcap detect --help``
 and :mod:`torchcap.detect.result` for the output file.
 """
 
-from torchcap.detect.frames import FrameSource, ImageFrames, VideoFrames
 from torchcap.detect.mapping import JointMapping, load_mapping
 from torchcap.detect.person import Detection, PersonDetector, select_person
 from torchcap.detect.pipeline import JointDetector
@@ -21,15 +20,12 @@ __all__ = [
     "DetectionResult",
     "DetectorSpec",
     "FramePose",
-    "FrameSource",
-    "ImageFrames",
     "JointDetector",
     "JointMapping",
     "JointRegressor",
     "PersonDetector",
     "PoseTracker",
     "Roi",
-    "VideoFrames",
     "crop",
     "crop_to_image",
     "decode_outputs",

@@ -2,7 +2,8 @@
 
 Example (needs the default models; installs them on first use)::
 
-    from torchcap.detect import JointDetector, VideoFrames
+    from torchcap.detect import JointDetector
+    from torchcap.media import VideoFrames
     det = JointDetector.from_spec()            # configs/detectors/blazepose_full.yaml
     result = det.run(VideoFrames("clip.mp4"))
     result.save("det.npz")
@@ -17,17 +18,17 @@ from typing import Any
 
 import numpy as np
 
-from torchcap.detect.frames import FrameSource, prefetch, timed
 from torchcap.detect.mapping import JointMapping, load_mapping
 from torchcap.detect.overlay import OverlayWriter
 from torchcap.detect.person import PersonDetector
-from torchcap.detect.progress import Progress
 from torchcap.detect.regressor import JointRegressor, preprocess
 from torchcap.detect.result import DetectionResult, ResultBuilder
 from torchcap.detect.roi import Roi, crop, full_frame_roi
 from torchcap.detect.spec import DetectorSpec, load_spec
-from torchcap.detect.timing import StageTimer
 from torchcap.detect.tracker import FramePose, PoseTracker, frame_pose
+from torchcap.media.sources import FrameSource, prefetch, timed
+from torchcap.progress import Progress
+from torchcap.timing import StageTimer
 
 
 @dataclass

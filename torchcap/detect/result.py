@@ -37,11 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
+from torchcap.atomic import atomic_path
 from torchcap.detect.mapping import JointMapping
 from torchcap.detect.roi import warp_to_image
 from torchcap.detect.tracker import FramePose
 from torchcap.errors import InputFileError
-from torchcap.io.atomic import atomic_path
 from torchcap.rig.joints import JOINT_NAMES
 
 KEYS = ("joints2d", "conf2d", "joints3d", "joint_names", "keypoints2d", "world33", "pose_score",

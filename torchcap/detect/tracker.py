@@ -34,8 +34,8 @@ from torchcap.detect.roi import (
     rotate_xy,
 )
 from torchcap.detect.seg_tta import augmentation_views, combine_views, scaled_roi
-from torchcap.detect.timing import StageTimer
 from torchcap.errors import ShapeError
+from torchcap.timing import StageTimer
 
 MIN_ROI_PIXELS = 8.0
 """An ROI smaller than this (pixels) means the track is lost."""

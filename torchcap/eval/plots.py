@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from torchcap.atomic import atomic_path
 from torchcap.errors import InputFileError
-from torchcap.io.atomic import atomic_path
 
 if TYPE_CHECKING:
     from torchcap.eval.sequence import EvalReport

@@ -37,6 +37,7 @@ import torch
 
 from torchcap._checks import nonfinite_frames
 from torchcap._version import __version__
+from torchcap.atomic import atomic_write_text
 from torchcap.errors import ConfigError, InputFileError
 from torchcap.eval.metrics import (
     acceleration_error,
@@ -50,7 +51,6 @@ from torchcap.eval.metrics import (
     silhouette_iou,
     vertex_errors,
 )
-from torchcap.io.atomic import atomic_write_text
 from torchcap.io.masks import unpack_masks
 from torchcap.io.mesh import load_mesh, one_line
 from torchcap.rig.joints import JOINT_NAMES, NUM_JOINTS

@@ -34,11 +34,11 @@ from typing import Any
 import yaml
 
 from torchcap._version import __version__
-from torchcap.detect.frames import IMAGE_SUFFIXES
 from torchcap.detect.result import DetectionResult
 from torchcap.detect.spec import default_spec_path
 from torchcap.errors import InputFileError
 from torchcap.fit.outdir import OutputDir
+from torchcap.media.sources import IMAGE_SUFFIXES
 
 CACHE_NAME = "detections.npz"
 """The cached detections inside the output folder."""

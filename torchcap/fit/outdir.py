@@ -10,7 +10,7 @@ of an output is refused even then.
 
 A name is added to the manifest *before* its file is written, so a run that is
 interrupted between the two leaves no unlisted output behind. All writes are
-atomic (:mod:`torchcap.io.atomic`).
+atomic (:mod:`torchcap.atomic`).
 
 Example:
     >>> import tempfile
@@ -30,8 +30,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from torchcap._version import __version__
+from torchcap.atomic import atomic_path, atomic_write_bytes
 from torchcap.errors import InputFileError
-from torchcap.io.atomic import atomic_path, atomic_write_bytes
 
 MANIFEST_NAME = ".torchcap.json"
 """The manifest file inside an output folder."""

@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from torchcap.camera.camera import Camera
-from torchcap.detect.frames import FrameSource
 from torchcap.detect.overlay import draw_bones
 from torchcap.errors import ShapeError
 from torchcap.io.video import open_video_writer
+from torchcap.media.sources import FrameSource
 from torchcap.render import overlay, projected_box, rasterize, shade
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template

@@ -47,8 +47,6 @@ from torchcap._checks import nonfinite_frames
 from torchcap._version import __version__
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, load_config
-from torchcap.detect.frames import DEFAULT_IMAGE_FPS, FrameSource, ImageFrames, VideoFrames
-from torchcap.detect.progress import Progress
 from torchcap.detect.result import DetectionResult
 from torchcap.errors import ConfigError, InputFileError, ShapeError
 from torchcap.fit.cache import (
@@ -63,6 +61,8 @@ from torchcap.fit.cache import (
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.overlay import write_fit_overlay
 from torchcap.fit.silhouettes import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, silhouette_step
+from torchcap.media.sources import DEFAULT_IMAGE_FPS, FrameSource, ImageFrames, VideoFrames
+from torchcap.progress import Progress
 from torchcap.rig.template import Template
 
 if TYPE_CHECKING:

@@ -25,10 +25,10 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, SilhouetteConfig, load_config
-from torchcap.detect.frames import FrameSource
-from torchcap.detect.progress import Progress
 from torchcap.errors import ConfigError, InputFileError, ShapeError, TorchcapError
 from torchcap.fit.outdir import OutputDir
+from torchcap.media.sources import FrameSource
+from torchcap.progress import Progress
 from torchcap.silhouette import stage
 from torchcap.silhouette.stage import (
     FrameMasks,

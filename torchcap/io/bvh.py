@@ -49,9 +49,9 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from torchcap.atomic import atomic_write_text
 from torchcap.errors import ConfigError, InputFileError, ShapeError
 from torchcap.functional.kinematics import forward_kinematics
-from torchcap.io.atomic import atomic_write_text
 from torchcap.rig.joints import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, NUM_PARAMS, PARENTS
 
 if TYPE_CHECKING:

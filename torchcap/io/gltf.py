@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from torchcap.atomic import atomic_write_bytes
 from torchcap.errors import ConfigError, InputFileError, RigError
 from torchcap.io._rigmap import (
     JointSource,
@@ -60,8 +61,7 @@ from torchcap.io._rigmap import (
     parse_joint_sources,
     read_yaml,
 )
-from torchcap.io.atomic import atomic_write_bytes
-from torchcap.io.frames import (
+from torchcap.io.axes import (
     DEFAULT_UNITS,
     from_body,
     resolve_frame,

@@ -50,7 +50,7 @@ from torchcap.io._rigmap import (
     parse_joint_sources,
     read_yaml,
 )
-from torchcap.io.frames import DEFAULT_FRAME, resolve_frame, to_body, unit_scale
+from torchcap.io.axes import DEFAULT_FRAME, resolve_frame, to_body, unit_scale
 from torchcap.io.mesh import one_line
 from torchcap.paths import configs_dir
 from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from torchcap.atomic import atomic_path
 from torchcap.errors import InputFileError, ShapeError
-from torchcap.io.atomic import atomic_path
 
 
 def one_line(exc: BaseException, limit: int = 200) -> str:

@@ -8,7 +8,7 @@ or pass the sidecar explicitly. Schema (version 1)::
     name: actor            # optional template name (default: the mesh file's stem)
     units: m               # m | dm | cm | mm: units of the mesh file AND the joints below
     frame: y_up            # y_up | z_up | body: axes of the mesh file AND the joints
-                           #   (see torchcap.io.frames; default y_up)
+                           #   (see torchcap.io.axes; default y_up)
     joints:                # all 16 joints, [x, y, z] in the mesh file's units and axes
       pelvis: [0.0, 0.95, 0.0]
       spine: [0.0, 1.22, 0.0]
@@ -37,10 +37,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from torchcap.atomic import atomic_path, atomic_write_text
 from torchcap.errors import ConfigError, InputFileError, RigError
 from torchcap.io._rigmap import build_template, check_format, check_keys, joint_table, read_yaml
-from torchcap.io.atomic import atomic_path, atomic_write_text
-from torchcap.io.frames import (
+from torchcap.io.axes import (
     DEFAULT_FRAME,
     DEFAULT_UNITS,
     AxisFrame,

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import cv2
 
+from torchcap.atomic import atomic_path
 from torchcap.errors import InputFileError
-from torchcap.io.atomic import atomic_path
 
 
 @contextlib.contextmanager

@@ -20,8 +20,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
+from torchcap.atomic import atomic_write_bytes, atomic_write_text
 from torchcap.errors import ConfigError
-from torchcap.io.atomic import atomic_write_bytes, atomic_write_text
 from torchcap.models.errors import ModelInstallError
 from torchcap.models.wheel import (
     MEDIAPIPE_VERSION,

@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 import torch
 
+from torchcap.atomic import atomic_path
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError, TorchcapError
-from torchcap.io.atomic import atomic_path
 from torchcap.render.shading import ColorLike, ImageLike, render_mesh, to_uint8
 from torchcap.rig.template import Template
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -12,10 +13,10 @@ import torch
 from torch import nn
 
 from torchcap._checks import check_finite, check_last_dims
+from torchcap.atomic import atomic_path
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.skinning import SkinWeights
 from torchcap.geometry.mesh import check_faces, vertex_normals
-from torchcap.io.atomic import atomic_path
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS, NUM_ROOT_PARAMS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.skinning import LinearBlendSkinning
@@ -24,6 +25,24 @@ NATIVE_FORMAT = "torchcap-template"
 NATIVE_VERSION = 1
 MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl")
 GLTF_SUFFIXES = (".glb", ".gltf")
+
+TemplateLoader = Callable[..., "Template"]
+"""``loader(path, *, rig=None, mapping=None) -> Template``: the format dispatch."""
+
+_LOADER: TemplateLoader | None = None
+
+
+def set_template_loader(loader: TemplateLoader) -> None:
+    """Install the format dispatch behind :meth:`Template.load`.
+
+    :mod:`torchcap.io.templates` installs :func:`torchcap.io.load_template` when it
+    is imported, so that rig never imports io (docs/architecture.md).
+
+    Args:
+        loader: Called as ``loader(path, rig=..., mapping=...)``.
+    """
+    global _LOADER
+    _LOADER = loader
 
 
 class Template(nn.Module):
@@ -287,7 +306,7 @@ class Template(nn.Module):
         rig: str | os.PathLike[str] | None = None,
         mapping: str | os.PathLike[str] | None = None,
     ) -> Template:
-        """Load a template from a file or folder.
+        """Load a template from a file or folder: delegates to :func:`torchcap.io.load_template`.
 
         Supported inputs:
 
@@ -303,31 +322,18 @@ class Template(nn.Module):
             InputFileError: If the file is missing, unreadable or malformed.
             RigError: If the rig names unknown joints.
         """
-        p = Path(path)
-        if not p.exists():
-            raise InputFileError(f"{p}: no such file or folder; check the template path")
-        if p.is_dir():
-            from torchcap.io.makehuman import load_makehuman
-
-            return load_makehuman(p, mapping=mapping)
-        suffix = p.suffix.lower()
-        if suffix == ".npz":
-            return cls._load_native(p)
-        if suffix in GLTF_SUFFIXES:
-            from torchcap.io.gltf import load_gltf_template
-
-            return load_gltf_template(p, mapping=mapping)
-        if suffix in MESH_SUFFIXES:
-            from torchcap.io.sidecar import load_mesh_with_rig
-
-            return load_mesh_with_rig(p, rig=rig)
-        raise InputFileError(
-            f"{p}: unsupported template type {suffix!r}; use .npz, .glb/.gltf, "
-            f"{'/'.join(MESH_SUFFIXES)} with a rig sidecar, or a MakeHuman folder"
-        )
+        if _LOADER is None:  # only when torchcap.io was never imported (import torchcap does)
+            raise InputFileError("no template loader is registered; import torchcap.io first")
+        return _LOADER(path, rig=rig, mapping=mapping)
 
     @classmethod
-    def _load_native(cls, path: Path) -> Template:
+    def load_npz(cls, path: str | os.PathLike[str]) -> Template:
+        """Load torchcap's own format (from :meth:`save`).
+
+        Raises:
+            InputFileError: If the file is unreadable or not a torchcap template.
+        """
+        path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}

@@ -29,10 +29,10 @@ import cv2
 import numpy as np
 import torch
 
+from torchcap.atomic import atomic_path
 from torchcap.camera.camera import Camera
 from torchcap.errors import ConfigError, InputFileError
 from torchcap.geometry.rotations import axis_angle_to_matrix
-from torchcap.io.atomic import atomic_path
 from torchcap.io.bvh import read_bvh
 from torchcap.io.masks import pack_masks
 from torchcap.io.video import open_video_writer

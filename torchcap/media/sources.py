@@ -19,8 +19,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from torchcap.detect.timing import StageTimer
 from torchcap.errors import InputFileError
+from torchcap.timing import StageTimer
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_IMAGE_FPS = 30.0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from torchcap.errors import ConfigError
-from torchcap.io.frames import FRAMES, from_body, resolve_frame, to_body, unit_scale
+from torchcap.io.axes import FRAMES, from_body, resolve_frame, to_body, unit_scale
 
 
 def test_y_up_is_x_minus_y_minus_z() -> None:

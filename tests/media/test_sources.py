@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from detect.tiny import write_video
 
-from torchcap.detect.frames import ImageFrames, VideoFrames, prefetch, timed
-from torchcap.detect.timing import StageTimer
 from torchcap.errors import InputFileError
+from torchcap.media.sources import ImageFrames, VideoFrames, prefetch, timed
+from torchcap.timing import StageTimer
 
 
 def _frames(n: int, h: int = 32, w: int = 48) -> list[np.ndarray]:
