@@ -10,6 +10,8 @@ blocks, dense ``J^T J``) without ever coupling independent problems.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -119,13 +121,46 @@ class Evaluator:
             arange = torch.arange(self.n, device=idx.device)
             dense = idx.shape[0] == 1 and idx.shape[1] == self.n and bool((idx[0] == arange).all())
             idx = idx.to(self.device)
-            w = block.sqrt_weight
-            if isinstance(w, torch.Tensor):
-                w = w.to(dtype=self.dtype, device=self.device)
+            w = self._prepare_weight(block)
             self.blocks.append(PreparedBlock(block, idx, idx.flatten(), w, dense))
         self.linear: tuple[LinearTerm, ...] = tuple(problem.linear)
         self._gram: torch.Tensor | None = None
         self._gram_blocks: dict[int, torch.Tensor | None] = {}
+
+    def _prepare_weight(self, block: ResidualBlock) -> float | torch.Tensor:
+        w = block.sqrt_weight
+        if isinstance(w, torch.Tensor):
+            w = w.to(dtype=self.dtype, device=self.device)
+        return w
+
+    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> Evaluator:
+        """The evaluator of ``problem.select(rows)``, for a batch compacted to ``rows``.
+
+        The per-problem tensors of the problem (block ``sqrt_weight (B, R, m)``,
+        linear ``target (B, m)``) are sliced; everything that does not depend on
+        the batch is shared with this evaluator: index and scatter tables, the
+        Jacobian mode of each block, and the linear terms' ``J^T J`` (it does not
+        depend on their targets).
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` into the current batch.
+            batch_size: ``B``, checked against the per-problem tensors.
+
+        Returns:
+            A new :class:`Evaluator` for ``K`` problems.
+
+        Raises:
+            ShapeError: On a bad ``rows`` or a batch size mismatch.
+        """
+        problem = self.problem.select(rows, batch_size)
+        out = copy.copy(self)  # shares the cached J^T J of the linear terms
+        out.problem = problem
+        out.blocks = [
+            dataclasses.replace(pb, block=block, sqrt_weight=self._prepare_weight(block))
+            for pb, block in zip(self.blocks, problem.blocks, strict=True)
+        ]
+        out.linear = tuple(problem.linear)
+        return out
 
     def gram_blocks(self, block_size: int) -> torch.Tensor | None:
         """Diagonal ``(d, d)`` blocks of the linear terms' ``J^T J``, ``(N / d, d, d)``, cached.

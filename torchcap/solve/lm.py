@@ -38,6 +38,7 @@ NIELSEN_MIN_SHRINK = 1.0 / 3.0
 FTOL_MAX_RATIO = 2.0
 # With data passed as `args`, the working batch shrinks to the active problems once
 # at most this fraction of it is still running (their Jacobians are the main cost).
+# The per-problem tensors of the Problem shrink with it (`Problem.select`).
 COMPACT_FRACTION = 0.5
 
 
@@ -112,7 +113,9 @@ def levenberg_marquardt(
         args: Batch-first data tensors ``(B, ...)`` passed to the residual
             functions after ``x``. Per-problem data passed here, rather than
             captured in a closure, lets the solver drop converged problems from
-            the batch, so the remaining ones iterate faster.
+            the batch, so the remaining ones iterate faster; the per-problem
+            tensors of a ``Problem`` (see
+            :meth:`~torchcap.solve.problem.Problem.select`) are dropped with them.
         config: :class:`~torchcap.solve.config.LMConfig` or a mapping of its
             fields; unknown keys raise.
         kernel: Robust kernel applied to each residual of ``residual_fn``
@@ -272,6 +275,10 @@ def _solve(
         if compactable and 0 < count <= COMPACT_FRACTION * rows.numel():
             flush()
             keep = torch.nonzero(active).flatten()
+            # Per-problem tensors of the problem (block sqrt_weight (B, R, m), linear
+            # targets (B, m)) follow `args`. The linear solver keeps the evaluator it
+            # was built with: it reads only batch-independent structure from it.
+            ev = ev.select(keep, batch_size=rows.numel())
             rows = rows[keep]
             x, cost, lam, nu, scale = x[keep], cost[keep], lam[keep], nu[keep], scale[keep]
             why, when, iterations = why[keep], when[keep], iterations[keep]

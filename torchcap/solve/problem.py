@@ -9,6 +9,11 @@ on the variables ``indices[i]``, and a linear term (:class:`LinearResidual`,
 :class:`SubspaceResidual`) has a constant Jacobian whose ``J^T J`` is computed once
 per solve.
 
+Per-problem data (leading batch dimension ``B``) may live in a problem: a 3-D
+``ResidualBlock.sqrt_weight (B, R, m)`` and a 2-D ``target`` of a linear term
+(``(B, m)``, ``(B, N)``). :meth:`Problem.select` slices every such tensor to a
+subset of the batch; the solver calls it when converged problems leave the batch.
+
 Example:
     >>> import torch
     >>> block = ResidualBlock(lambda xg: xg**2 - 1.0, torch.arange(4).reshape(2, 2))
@@ -19,9 +24,10 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import copy
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import cast
+from typing import TypeVar, cast
 
 import torch
 
@@ -48,6 +54,101 @@ def _as_index_table(indices: torch.Tensor | Sequence[Sequence[int]], name: str) 
     return table.long()
 
 
+def _batched(value: object, dims: int) -> torch.Tensor | None:
+    """``value`` if it is a tensor with a batch dimension of size ``> 1``, else ``None``.
+
+    A field documented as ``(B, ...)`` with ``dims`` dimensions carries its batch
+    dimension first exactly when it has all ``dims`` dimensions (fewer broadcast
+    over the batch); a leading size of 1 broadcasts too.
+    """
+    if isinstance(value, torch.Tensor) and value.dim() == dims and value.shape[0] != 1:
+        return value
+    return None
+
+
+def _batch_size(
+    tensors: Mapping[str, torch.Tensor], batch_size: int | None, owner: str
+) -> int | None:
+    """The common batch size of per-problem ``tensors`` (and ``batch_size``), or ``None``.
+
+    Raises:
+        ShapeError: If two of them, or one and ``batch_size``, disagree.
+    """
+    if batch_size is not None and (
+        isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 0
+    ):
+        raise ShapeError(f"batch_size must be a non-negative integer, got {batch_size!r}")
+    size, source = batch_size, "batch_size"
+    for label, t in tensors.items():
+        b = int(t.shape[0])
+        if size is None:
+            size, source = b, f"{owner}{label}"
+        elif b != size:
+            raise ShapeError(
+                f"{owner}{label} has batch size {b}, but {source} gives B={size}; "
+                "per-problem tensors must share the batch size"
+            )
+    return size
+
+
+def batch_index(rows: torch.Tensor, batch_size: int | None) -> torch.Tensor:
+    """Validate a selection of problems and return it as a long index ``(K,)``.
+
+    Args:
+        rows: A bool mask ``(B,)`` or an integer (int32/int64) index ``(K,)`` with
+            values in ``[0, B)``; duplicates and any order are allowed.
+        batch_size: ``B``; ``None`` when unknown (a mask of any length and any
+            non-negative index are then accepted).
+
+    Returns:
+        The selected batch rows, ``(K,)``, int64, on the device of ``rows``.
+
+    Raises:
+        ShapeError: If ``rows`` is not a 1-D bool or integer tensor, a mask does not
+            have length ``B`` or an index lies outside ``[0, B)``.
+
+    Example:
+        >>> import torch
+        >>> batch_index(torch.tensor([True, False, True]), 3).tolist()
+        [0, 2]
+    """
+    if not isinstance(rows, torch.Tensor):
+        raise ShapeError(
+            f"rows must be a 1-D bool mask or integer index tensor, got {type(rows).__name__}"
+        )
+    if rows.dim() != 1:
+        raise ShapeError(f"rows must be 1-D, got shape {tuple(rows.shape)}")
+    if rows.dtype == torch.bool:
+        if batch_size is not None and rows.shape[0] != batch_size:
+            raise ShapeError(
+                f"rows mask must have length B={batch_size}, got length {rows.shape[0]}"
+            )
+        return torch.nonzero(rows).flatten()
+    if rows.dtype not in (torch.int32, torch.int64):
+        raise ShapeError(
+            f"rows must be a bool mask or an int32/int64 index tensor, got dtype {rows.dtype}"
+        )
+    if rows.numel():
+        lo, hi = int(rows.min()), int(rows.max())
+        if lo < 0 or (batch_size is not None and hi >= batch_size):
+            span = "[0, B)" if batch_size is None else f"[0, {batch_size})"
+            raise ShapeError(f"rows must lie in {span}, got values in [{lo}, {hi}]")
+    return rows.long()
+
+
+_T = TypeVar("_T")
+
+
+def _take(obj: _T, tensors: Mapping[str, torch.Tensor], index: torch.Tensor) -> _T:
+    """A shallow copy of the frozen ``obj`` with ``tensors`` (field name -> tensor) sliced."""
+    if not tensors:
+        return obj
+    out = copy.copy(obj)  # shares the shared tensors (and caches); no re-validation
+    for name, t in tensors.items():
+        object.__setattr__(out, name, t[index.to(t.device)])
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class ResidualBlock:
     """``R`` residual rows computed together; row ``i`` depends on ``x[:, indices[i]]``.
@@ -64,7 +165,9 @@ class ResidualBlock:
             the Jacobian is taken per row and per problem.
         indices: Variable indices of each row, shape ``(R, k)``, into ``[0, N)``.
         sqrt_weight: Square-root weight, a number or a tensor broadcastable to
-            ``(B, R, m)``.
+            ``(B, R, m)``. A 3-D tensor (``(B, R, m)``, ``(B, 1, m)``, ...) holds
+            per-problem weights, sliced by :meth:`select`; fewer dimensions
+            (``(R, m)``, ``(m,)``) or a leading size of 1 are shared by all problems.
         kernel: ``None``, ``"huber"``, ``"cauchy"`` or a
             :class:`~torchcap.solve.kernels.RobustKernel`.
         kernel_scale: Scale of a kernel given by name.
@@ -111,6 +214,34 @@ class ResidualBlock:
         """``k``, the number of variables of one row."""
         return int(self.indices.shape[1])
 
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """The per-problem tensors by field name: ``sqrt_weight`` when it is 3-D.
+
+        Returns:
+            ``{"sqrt_weight": (B, R, m)}`` (or ``(B, 1, m)``, ...), or ``{}``.
+        """
+        w = _batched(self.sqrt_weight, 3)
+        return {} if w is None else {"sqrt_weight": w}
+
+    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> ResidualBlock:
+        """The block for the problems ``rows`` of the batch.
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
+            batch_size: ``B``, checked against the per-problem tensors; taken from
+                them when ``None``.
+
+        Returns:
+            The block with a per-problem ``sqrt_weight (B, R, m)`` sliced to
+            ``(K, R, m)``; the block itself when it has no per-problem tensor.
+
+        Raises:
+            ShapeError: On a bad ``rows`` or a batch size mismatch.
+        """
+        tensors = self.per_problem()
+        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
+        return _take(self, tensors, index)
+
 
 @dataclass(frozen=True, eq=False)
 class LinearResidual:
@@ -138,6 +269,33 @@ class LinearResidual:
     def num_variables(self) -> int:
         """``N``."""
         return int(self.matrix.shape[1])
+
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """The per-problem tensors by field name: ``target`` when it is ``(B, m)``.
+
+        Returns:
+            ``{"target": (B, m)}`` or ``{}``.
+        """
+        t = _batched(self.target, 2)
+        return {} if t is None else {"target": t}
+
+    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> LinearResidual:
+        """The term for the problems ``rows`` of the batch.
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
+            batch_size: ``B``, checked against ``target``; taken from it when ``None``.
+
+        Returns:
+            The term with a per-problem ``target (B, m)`` sliced to ``(K, m)``; the
+            term itself when ``target`` is shared. ``matrix`` is always shared.
+
+        Raises:
+            ShapeError: On a bad ``rows`` or a batch size mismatch.
+        """
+        tensors = self.per_problem()
+        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
+        return _take(self, tensors, index)
 
     def residual(self, x: torch.Tensor) -> torch.Tensor:
         """Weighted residual ``(B, m)`` at ``x (B, N)``."""
@@ -209,6 +367,33 @@ class SubspaceResidual:
     def num_variables(self) -> int:
         """``N``."""
         return int(self.basis.shape[0])
+
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """The per-problem tensors by field name: ``target`` when it is ``(B, N)``.
+
+        Returns:
+            ``{"target": (B, N)}`` or ``{}``.
+        """
+        t = _batched(self.target, 2)
+        return {} if t is None else {"target": t}
+
+    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> SubspaceResidual:
+        """The term for the problems ``rows`` of the batch.
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
+            batch_size: ``B``, checked against ``target``; taken from it when ``None``.
+
+        Returns:
+            The term with a per-problem ``target (B, N)`` sliced to ``(K, N)``; the
+            term itself when ``target`` is shared. ``basis`` is always shared.
+
+        Raises:
+            ShapeError: On a bad ``rows`` or a batch size mismatch.
+        """
+        tensors = self.per_problem()
+        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
+        return _take(self, tensors, index)
 
     def _v(self, like: torch.Tensor) -> torch.Tensor:
         key = (like.dtype, like.device)
@@ -303,6 +488,61 @@ class Problem:
         d = self.block_size
         if d is not None and (isinstance(d, bool) or not isinstance(d, int) or d < 1 or n % d != 0):
             raise ConfigError(f"block_size must be a positive divisor of {n}, got {d!r}")
+
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """Every per-problem tensor, keyed ``"blocks[i].field"`` or ``"linear[j].field"``.
+
+        Returns:
+            The tensors with a leading batch dimension ``B`` (block ``sqrt_weight``
+            ``(B, R, m)``, linear ``target`` ``(B, m)`` or ``(B, N)``); ``{}`` when
+            every tensor is shared by the problems.
+        """
+        out: dict[str, torch.Tensor] = {}
+        for i, block in enumerate(self.blocks):
+            out.update({f"blocks[{i}].{k}": v for k, v in block.per_problem().items()})
+        for j, term in enumerate(self.linear):
+            out.update({f"linear[{j}].{k}": v for k, v in term.per_problem().items()})
+        return out
+
+    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> Problem:
+        """The problem restricted to the problems ``rows`` of the batch.
+
+        Every per-problem tensor (see :meth:`per_problem`) is sliced along its batch
+        dimension; shared tensors (indices, ``(R, m)`` weights, ``matrix``,
+        ``basis``, ``(m,)`` targets) and the functions are kept as they are. Data
+        passed to the solver as ``args`` is not part of the problem: slice it too.
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` with values in
+                ``[0, B)`` (int32 or int64; any order, duplicates allowed).
+            batch_size: ``B``, checked against the per-problem tensors; taken from
+                them when ``None`` (and left unchecked when there are none).
+
+        Returns:
+            A new :class:`Problem` of ``K`` problems (``K`` the number of selected
+            rows), sharing the blocks and terms without per-problem data.
+
+        Raises:
+            ShapeError: If ``rows`` is not a 1-D bool or int32/int64 tensor, a mask
+                does not have length ``B``, an index lies outside ``[0, B)``, or
+                two per-problem tensors disagree on ``B``.
+
+        Example:
+            >>> import torch
+            >>> w = torch.arange(1.0, 5.0).reshape(4, 1, 1)  # (B, R, m) = (4, 1, 1)
+            >>> block = ResidualBlock(lambda xg: xg - 1.0, [[0, 1]], sqrt_weight=w)
+            >>> part = Problem(2, blocks=[block]).select(torch.tensor([3, 1]))
+            >>> part.blocks[0].sqrt_weight.flatten().tolist()
+            [4.0, 2.0]
+        """
+        tensors = self.per_problem()
+        index = batch_index(rows, _batch_size(tensors, batch_size, ""))
+        out = copy.copy(self)
+        blocks = tuple(_take(b, b.per_problem(), index) for b in self.blocks)
+        linear = tuple(_take(t, t.per_problem(), index) for t in self.linear)
+        object.__setattr__(out, "blocks", blocks)
+        object.__setattr__(out, "linear", linear)
+        return out
 
     def residual(self, x: torch.Tensor, *args: torch.Tensor) -> torch.Tensor:
         """All weighted residuals (before robust kernels), flattened, ``(B, M)``."""
