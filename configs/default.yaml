@@ -7,10 +7,6 @@
 camera:
   fov_deg: 55.0            # horizontal field of view when no --intrinsics are given
 
-template:
-  height: 1.75             # metres, for Template.default()
-  max_influences: 4        # skinning influences kept per vertex (top-k)
-
 pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)
@@ -41,20 +37,12 @@ silhouette:                # GrabCut with motion cues (stage 4)
   person_prob_weight: 30.0 # unary -w log p from the detector's person probability (0 = off)
   max_crop_px: 540         # crops taller than this are segmented at this many rows (0 = never)
 
-refine:                    # silhouette pose refinement (stage 5)
-  w_stab: 1.0              # stabilisation towards the batch pose
-  normal_angle_deg: 60.0   # max angle between model and silhouette normals for a match
-  icp_iterations: 5
-  max_iterations: 10
-
-surface:                   # non-rigid surface refinement (stage 6)
-  graph_nodes: 1000        # embedded-deformation nodes by decimation (paper: ~1000)
-  w_arap: 10.0             # as-rigid-as-possible regulariser
-  icp_iterations: 5
-  max_iterations: 10
-
-solver:                    # Levenberg-Marquardt defaults shared by the stages
-  initial_damping: 1.0e-3
-  ftol: 1.0e-6             # stop on relative cost decrease below this
-  gtol: 1.0e-8             # stop on gradient infinity-norm below this
+solver:                    # Levenberg-Marquardt defaults of every stage (each sets its own
+                           # iteration cap and cost tolerance, e.g. pose.max_iterations, pose.ftol)
+  initial_damping: 1.0e-3  # starting damping lambda
+  gtol: 1.0e-8             # stop on a gradient below this (cosine with the residual)
   xtol: 1.0e-8             # stop on relative step norm below this
+
+runtime:                   # how a run uses the machine
+  frame_cache_mb: 2048     # decoded frames kept for the later passes over the input (MiB);
+                           # a longer clip is decoded again on each pass (0 = always)

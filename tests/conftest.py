@@ -1,7 +1,9 @@
 """Shared fixtures: seeding, dtype/device parametrisation and the real data in ../shared/data.
 
 Plain helpers (``require_shared``, ``TOL``) live in ``tests/helpers.py``:
-``from helpers import require_shared``.
+``from helpers import require_shared``. Skip only through its ``skip_or_fail`` /
+``skip_unless`` / ``require_shared`` / ``require_default_models``: they fail instead of
+skipping when ``CI=true`` (tests/test_skips.py rejects any other skip).
 """
 
 from __future__ import annotations

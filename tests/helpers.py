@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 import torch
@@ -14,17 +15,49 @@ from torchcap.paths import shared_data_dir
 TOL = {torch.float32: 1e-5, torch.float64: 1e-10}
 
 
+# --------------------------------------------------------------------------- skips
+#
+# Every skip of the test suite goes through ``skip_or_fail`` (directly or through
+# ``skip_unless``, ``require_shared`` or ``require_default_models``): a test whose
+# inputs (the real data in ../shared/data, installed models, an optional dev package)
+# are missing is skipped on a developer's machine but FAILS when ``CI=true``, so that
+# a CI run can never pass by skipping. tests/test_skips.py rejects any other
+# ``pytest.skip(...)``, ``skipif`` or ``importorskip`` under tests/. A platform condition
+# (no CUDA device, say) is not a missing requirement: parametrise over what the machine has
+# instead of skipping (see the ``device`` fixture in tests/conftest.py).
+
+
+def under_ci() -> bool:
+    """Whether the tests run under CI (the environment variable ``CI`` is ``true``, any case)."""
+    return os.environ.get("CI", "").lower() == "true"
+
+
+def skip_or_fail(reason: str) -> NoReturn:
+    """Skip the running test with ``reason``; fail it instead when ``CI=true``."""
+    if under_ci():
+        pytest.fail(f"{reason} (CI=true: a missing requirement fails instead of skipping)")
+    pytest.skip(reason)
+
+
+def skip_unless(condition: object, reason: str) -> None:
+    """Return when ``condition`` is true; else skip the test (fail it when ``CI=true``).
+
+    Call it inside a test or fixture, not at import time::
+
+        skip_unless(find_spec("ai_edge_litert") is not None, "ai-edge-litert is not installed")
+    """
+    if not condition:
+        skip_or_fail(reason)
+
+
 def require_shared(*parts: str) -> Path:
     """Path to an item of ../shared/data; skip when absent, fail when CI=true."""
     path = shared_data_dir().joinpath(*parts)
-    if not path.exists():
-        msg = (
-            f"shared test data {path} is absent; set TORCHCAP_SHARED_DATA to the folder "
-            "holding ../shared/data"
-        )
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
+    skip_unless(
+        path.exists(),
+        f"shared test data {path} is absent; set TORCHCAP_SHARED_DATA to the folder "
+        "holding ../shared/data",
+    )
     return path
 
 
@@ -63,10 +96,7 @@ def require_default_models() -> Path:
         for name in ("pose_landmark_full", "pose_detection"):
             ensure_model(name, log=lambda _m: None)
     except TorchcapError as exc:
-        msg = f"default models are not installed and cannot be installed here: {exc}"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
+        skip_or_fail(f"default models are not installed and cannot be installed here: {exc}")
     return models_dir()
 
 

@@ -15,13 +15,13 @@ def test_default_yaml_matches_dataclass_defaults():
 def test_paper_defaults():
     cfg = load_config()
     assert (cfg.pose.window, cfg.pose.overlap, cfg.pose.dct_k) == (50, 10, 8)
-    assert cfg.surface.graph_nodes == 1000 and cfg.silhouette.gmm_components == 5
+    assert cfg.silhouette.gmm_components == 5 and cfg.runtime.frame_cache_mb == 2048.0
 
 
 def test_overrides_and_types(tmp_path):
-    cfg = load_config(overrides=["pose.window=40", "pose.w3d=2", "surface.graph_nodes=500"])
+    cfg = load_config(overrides=["pose.window=40", "pose.w3d=2", "solver.xtol=1.0e-6"])
     assert cfg.pose.window == 40 and cfg.pose.w3d == 2.0 and isinstance(cfg.pose.w3d, float)
-    assert cfg.surface.graph_nodes == 500
+    assert cfg.solver.xtol == 1e-6
     f = tmp_path / "c.yaml"
     f.write_text("pose:\n  overlap: 5\n")
     cfg = load_config(f, ["pose.window=30"])
@@ -35,12 +35,13 @@ def test_unknown_keys_list_valid_ones(tmp_path):
     ):
         load_config(overrides=["pose.windw=3"])
     with pytest.raises(
-        ConfigError, match=r"unknown config key 'posx'; valid keys: camera, template, pose"
+        ConfigError,
+        match=r"unknown config key .posx.; valid keys: camera, pose, silhouette, solver, runtime",
     ):
         load_config(overrides=["posx.window=3"])
     f = tmp_path / "c.yaml"
-    f.write_text("surface:\n  nodes: 10\n")
-    with pytest.raises(ConfigError, match=r"c.yaml: unknown config key 'surface.nodes'"):
+    f.write_text("pose:\n  nodes: 10\n")
+    with pytest.raises(ConfigError, match=r"c.yaml: unknown config key 'pose.nodes'"):
         load_config(f)
 
 
@@ -52,7 +53,13 @@ def test_bad_values(tmp_path):
     with pytest.raises(ConfigError, match="must be a number"):
         load_config(overrides=["pose.w3d=true"])
     with pytest.raises(ConfigError, match="non-negative"):
-        load_config(overrides=["surface.w_arap=-1"])
+        load_config(overrides=["pose.wd=-1"])
+    with pytest.raises(ConfigError, match="runtime.frame_cache_mb must be >= 0"):
+        load_config(overrides=["runtime.frame_cache_mb=-1"])
+    for gone in ("surface.graph_nodes=5", "refine.w_stab=1", "template.height=1.8",
+                 "solver.ftol=1e-9"):  # read by no code: removed (pose.ftol is the pose's)
+        with pytest.raises(ConfigError, match="unknown config key"):
+            load_config(overrides=[gone])
     with pytest.raises(ConfigError, match="pose.swap_cost must be non-negative"):
         load_config(overrides=["pose.swap_cost=-0.1"])
     with pytest.raises(ConfigError, match="section.key=value"):

@@ -50,6 +50,8 @@ import numpy as np
 import torch
 from benchlib import machine, write_section  # tools/ is on sys.path when run as a script
 
+from torchcap.eval.metrics import silhouette_iou
+
 DAVIS = ("davis", "dance-twirl")
 VARIANTS = {
     "full": "torchcap: motion + person-prob cues (default)",
@@ -61,8 +63,7 @@ VARIANTS = {
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b)) / union if union else 1.0
+    return float(silhouette_iou(a, b))
 
 
 def detect(frames: Any) -> Any:
@@ -78,7 +79,7 @@ def chain_masks(det: Any, width: int, height: int, camera: Any = None,
                 template: Any = None) -> tuple[list[tuple[np.ndarray, np.ndarray]], Any, Any]:
     """Batch pose on the detections, then the model masks; returns (masks, params, template)."""
     from torchcap.config import load_config
-    from torchcap.fit.pipeline import resolve_camera
+    from torchcap.fit.inputs import resolve_camera
     from torchcap.pose import estimate_motion
     from torchcap.pose.actor import default_template_for
     from torchcap.silhouette.stage import model_masks
@@ -136,7 +137,9 @@ def known_colours(frames: list[np.ndarray], truth: list[np.ndarray],
     stage resizes it, and both GMMs fitted once on the frame's ground-truth mask.
     """
     from torchcap.config import SilhouetteConfig
-    from torchcap.silhouette import make_trimap, radii_for, resize_prob, segment_frame
+    from torchcap.silhouette.segment import segment_frame
+    from torchcap.silhouette.stage import resize_prob
+    from torchcap.silhouette.trimap import make_trimap, radii_for
 
     out: dict[str, float] = {}
     for key, k, use_prob in KNOWN_COLOURS:
@@ -256,7 +259,7 @@ def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, floa
     import kornia
 
     from torchcap.config import SilhouetteConfig
-    from torchcap.silhouette import radii_for
+    from torchcap.silhouette.trimap import radii_for
 
     cfg = SilhouetteConfig()
     t = {"dt": 0.0, "ellipse": 0.0, "kornia": 0.0}
@@ -286,14 +289,10 @@ def _morphology_ms(masks: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, floa
 
 def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
     from torchcap.config import SilhouetteConfig
-    from torchcap.silhouette import (
-        grabcut_opencv,
-        make_trimap,
-        postprocess,
-        radii_for,
-        resize_prob,
-    )
-    from torchcap.silhouette import segment_frame as seg
+    from torchcap.silhouette.grabcut import grabcut_opencv, postprocess
+    from torchcap.silhouette.segment import segment_frame as seg
+    from torchcap.silhouette.stage import resize_prob
+    from torchcap.silhouette.trimap import make_trimap, radii_for
 
     base = SilhouetteConfig()
     n = d["frames"]
@@ -353,7 +352,7 @@ def _resize(img: np.ndarray, size: tuple[int, int], mask: bool = False) -> np.nd
 def _model_mask_ms(d: dict[str, Any], idx: list[int], size: tuple[int, int]) -> float:
     """Per frame: rasterising M and drawing R for the full-chain poses, at ``size``."""
     from torchcap.config import load_config
-    from torchcap.fit.pipeline import resolve_camera
+    from torchcap.fit.inputs import resolve_camera
     from torchcap.silhouette.stage import model_masks
 
     cfg = load_config(None, [])

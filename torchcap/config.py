@@ -33,14 +33,6 @@ class CameraConfig:
     fov_deg: float = 55.0
 
 
-@dataclass(frozen=True)
-class TemplateConfig:
-    """Template defaults."""
-
-    height: float = 1.75
-    max_influences: int = 4
-
-
 E3D_ALIGNMENTS = ("global", "parts")
 """Values of ``pose.e3d_align`` (:mod:`torchcap.pose.alignment`)."""
 
@@ -84,33 +76,23 @@ class SilhouetteConfig:
 
 
 @dataclass(frozen=True)
-class RefineConfig:
-    """Silhouette pose refinement (stage 5)."""
-
-    w_stab: float = 1.0
-    normal_angle_deg: float = 60.0
-    icp_iterations: int = 5
-    max_iterations: int = 10
-
-
-@dataclass(frozen=True)
-class SurfaceConfig:
-    """Non-rigid surface refinement (stage 6)."""
-
-    graph_nodes: int = 1000
-    w_arap: float = 10.0
-    icp_iterations: int = 5
-    max_iterations: int = 10
-
-
-@dataclass(frozen=True)
 class SolverConfig:
-    """Levenberg-Marquardt defaults shared by the stages."""
+    """Levenberg-Marquardt defaults of every stage's solves (:func:`lm_config`).
+
+    Each stage sets its own iteration cap and cost tolerance (``pose.max_iterations``,
+    ``pose.ftol``); these apply to all of them.
+    """
 
     initial_damping: float = 1e-3
-    ftol: float = 1e-6
     gtol: float = 1e-8
     xtol: float = 1e-8
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """How a run uses the machine."""
+
+    frame_cache_mb: float = 2048.0
 
 
 @dataclass(frozen=True)
@@ -118,12 +100,10 @@ class Config:
     """The whole pipeline configuration."""
 
     camera: CameraConfig = field(default_factory=CameraConfig)
-    template: TemplateConfig = field(default_factory=TemplateConfig)
     pose: PoseConfig = field(default_factory=PoseConfig)
     silhouette: SilhouetteConfig = field(default_factory=SilhouetteConfig)
-    refine: RefineConfig = field(default_factory=RefineConfig)
-    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict, as in the YAML file."""
@@ -143,12 +123,9 @@ class Config:
         _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
         check_e3d_align(p.e3d_align)
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
-        _require(self.surface.graph_nodes >= 4, "surface.graph_nodes must be >= 4")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
-        _require(self.template.height > 0.0, "template.height must be positive")
-        _require(
-            1 <= self.template.max_influences <= 16, "template.max_influences must be in [1, 16]"
-        )
+        _require(self.runtime.frame_cache_mb >= 0.0,
+                 "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")
         for section in fields(self):
             for f in fields(getattr(self, section.name)):
                 value = getattr(getattr(self, section.name), f.name)

@@ -82,8 +82,13 @@ def test_fov_and_intrinsics_together(tmp_path: Path, clip: Path,
 
 def test_unknown_stage(clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
     err = _error(capsys, ["--video", str(clip), "--stages", "pose,refine"])
-    assert "unknown stage 'refine' in --stages; valid stages: pose" in err
-    assert "valid stages: pose" in _error(capsys, ["--video", str(clip), "--stages", ","])
+    assert "stage 'refine' (silhouette pose refinement (stage 5)) is not implemented yet; " \
+        "implemented stages: detect, pose, silhouette" in err
+    err = _error(capsys, ["--video", str(clip), "--stages", "pose,dance"])
+    assert "unknown stage 'dance' in --stages; valid stages: detect, pose, silhouette" in err
+    err = _error(capsys, ["--video", str(clip), "--stages"])
+    assert "--stages needs a comma list of stages: detect:" in err and "surface:" in err
+    assert "--stages needs a comma list" in _error(capsys, ["--video", str(clip), "--stages", ","])
 
 
 def test_template_without_rig(tmp_path: Path, clip: Path,
@@ -186,8 +191,7 @@ def test_fit_end_to_end_on_synth(tmp_path: Path, real_models: Path,
     np.testing.assert_allclose(points, joints3d @ S, atol=1e-3)
 
     cfg = (fit / "config.yaml").read_text()
-    for section in ("camera:", "template:", "pose:", "silhouette:", "refine:", "surface:",
-                    "solver:"):
+    for section in ("camera:", "pose:", "silhouette:", "solver:", "runtime:"):
         assert section in cfg
     from torchcap.config import load_config
 
@@ -240,16 +244,21 @@ def test_fit_images_nobody_visible(tmp_path: Path, real_models: Path,
 
 def test_default_out_dir_and_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from torchcap.errors import ConfigError
-    from torchcap.fit.pipeline import default_out_dir, parse_stages
+    from torchcap.fit.inputs import default_out_dir
+    from torchcap.fit.stages import parse_stages
 
     assert default_out_dir(video="a/b/clip.v1.mp4") == Path("a/b/clip.v1_torchcap")
     assert default_out_dir(images="a/frames/") == Path("a/frames_torchcap")
     monkeypatch.chdir(tmp_path)
     assert default_out_dir(images=".") == tmp_path.parent / f"{tmp_path.name}_torchcap"
-    assert parse_stages(" Pose ") == ("pose",) and parse_stages(["pose", "pose"]) == ("pose",)
-    assert parse_stages("silhouette") == ("pose", "silhouette")
-    with pytest.raises(ConfigError, match="valid stages: pose, silhouette"):
+    assert parse_stages(" Pose ") == ("detect", "pose")
+    assert parse_stages(["pose", "pose"]) == ("detect", "pose")
+    assert parse_stages("silhouette") == ("detect", "pose", "silhouette")
+    assert parse_stages("detect") == ("detect",)
+    with pytest.raises(ConfigError, match="implemented stages: detect, pose, silhouette"):
         parse_stages("refine")
+    with pytest.raises(ConfigError, match="'surface' .* is not implemented yet"):
+        parse_stages("pose,surface")
 
 
 def test_non_finite_motion_is_refused_naming_the_frame() -> None:
@@ -257,7 +266,7 @@ def test_non_finite_motion_is_refused_naming_the_frame() -> None:
 
     from torchcap.camera.camera import Camera
     from torchcap.errors import ShapeError
-    from torchcap.fit.pipeline import motion_arrays
+    from torchcap.fit.pose_stage import motion_arrays
     from torchcap.pose import MotionEstimate
     from torchcap.rig.skeleton import Skeleton
 

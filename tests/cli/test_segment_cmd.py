@@ -133,10 +133,10 @@ def test_bad_inputs(tmp_path: Path, shots: tuple[Path, np.ndarray],
 
 
 def test_fit_stage_names(capsys: pytest.CaptureFixture[str]) -> None:
-    from torchcap.fit.pipeline import parse_stages, parse_stages_raw
+    from torchcap.fit.stages import parse_stages, parse_stages_raw
 
-    assert parse_stages("silhouette") == ("pose", "silhouette")
-    assert parse_stages("silhouette,pose") == ("pose", "silhouette")
+    assert parse_stages("silhouette") == ("detect", "pose", "silhouette")
+    assert parse_stages("silhouette,pose") == ("detect", "pose", "silhouette")
     assert parse_stages_raw("silhouette") == ("silhouette",)
     err_argv = ["fit", "--video", "none.mp4", "--stages", "pose,silhouette", "--segmenter", "x"]
     assert main(err_argv) == 2
@@ -359,7 +359,7 @@ def test_silhouette_key_covers_the_template_and_given_masks() -> None:
 
     from torchcap.camera.camera import Camera
     from torchcap.config import load_config
-    from torchcap.fit.pipeline import silhouette_key
+    from torchcap.fit.silhouette_stage import silhouette_key
     from torchcap.rig.template import Template
 
     cfg, cam = load_config(None, []), Camera.from_fov(64, 48, 55.0)

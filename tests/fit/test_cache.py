@@ -16,14 +16,13 @@ from torchcap.fit.cache import (
     CACHE_NAME,
     KEY_NAME,
     detection_key,
-    images_fingerprint,
     key_differences,
     load_cached,
     save_cache,
     spec_fingerprint,
-    video_fingerprint,
 )
 from torchcap.fit.outdir import OutputDir, read_manifest
+from torchcap.media.reader import images_fingerprint, video_fingerprint
 from torchcap.media.sources import VideoFrames
 from torchcap.rig.joints import JOINT_NAMES
 

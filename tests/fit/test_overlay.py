@@ -127,43 +127,49 @@ def test_bad_inputs(tmp_path: Path, template: Template) -> None:
     assert not (tmp_path / "o.mp4").exists()
 
 
-def test_overlay_keeps_the_model_masks_of_the_silhouette_stage(tmp_path: Path,
-                                                                template: Template) -> None:
-    """The coverage the overlay rasterises is the silhouette stage's M, bit for bit."""
-    from torchcap.silhouette.masks import CroppedMasks
-    from torchcap.silhouette.stage import model_masks
+def test_one_frame_pass_rasterises_each_frame_once_for_overlay_and_silhouettes(
+        tmp_path: Path, template: Template) -> None:
+    """Overlay and silhouette stage read the same views: one rasterisation per frame."""
+    from torchcap.config import Config
+    from torchcap.fit.outdir import OutputDir
+    from torchcap.fit.overlay import OverlayConsumer
+    from torchcap.fit.silhouette_stage import SilhouetteConsumer
+    from torchcap.fit.state import FitState, frame_pass
+    from torchcap.media.reader import FrameReader
+    from torchcap.silhouette.stage import extract_silhouettes, model_masks
 
     video = write_video(tmp_path / "in.mp4", frames=4)
     cam = Camera.from_fov(W, H, 55.0)
-    params = facing_params(4)
-    params[2, 2] = -3.0  # frame 2 behind the camera: an empty M
+    params = facing_params(4).double()
+    params[2, 2] = -3.0  # frame 2 behind the camera: an empty M, nothing rasterised
     params[3, 0] = 2.2  # frame 3 partly out of view
-    coverage = CroppedMasks(W, H)
+    reader = FrameReader(lambda: VideoFrames(video), budget_bytes=1 << 24)
+    out = OutputDir.open(tmp_path / "out")
+    state = FitState(reader=reader, camera=cam, config=Config(), out=out, say=lambda _m: None,
+                     quiet=True, fps=30.0, template=template, params=params,
+                     valid=np.ones(4, dtype=bool))
+    consumers = [SilhouetteConsumer(state, None), OverlayConsumer(state)]
+    assert frame_pass(state, consumers, "test") == 4
+    assert state.rasterised == 3  # frames 0, 1, 3; frame 2 is behind the camera
+    assert state.decoded_passes == 1
+    # the same silhouettes as the library on the separately rendered masks
+    masks = list(model_masks(template, params, cam))
+    assert masks[0][0].sum() > 20 and not masks[2][0].any() and 0 < masks[3][0].sum()
+    ref = extract_silhouettes(read_video_frames(video), masks)
+    assert state.silhouettes is not None
+    np.testing.assert_array_equal(state.silhouettes.packed, ref.packed)
+    np.testing.assert_array_equal(state.silhouettes.status, ref.status)
+    # and the same overlay frames as write_fit_overlay
     frames = VideoFrames(video)
     try:
-        write_fit_overlay(tmp_path / "overlay.mp4", frames, template, params, cam, 30.0,
-                          coverage=coverage)
+        write_fit_overlay(tmp_path / "ref.mp4", frames, template, params, cam, 30.0,
+                          valid=np.ones(4, dtype=bool))
     finally:
         frames.close()
-    assert len(coverage) == 4
-    plain = list(model_masks(template, params, cam))
-    kept = list(model_masks(template, params, cam, given=coverage))
-    for i, ((m, r), (mk, rk)) in enumerate(zip(plain, kept, strict=True)):
-        np.testing.assert_array_equal(coverage.full(i), m)
-        np.testing.assert_array_equal(mk, m)
-        np.testing.assert_array_equal(rk, r)
-    assert plain[0][0].sum() > 20 and not plain[2][0].any() and 0 < plain[3][0].sum()
-    # Fewer kept masks than frames: the rest are rasterised.
-    short = CroppedMasks(W, H)
-    short.add(*_box_and_crop(plain[0][0]))
-    tail = list(model_masks(template, params, cam, given=short))
-    for (m, _), (mt, _) in zip(plain, tail, strict=True):
-        np.testing.assert_array_equal(mt, m)
-    with pytest.raises(ShapeError, match="given model masks are 32x24"):
-        list(model_masks(template, params, cam, given=CroppedMasks(32, 24)))
-
-
-def _box_and_crop(mask: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray]:
-    ys, xs = np.nonzero(mask)
-    box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-    return box, mask[box[1]:box[3], box[0]:box[2]]
+    for a, b in zip(read_video_frames(tmp_path / "out" / "overlay.mp4"),
+                    read_video_frames(tmp_path / "ref.mp4"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # a second pass reads the kept frames, not the file
+    state.files.clear()
+    frame_pass(state, [OverlayConsumer(state)], "again")
+    assert state.decoded_passes == 1 and reader.decodes == 1

@@ -9,11 +9,11 @@ import pytest
 import torch
 import trimesh
 import yaml
+from helpers import require_shared
 
 from torchcap.errors import RigError
 from torchcap.io._rigmap import assign_bones, parse_bone_rules, read_yaml
 from torchcap.io.makehuman import default_mapping_path, load_makehuman
-from torchcap.paths import shared_data_dir
 from torchcap.rig import joints as J
 from torchcap.rig.template import Template
 
@@ -22,10 +22,7 @@ IDX = J.JOINT_INDEX
 
 @pytest.fixture(scope="module")
 def mh() -> Template:
-    folder = shared_data_dir() / "mesh" / "makehuman_hm08"
-    if not folder.is_dir():
-        pytest.skip(f"{folder} absent")
-    return load_makehuman(folder)
+    return load_makehuman(require_shared("mesh", "makehuman_hm08"))
 
 
 def test_body_group_only_and_metres(makehuman_dir: Path, mh: Template) -> None:

@@ -1,6 +1,6 @@
 from __future__ import annotations
 
-import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -75,13 +75,17 @@ def test_hand_written_sidecar_units_frame_and_centring(tmp_path: Path) -> None:
     np.testing.assert_allclose(w[4:, 2], 0.75, atol=1e-6)
 
 
-def _rig_error(mesh: Path) -> str:
+def _rig_error_named(mesh: Path, rig_name: str) -> str:
     with pytest.raises(RigError) as exc:
         load_mesh_with_rig(mesh)
     msg = str(exc.value)
     assert "\n" not in msg
-    assert "box.rig.yaml" in msg
+    assert rig_name in msg
     return msg
+
+
+def _rig_error(mesh: Path) -> str:
+    return _rig_error_named(mesh, "box.rig.yaml")
 
 
 def test_unknown_joint_is_named(tmp_path: Path) -> None:
@@ -163,12 +167,29 @@ def test_explicit_rig_path(tmp_path: Path, synth: Template, templates_close) -> 
     templates_close(Template.load(mesh, rig=other), synth)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("torchcap.rig.heat_weights") is None,
-                    reason="torchcap.rig.heat_weights is not written yet")
 def test_auto_weights(tmp_path: Path, synth: Template) -> None:
+    # torchcap.rig.heat_weights is part of the package: this test always runs.
+    from torchcap.functional import sparsify_weights
+    from torchcap.rig.heat_weights import compute_skin_weights
+
     mesh, rig = save_mesh_with_rig(tmp_path / "auto.ply", synth, "y_up", weights="none")
     assert "weights" not in yaml.safe_load(rig.read_text())
     t = load_mesh_with_rig(mesh)
     w = t.skin_weights.to_dense(16)
     torch.testing.assert_close(w.sum(1), torch.ones(t.num_vertices), atol=1e-5, rtol=0)
     np.testing.assert_allclose(t.vertices.numpy(), synth.vertices.numpy(), atol=1e-5)
+    # the weights are the bone-heat weights of the mesh, 4 largest kept and renormalised
+    heat = compute_skin_weights(t.vertices.double().numpy(), t.faces.numpy(),
+                                t.skeleton.rest_joints.double().numpy())
+    want = sparsify_weights(torch.as_tensor(heat), 4).to_dense(16)
+    torch.testing.assert_close(w.double(), want, atol=1e-5, rtol=0)
+    # and not the hand-written weights the sidecar left out
+    assert float((w - synth.skin_weights.to_dense(16)).abs().max()) > 0.1
+
+
+def test_auto_weights_unavailable_is_a_rig_error(tmp_path: Path, synth: Template,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    mesh, _ = save_mesh_with_rig(tmp_path / "auto.ply", synth, "y_up", weights="none")
+    monkeypatch.setitem(sys.modules, "torchcap.rig.heat_weights", None)  # as if not installed
+    msg = _rig_error_named(mesh, "auto.rig.yaml")
+    assert "no 'weights' given and automatic skin weights are not available" in msg

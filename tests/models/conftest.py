@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from helpers import require_shared
+from helpers import require_shared, skip_or_fail
 
 from torchcap.models import MODEL_NAMES, ModelInstallError, ensure_model, models_dir
 
@@ -26,10 +25,8 @@ def installed_models() -> Path:
         for name in MODEL_NAMES:
             ensure_model(name, root, log=lines.append)
     except ModelInstallError as exc:
-        msg = f"BlazePose models are not installed in {root} and cannot be installed: {exc}"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
+        skip_or_fail(f"BlazePose models are not installed in {root} and cannot be installed: "
+                     f"{exc}")
     return root
 
 

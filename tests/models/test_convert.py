@@ -7,7 +7,6 @@ depth multipliers, non-global pools, other resize modes, constant broadcasting).
 
 from __future__ import annotations
 
-import os
 import sys
 from dataclasses import dataclass, field
 
@@ -16,6 +15,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import tflite
+from helpers import skip_or_fail
 
 from torchcap.models import ModelConversionError
 from torchcap.models.convert import convert_tflite
@@ -156,9 +156,7 @@ def _litert(model: bytes, x: np.ndarray, *, xnnpack: bool = False) -> list[np.nd
     try:
         from ai_edge_litert.interpreter import Interpreter, OpResolverType
     except ImportError:
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail("ai-edge-litert is not installed")
-        pytest.skip("ai-edge-litert is not installed (pip install -e '.[dev]')")
+        skip_or_fail("ai-edge-litert is not installed (pip install -e '.[dev]')")
     resolver = OpResolverType.AUTO if xnnpack else OpResolverType.BUILTIN_WITHOUT_DEFAULT_DELEGATES
     it = Interpreter(model_content=model, experimental_op_resolver_type=resolver)
     it.allocate_tensors()

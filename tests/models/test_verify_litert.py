@@ -9,13 +9,13 @@ Inputs are real person images from ../shared/data.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
+from helpers import skip_or_fail
 
 from torchcap.models.cache import TFLITE_DIR
 
@@ -40,10 +40,7 @@ def _interpreter_cls():
     try:
         from ai_edge_litert.interpreter import Interpreter, OpResolverType
     except ImportError:
-        msg = "ai-edge-litert is not installed (pip install -e '.[dev]')"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
+        skip_or_fail("ai-edge-litert is not installed (pip install -e '.[dev]')")
     return Interpreter, OpResolverType
 
 

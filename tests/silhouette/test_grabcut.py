@@ -7,16 +7,8 @@ from helpers import require_shared
 
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, ShapeError
-from torchcap.silhouette import (
-    BG,
-    FG,
-    PROB_BG,
-    PROB_FG,
-    grabcut_opencv,
-    make_trimap,
-    postprocess,
-    radii_for,
-)
+from torchcap.silhouette.grabcut import grabcut_opencv, postprocess
+from torchcap.silhouette.trimap import BG, FG, PROB_BG, PROB_FG, make_trimap, radii_for
 
 DAVIS_TEST_FRAMES = (0, 20, 40, 60, 80)
 

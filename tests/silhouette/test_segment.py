@@ -9,19 +9,15 @@ from helpers import require_shared
 
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, ShapeError
-from torchcap.silhouette import (
-    BG,
-    FG,
+from torchcap.silhouette.segment import (
     NEIGHBOUR_OFFSETS,
-    PROB_BG,
-    crop_box,
-    make_trimap,
+    _band_graph,
+    _edge_weights,
     pairwise_weights,
-    radii_for,
     segment_frame,
     temporal_gradient,
 )
-from torchcap.silhouette.segment import _band_graph, _edge_weights
+from torchcap.silhouette.trimap import BG, FG, PROB_BG, crop_box, make_trimap, radii_for
 
 DAVIS_TEST_FRAMES = (0, 20, 40, 60, 80)
 RED = np.array([30.0, 30.0, 200.0])  # BGR

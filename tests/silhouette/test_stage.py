@@ -11,9 +11,11 @@ from helpers import read_video_frames
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, InputFileError, ShapeError
+from torchcap.eval.metrics import mask_iou
 from torchcap.io.masks import unpack_masks
+from torchcap.render.rasterize import rasterize
 from torchcap.rig.template import Template
-from torchcap.silhouette import (
+from torchcap.silhouette.stage import (
     SEGMENTERS,
     STATUS_EMPTY,
     STATUS_REUSED,
@@ -23,8 +25,6 @@ from torchcap.silhouette import (
     concat_results,
     draw_contour,
     extract_silhouettes,
-    mask_iou,
-    model_mask,
     model_masks,
     resize_prob,
     result_from_arrays,
@@ -209,7 +209,8 @@ def test_model_masks_of_the_default_template() -> None:
     assert not m2.any() and not r2.any()
     with torch.no_grad():
         verts = template.pose(params[:1].to(template.vertices.dtype))[0]
-    assert (model_mask(verts, template.faces, camera) == m0).all()
+    full = rasterize(verts, template.faces, camera).mask.numpy()  # the whole frame at once
+    assert (full == m0).all()
     with pytest.raises(ShapeError, match=r"params must have shape \(N, 33\)"):
         next(model_masks(template, params[:, :30], camera))
     bad = params.clone()

@@ -6,7 +6,7 @@ import pytest
 
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ShapeError
-from torchcap.silhouette import (
+from torchcap.silhouette.trimap import (
     BG,
     FG,
     PROB_BG,

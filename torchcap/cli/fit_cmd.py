@@ -18,6 +18,8 @@ from torchcap.errors import ConfigError
 
 def add_fit_parser(sub: Any) -> None:
     """Register ``fit`` on the subcommand action ``sub``."""
+    from torchcap.fit.stages import stage_help
+
     parser = sub.add_parser(
         "fit",
         help="fit the skeleton motion of one person in a video",
@@ -25,7 +27,7 @@ def add_fit_parser(sub: Any) -> None:
         "estimate the skeleton motion in the camera frame and write motion.npz, motion.bvh, "
         "overlay.mp4, config.yaml and detections.npz into the output folder (with --stages "
         "pose,silhouette also silhouettes.npz and silhouettes.mp4). Files in that "
-        "folder that torchcap did not write are never modified.",
+        "folder that torchcap did not write are never modified. Stages: " + stage_help() + ".",
     )
     # Exclusive options are checked by run_fit, so that misuse gets torchcap's one-line error.
     parser.add_argument("--video", help="video file (anything OpenCV/FFmpeg decodes); this or "
@@ -44,9 +46,10 @@ def add_fit_parser(sub: Any) -> None:
                         help="output folder (default: <video stem>_torchcap/ beside the video, "
                         "or <images folder>_torchcap/)")
     add_config_options(parser)
-    parser.add_argument("--stages", default="pose",
-                        help="comma list of stages to run: pose (default), silhouette (GrabCut "
-                        "silhouettes from the fitted model; runs pose too)")
+    parser.add_argument("--stages", default="pose", nargs="?", const=None,
+                        help="comma list of stages to run, in pipeline order (default pose; "
+                        "each adds the stages it needs): " + stage_help()
+                        + "; --stages with no value lists them")
     add_segmenter_option(parser)
     add_output_options(parser)
     parser.set_defaults(func=_fit)
@@ -76,7 +79,7 @@ def _fit(args: argparse.Namespace) -> int:
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []
-    for k in ("detect", "pose", "overlay", "silhouette", "write"):
+    for k in ("detect", "pose", "read", "render", "silhouette", "overlay", "write"):
         if k not in t:
             continue
         if k == "detect" and s.cache_used:
@@ -90,5 +93,6 @@ def _fit(args: argparse.Namespace) -> int:
     print(f"{s.out_dir}: {s.num_frames} frames {s.size[0]}x{s.size[1]} at {s.fps:g} fps, person "
           f"found in {s.valid_frames} ({100.0 * s.valid_frames / n:.1f} %), detections {cache}")
     print(f"  files: {', '.join(f.name for f in s.files)}")
-    print(f"  time: {stage_times}; {t['total']:.1f} s in all")
+    print(f"  time: {stage_times}; {t['total']:.1f} s in all (the template rasterised "
+          f"{s.rasterised} times, the input decoded in {s.decoded_passes} pass(es))")
     return 0

@@ -1,7 +1,7 @@
 """``torchcap segment``: the person's silhouette in every frame (GrabCut on model trimaps).
 
 Writes ``silhouettes.npz`` and ``silhouettes.mp4`` (and ``segment.json`` with
-``--gt-masks``) into ``--out``; see :func:`torchcap.fit.silhouettes.run_segment`.
+``--gt-masks``) into ``--out``; see :func:`torchcap.fit.segment.run_segment`.
 Exit status 0 on success, 2 on a user error (one line, ``torchcap: error: ...``).
 """
 
@@ -55,7 +55,7 @@ def _segment(args: argparse.Namespace) -> int:
     import numpy as np
 
     from torchcap.cli.fit_cmd import parse_fov
-    from torchcap.fit.silhouettes import run_segment
+    from torchcap.fit.segment import run_segment
     from torchcap.silhouette.stage import STATUS_EMPTY, STATUS_REUSED
 
     s = run_segment(args.video, args.images, motion=args.motion, detections=args.detections,

@@ -170,16 +170,30 @@ def pck(
     return _masked_mean(ok, mask)
 
 
-def silhouette_iou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+def silhouette_iou(pred: torch.Tensor | np.ndarray, gt: torch.Tensor | np.ndarray
+                   ) -> torch.Tensor:
     """Intersection over union of binary masks; 1 where both masks are empty.
 
+    The one IoU of torchcap: the silhouette stage, ``torchcap segment``,
+    ``torchcap eval`` and the benchmarks all call it (or :func:`mask_iou`).
+
     Args:
-        pred: Masks ``(..., H, W)`` (bool or 0/1).
+        pred: Masks ``(..., H, W)`` (bool or 0/1), a tensor or a numpy array.
         gt: Masks ``(..., H, W)``.
 
     Returns:
-        IoU, shape ``(...)``.
+        IoU, float64, shape ``(...)``.
+
+    Raises:
+        ShapeError: If the shapes differ or have fewer than two dimensions.
+
+    Example:
+        >>> a = np.zeros((2, 3), bool); a[0] = True
+        >>> float(silhouette_iou(a, np.ones((2, 3), bool)))
+        0.5
     """
+    pred = torch.from_numpy(np.asarray(pred)) if not isinstance(pred, torch.Tensor) else pred
+    gt = torch.from_numpy(np.asarray(gt)) if not isinstance(gt, torch.Tensor) else gt
     if pred.shape != gt.shape or pred.dim() < 2:
         raise ShapeError(
             f"silhouette_iou: masks must share a (..., H, W) shape, got "
@@ -189,6 +203,34 @@ def silhouette_iou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
     inter = (p & g).sum((-1, -2)).double()
     union = (p | g).sum((-1, -2)).double()
     return torch.where(union > 0, inter / union.clamp_min(1.0), torch.ones_like(union))
+
+
+IOU_CHUNK = 64
+"""Frames per :func:`silhouette_iou` call in :func:`mask_iou` (bounds the temporaries)."""
+
+
+def mask_iou(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Per-frame IoU of two mask stacks ``(N, H, W)`` (1 where both are empty), as numpy.
+
+    :func:`silhouette_iou` over :data:`IOU_CHUNK` frames at a time.
+
+    Args:
+        pred: ``(N, H, W)`` bool.
+        gt: ``(N, H, W)`` bool.
+
+    Returns:
+        ``(N,)`` float64.
+
+    Raises:
+        ShapeError: If the shapes differ (naming both) or are not ``(N, H, W)``.
+    """
+    p, g = np.asarray(pred, dtype=bool), np.asarray(gt, dtype=bool)
+    if p.shape != g.shape or p.ndim != 3:
+        raise ShapeError(f"masks {p.shape} and ground-truth masks {g.shape} must share an "
+                         "(N, H, W) shape")
+    chunks = [silhouette_iou(p[i:i + IOU_CHUNK], g[i:i + IOU_CHUNK]).numpy()
+              for i in range(0, len(p), IOU_CHUNK)]
+    return np.concatenate(chunks).astype(np.float64) if chunks else np.zeros(0)
 
 
 def vertex_errors(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:

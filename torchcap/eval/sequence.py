@@ -44,11 +44,11 @@ from torchcap.eval.metrics import (
     chamfer_distance,
     jitter,
     joint_errors_2d,
+    mask_iou,
     mpjpe,
     pa_mpjpe,
     pck,
     root_relative_mpjpe,
-    silhouette_iou,
     vertex_errors,
 )
 from torchcap.io.masks import unpack_masks
@@ -76,7 +76,6 @@ ROOT_JOINT = 0  # pelvis: the root of root-relative errors
 MOTION, SURFACE, MESHES, SILHOUETTES, GT = (
     "motion.npz", "surface.npz", "meshes", "silhouettes.npz", "gt.npz")
 _MM = 1000.0  # metres to millimetres
-_IOU_CHUNK = 64  # frames per silhouette_iou call (bounds the temporaries)
 
 
 @dataclass
@@ -486,10 +485,7 @@ def _iou(p: np.ndarray, g: np.ndarray, pred_name: str, gt_name: str) -> np.ndarr
         raise InputFileError(f"pred {pred_name} masks are {p.shape[2]}x{p.shape[1]} pixels but gt "
                              f"{gt_name} masks are {g.shape[2]}x{g.shape[1]}; write the "
                              "silhouettes at the video's size")
-    chunks = [silhouette_iou(torch.from_numpy(p[i:i + _IOU_CHUNK]),
-                             torch.from_numpy(g[i:i + _IOU_CHUNK])).numpy()
-              for i in range(0, len(p), _IOU_CHUNK)]
-    return np.concatenate(chunks).astype(np.float64)
+    return mask_iou(p, g)
 
 
 def _surface_metric(pv: np.ndarray | list[np.ndarray], pf: np.ndarray | None, gv: np.ndarray,

@@ -1,33 +1,38 @@
-"""``torchcap fit``: the pipeline from a video to motion, BVH and an overlay video.
+"""``torchcap fit``: the pipeline from a video to motion, silhouettes, BVH and an overlay video.
 
-* :mod:`torchcap.fit.pipeline`: :func:`run_fit`, the orchestration;
+* :mod:`torchcap.fit.pipeline`: :func:`run_fit`, the command;
+* :mod:`torchcap.fit.stages`: the stages in pipeline order and :func:`run_stages`;
+* :mod:`torchcap.fit.state`: :class:`FitState`, the :class:`Stage` protocol and frame passes;
+* :mod:`torchcap.fit.detect_stage`, :mod:`torchcap.fit.pose_stage`,
+  :mod:`torchcap.fit.silhouette_stage`: the stages;
+* :mod:`torchcap.fit.inputs`: the reader, camera, template and messages of a run;
 * :mod:`torchcap.fit.outdir`: output-folder safety (the ``.torchcap.json`` manifest);
 * :mod:`torchcap.fit.cache`: the detection cache and its key;
-* :mod:`torchcap.fit.overlay`: the overlay video of the fitted template;
-* :mod:`torchcap.fit.silhouettes`: the silhouette stage's step of the pipeline and
-  ``torchcap segment`` (:func:`run_segment`).
+* :mod:`torchcap.fit.overlay`: the overlay video of the fitted template (drawing only);
+* :mod:`torchcap.fit.segment`: ``torchcap segment`` (:func:`run_segment`), the
+  silhouette stage on given poses or masks.
 """
 
-from torchcap.fit.cache import detection_key, load_cached, save_cache
 from torchcap.fit.outdir import MANIFEST_NAME, OutputDir, foreign_files, read_manifest
 from torchcap.fit.overlay import write_fit_overlay
-from torchcap.fit.pipeline import STAGES, FitSummary, parse_stages, run_fit
-from torchcap.fit.silhouettes import SegmentSummary, run_segment, silhouette_step
+from torchcap.fit.pipeline import FitSummary, run_fit
+from torchcap.fit.segment import SegmentSummary, run_segment
+from torchcap.fit.stages import STAGES, parse_stages, run_stages
+from torchcap.fit.state import FitState, Stage
 
 __all__ = [
     "MANIFEST_NAME",
     "STAGES",
+    "FitState",
     "FitSummary",
     "OutputDir",
     "SegmentSummary",
-    "detection_key",
+    "Stage",
     "foreign_files",
-    "load_cached",
     "parse_stages",
     "read_manifest",
     "run_fit",
     "run_segment",
-    "save_cache",
-    "silhouette_step",
+    "run_stages",
     "write_fit_overlay",
 ]

@@ -27,7 +27,6 @@ import hashlib
 import json
 import os
 import zipfile
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +37,6 @@ from torchcap.detect.result import DetectionResult
 from torchcap.detect.spec import default_spec_path
 from torchcap.errors import InputFileError
 from torchcap.fit.outdir import OutputDir
-from torchcap.media.sources import IMAGE_SUFFIXES
 
 CACHE_NAME = "detections.npz"
 """The cached detections inside the output folder."""
@@ -57,43 +55,6 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def video_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Identity of a video file: absolute path, size in bytes, mtime in nanoseconds.
-
-    Raises:
-        InputFileError: If the file is missing.
-    """
-    p = Path(path).resolve()
-    try:
-        st = p.stat()
-    except OSError:
-        raise InputFileError(f"{path}: no such video file; check the path") from None
-    return {"kind": "video", "path": str(p), "size": int(st.st_size),
-            "mtime_ns": int(st.st_mtime_ns)}
-
-
-def images_fingerprint(folder: str | os.PathLike[str],
-                       files: Iterable[str | os.PathLike[str]] | None = None) -> dict[str, Any]:
-    """Identity of an image folder: absolute path and the sorted image names with sizes.
-
-    Args:
-        folder: The folder.
-        files: The images used (default: every image file of the folder).
-
-    Raises:
-        InputFileError: If the folder is missing.
-    """
-    d = Path(folder).resolve()
-    if not d.is_dir():
-        raise InputFileError(f"{folder}: no such folder of images; check the --images path")
-    if files is None:
-        paths = [f for f in d.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES]
-    else:
-        paths = [Path(f) for f in files]
-    images = sorted([Path(f).name, int(Path(f).stat().st_size)] for f in paths)
-    return {"kind": "images", "path": str(d), "images": images}
 
 
 def spec_fingerprint(spec: str | os.PathLike[str] | None = None) -> dict[str, Any]:

@@ -13,9 +13,9 @@ ignores lens distortion; the skeleton is projected with it.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -24,20 +24,15 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.detect.overlay import draw_bones
 from torchcap.errors import ShapeError
+from torchcap.fit.state import OVERLAY_NAME, FitState
 from torchcap.io.video import open_video_writer
-from torchcap.media.sources import FrameSource
-from torchcap.render import overlay, projected_box, rasterize, shade
+from torchcap.render import Fragments, overlay, projected_box, rasterize, shade
+from torchcap.render.model import ModelRenderer, ModelView
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS
 from torchcap.rig.template import Template
 
-if TYPE_CHECKING:
-    from torchcap.silhouette.masks import CroppedMasks
-
 OVERLAY_ALPHA = 0.5
 """Opacity of the rendered template over the frame."""
-
-POSE_CHUNK = 32
-"""Frames skinned per call (bounds memory on long videos)."""
 
 _JOINT_COLOUR = (40, 230, 40)  # BGR
 
@@ -45,8 +40,7 @@ _JOINT_COLOUR = (40, 230, 40)  # BGR
 def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Tensor,
                          camera: Camera, colors: torch.Tensor | None = None,
                          alpha: float = OVERLAY_ALPHA, *,
-                         normals: torch.Tensor | None = None,
-                         coverage: CroppedMasks | None = None) -> np.ndarray:
+                         normals: torch.Tensor | None = None) -> np.ndarray:
     """Blend the shaded mesh over a BGR frame (in place) and return the frame.
 
     Args:
@@ -57,31 +51,75 @@ def render_template_over(frame: np.ndarray, verts: torch.Tensor, faces: torch.Te
         colors: Optional per-vertex RGB ``(V, 3)`` in ``[0, 1]``.
         alpha: Opacity of the render.
         normals: Optional unit vertex normals ``(V, 3)`` (default: from the mesh).
-        coverage: Receives the mesh's coverage of the frame (the model mask ``M``
-            of the silhouette stage), one entry per call.
 
     Returns:
         ``frame``.
     """
     box = projected_box(verts, camera)
     if box is None:
-        if coverage is not None:
-            coverage.add(None, None)
         return frame
-    x0, y0, x1, y1 = box
-    sub = camera.crop(box)
-    frags = rasterize(verts, faces, sub)
-    if coverage is not None:
-        coverage.add(box, frags.mask.detach().cpu().numpy())
+    return blend_fragments(frame, box, rasterize(verts, faces, camera.crop(box)), verts, faces,
+                           colors, alpha, normals=normals)
+
+
+def blend_fragments(frame: np.ndarray, box: tuple[int, int, int, int], frags: Fragments,
+                    verts: torch.Tensor, faces: torch.Tensor, colors: torch.Tensor | None = None,
+                    alpha: float = OVERLAY_ALPHA, *,
+                    normals: torch.Tensor | None = None) -> np.ndarray:
+    """Shade a rasterisation of the pixels ``box`` and blend it over a BGR frame (in place).
+
+    Draws only: the fragments come from the model render service
+    (:class:`~torchcap.render.model.ModelView`) or :func:`render_template_over`.
+
+    Args:
+        frame: ``(H, W, 3)`` BGR uint8.
+        box: ``(x0, y0, x1, y1)`` of the fragments in the frame.
+        frags: The rasterisation of ``box`` (``(y1 - y0, x1 - x0)`` maps).
+        verts: Camera-frame vertices ``(V, 3)``.
+        faces: Triangles ``(F, 3)``.
+        colors: Optional per-vertex RGB ``(V, 3)`` in ``[0, 1]``.
+        alpha: Opacity of the render.
+        normals: Optional unit vertex normals ``(V, 3)``.
+
+    Returns:
+        ``frame``.
+    """
     if not bool(frags.mask.any()):
         return frame
+    x0, y0, x1, y1 = box
     crop = frame[y0:y1, x0:x1]
-    rgb = shade(frags, verts, faces, colors, normals=normals, background=(0.0, 0.0, 0.0))
-    bgr = rgb.flip(-1)
-    blended = overlay(crop, bgr, frags.mask, alpha)
+    with torch.no_grad():
+        rgb = shade(frags, verts, faces, colors, normals=normals, background=(0.0, 0.0, 0.0))
+        blended = overlay(crop, rgb.flip(-1), frags.mask, alpha)
     out = (blended * 255.0).round().clamp(0, 255).to(torch.uint8).cpu().numpy()
     frame[y0:y1, x0:x1] = out
     return frame
+
+
+def draw_view(frame: np.ndarray, view: ModelView, colors: torch.Tensor | None = None,
+              label: str | None = None) -> np.ndarray:
+    """The overlay frame: a copy of ``frame`` with the view's shaded template and skeleton.
+
+    Args:
+        frame: ``(H, W, 3)`` BGR uint8 (not modified).
+        view: The frame's :class:`~torchcap.render.model.ModelView`.
+        colors: Optional per-vertex RGB ``(V, 3)`` in ``[0, 1]``.
+        label: Header text, or ``None``.
+
+    Returns:
+        The drawn frame.
+    """
+    out = np.ascontiguousarray(frame.copy())
+    frags, box = view.fragments, view.box
+    if frags is not None and box is not None:
+        blend_fragments(out, box, frags, view.vertices, view.faces, colors, normals=view.normals)
+    return draw_skeleton(out, view.joints2d.cpu().numpy(), label)
+
+
+def frame_label(i: int, valid: np.ndarray | None) -> str:
+    """The overlay's header of frame ``i``: its index, and ``no detection`` where not valid."""
+    note = "" if valid is None or bool(valid[i]) else "  no detection"
+    return f"frame {i}{note}"
 
 
 def draw_skeleton(frame: np.ndarray, joints2d: np.ndarray, label: str | None = None
@@ -113,7 +151,7 @@ def draw_skeleton(frame: np.ndarray, joints2d: np.ndarray, label: str | None = N
 
 def write_fit_overlay(
     path: str | os.PathLike[str],
-    frames: FrameSource,
+    frames: Iterable[np.ndarray],
     template: Template,
     params: torch.Tensor,
     camera: Camera,
@@ -121,10 +159,11 @@ def write_fit_overlay(
     progress: Callable[[int, int], None] | None = None,
     *,
     valid: np.ndarray | None = None,
-    coverage: CroppedMasks | None = None,
 ) -> int:
-    """Write the overlay video (mp4v codec) atomically.
+    """Write the overlay video (mp4v codec) atomically, rendering through a :class:`ModelRenderer`.
 
+    ``torchcap fit`` draws the same frames inside its frame passes
+    (:mod:`torchcap.fit.stages`), from views it shares with the other stages.
     Frames beyond ``len(params)`` are not written; if the source has fewer
     frames, the video ends with it.
 
@@ -138,52 +177,69 @@ def write_fit_overlay(
         progress: Called as ``progress(done, total)`` after each frame.
         valid: Optional ``(N,)`` bool; frames where it is False are labelled
             ``no detection``.
-        coverage: Receives every written frame's model mask ``M`` (see
-            :func:`~torchcap.silhouette.stage.model_masks`, ``given``).
 
     Returns:
         The number of frames written.
 
     Raises:
-        ShapeError: If ``params`` is not ``(N, 33)`` or the frame size differs from the camera's.
+        ShapeError: If ``params`` is not ``(N, 33)`` or a frame's size differs from the camera's.
         InputFileError: If OpenCV cannot write the file.
     """
     if not isinstance(params, torch.Tensor) or params.dim() != 2 \
             or params.shape[1] != NUM_PARAMS:
         shape = tuple(params.shape) if isinstance(params, torch.Tensor) else type(params).__name__
         raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {shape}")
-    if (frames.width, frames.height) != (camera.width, camera.height):
-        raise ShapeError(f"frames are {frames.width}x{frames.height} but the camera is "
+    width, height = getattr(frames, "width", None), getattr(frames, "height", None)
+    if width is not None and (width, height) != (camera.width, camera.height):
+        raise ShapeError(f"frames are {width}x{height} but the camera is "
                          f"{camera.width}x{camera.height}")
-    n = int(params.shape[0])
-    dtype = template.vertices.dtype
-    faces = template.faces
-    colors = template.vertex_colors
+    renderer = ModelRenderer(template, camera, params)
+    n = len(renderer)
     written = 0
     with open_video_writer(path, camera.width, camera.height, fps) as writer:
-        verts_chunk: torch.Tensor | None = None
-        normals_chunk: torch.Tensor | None = None
-        joints_chunk: np.ndarray | None = None
         for i, frame in enumerate(frames):
             if i >= n:
                 break
-            c = i % POSE_CHUNK
-            if c == 0:
-                chunk = params[i : i + POSE_CHUNK].to(dtype)
-                with torch.no_grad():
-                    verts_chunk, normals_chunk = template.pose_with_normals(chunk)
-                    joints = template.skeleton(chunk).joints
-                    joints_chunk = camera.project(joints.to(camera.K.dtype)).cpu().numpy()
-            assert verts_chunk is not None and normals_chunk is not None
-            assert joints_chunk is not None
-            out = np.ascontiguousarray(frame.copy())
-            with torch.no_grad():
-                render_template_over(out, verts_chunk[c], faces, camera, colors,
-                                     normals=normals_chunk[c], coverage=coverage)
-            note = "" if valid is None or bool(valid[i]) else "  no detection"
-            draw_skeleton(out, joints_chunk[c], f"frame {i}{note}")
-            writer.write(out)
+            if frame.shape[:2] != (camera.height, camera.width):
+                raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the "
+                                 f"camera is {camera.width}x{camera.height}")
+            writer.write(draw_view(frame, renderer.view(i), template.vertex_colors,
+                                   frame_label(i, valid)))
             written += 1
             if progress is not None:
                 progress(written, n)
     return written
+
+
+class OverlayConsumer:
+    """``overlay.mp4``: the shaded template and skeleton of each frame's view, drawn."""
+
+    label = "overlay"
+
+    def __init__(self, state: FitState) -> None:
+        self.state = state
+        self.path = state.out.claim(OVERLAY_NAME)
+        assert state.template is not None
+        self.colors = state.template.vertex_colors
+
+    def open(self, stack: contextlib.ExitStack) -> None:
+        """Open the video writer."""
+        cam = self.state.camera
+        self.writer = stack.enter_context(open_video_writer(self.path, cam.width, cam.height,
+                                                            self.state.fps))
+
+    def needs_view(self, i: int) -> bool:
+        """Every frame is drawn."""
+        return True
+
+    def add(self, i: int, frame: np.ndarray, view: ModelView | None) -> None:
+        """Draw frame ``i``."""
+        assert view is not None
+        if frame.shape[:2] != (self.state.camera.height, self.state.camera.width):
+            raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the camera is "
+                             f"{self.state.camera.width}x{self.state.camera.height}")
+        self.writer.write(draw_view(frame, view, self.colors, frame_label(i, self.state.valid)))
+
+    def finish(self, state: FitState, count: int) -> None:
+        """List the file (the writer closes with the pass)."""
+        state.files.append(state.out.file(OVERLAY_NAME))

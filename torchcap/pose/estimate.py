@@ -42,7 +42,7 @@ import torch
 
 from torchcap._checks import nonfinite_frames
 from torchcap.camera.camera import Camera
-from torchcap.config import PoseConfig
+from torchcap.config import PoseConfig, SolverConfig
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
@@ -53,7 +53,14 @@ from torchcap.pose.sides import SIDE_GROUPS, consistent_sides, swap_sides
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
-from torchcap.solve import LMConfig, Problem, ResidualBlock, SubspaceResidual, levenberg_marquardt
+from torchcap.solve import (
+    LMConfig,
+    Problem,
+    ResidualBlock,
+    SubspaceResidual,
+    levenberg_marquardt,
+    lm_config,
+)
 
 INIT_ROUNDS = 8
 """Restart rounds of the per-frame IK initialisation (see ``fit_directions``)."""
@@ -269,6 +276,7 @@ def estimate_motion(
     *,
     per_frame: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    solver: SolverConfig | None = None,
 ) -> MotionEstimate:
     """Skeleton motion of a clip from its joint detections.
 
@@ -284,6 +292,8 @@ def estimate_motion(
             coupling, and the mode for unrelated single images (``N >= 1``);
             it leaves the left/right labels as detected.
         progress: Called as ``progress(frames_done, total)`` after each window.
+        solver: The LM defaults (``solver`` section; default values when ``None``);
+            the iteration cap and ``ftol`` come from ``config``.
 
     Returns:
         The :class:`MotionEstimate`.
@@ -326,7 +336,8 @@ def estimate_motion(
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = align_joints(data.joints3d, align)
     lower, upper = sk.lower * lam, sk.upper * lam
-    lm = LMConfig(linear_solver="block", max_iterations=cfg.max_iterations, ftol=cfg.ftol)
+    lm = lm_config(solver, linear_solver="block", max_iterations=cfg.max_iterations,
+                   ftol=cfg.ftol)
     if per_frame:
         spans = [(f, f + 1) for f in range(n)]
         problem = Problem(NUM_PARAMS, blocks=[_pose_block(1, cfg, fn, jac)], block_size=NUM_PARAMS)

@@ -29,6 +29,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from torchcap.errors import RigError
+from torchcap.rig.formats import NATIVE_FORMAT, NATIVE_VERSION
 from torchcap.rig.heat_weights import compute_skin_weights
 from torchcap.rig.joints import JOINT_INDEX, NUM_PARAMS, floor_offset, rest_joints_for_height
 
@@ -683,8 +684,6 @@ def build_default_arrays(height: float) -> dict[str, np.ndarray]:
     Raises:
         RigError: If ``height`` is not a positive finite number.
     """
-    from torchcap.rig.template import NATIVE_FORMAT, NATIVE_VERSION
-
     height = float(height)
     verts, faces = build_default_mesh(height)
     rest = np.asarray(rest_joints_for_height(height), dtype=np.float64)

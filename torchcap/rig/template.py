@@ -17,12 +17,11 @@ from torchcap.atomic import atomic_path
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.skinning import SkinWeights
 from torchcap.geometry.mesh import check_faces, vertex_normals
+from torchcap.rig.formats import NATIVE_FORMAT, NATIVE_VERSION
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS, NUM_ROOT_PARAMS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.skinning import LinearBlendSkinning
 
-NATIVE_FORMAT = "torchcap-template"
-NATIVE_VERSION = 1
 MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl")
 GLTF_SUFFIXES = (".glb", ".gltf")
 

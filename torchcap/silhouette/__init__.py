@@ -1,90 +1,45 @@
 """Silhouette extraction (stage 4): trimaps from the fitted model and GrabCut segmentation.
 
-* :mod:`torchcap.silhouette.trimap`: the trimap from the model mask ``M`` and the
-  skeleton mask ``R``, its pixel radii and crop box.
-* :mod:`torchcap.silhouette.grabcut`: the OpenCV GrabCut baseline and mask
-  post-processing.
-* :mod:`torchcap.silhouette.segment`: torchcap's own GrabCut with the motion cue.
-* :mod:`torchcap.silhouette.stage`: the whole stage over a clip: model masks,
-  segmentation with either segmenter, ``silhouettes.npz`` arrays and the contour video.
+What users call:
+
+* :func:`extract_silhouettes` (a loop over :class:`ClipSegmenter`): the stage over a
+  clip, from frames and per-frame model masks (:func:`model_masks`, or your own);
+* :func:`segment_frame`: torchcap's GrabCut of one frame and its trimap
+  (:func:`make_trimap`), :func:`grabcut_opencv` the OpenCV baseline;
+* :class:`SilhouetteResult`, :func:`silhouette_arrays` / :func:`result_from_arrays`
+  (``silhouettes.npz``) and :func:`write_silhouette_video`.
+
+The modules hold the rest: :mod:`~torchcap.silhouette.trimap` (radii, crop
+boxes, labels), :mod:`~torchcap.silhouette.segment` (graph weights, the motion
+cue), :mod:`~torchcap.silhouette.grabcut` and :mod:`~torchcap.silhouette.stage`.
 """
 
-from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
-from torchcap.silhouette.segment import (
-    NEIGHBOUR_OFFSETS,
-    pairwise_weights,
-    segment_frame,
-    temporal_gradient,
-)
+from torchcap.silhouette.grabcut import grabcut_opencv
+from torchcap.silhouette.segment import segment_frame
 from torchcap.silhouette.stage import (
-    CHUNK_FRAMES,
     SEGMENTERS,
-    STATUS_EMPTY,
-    STATUS_REUSED,
-    STATUS_SEGMENTED,
+    ClipSegmenter,
     SilhouetteResult,
-    check_result,
-    check_segmenter,
-    concat_results,
-    draw_contour,
     extract_silhouettes,
-    mask_iou,
-    model_mask,
+    frame_masks,
     model_masks,
-    resize_prob,
     result_from_arrays,
     silhouette_arrays,
     write_silhouette_video,
 )
-from torchcap.silhouette.trimap import (
-    BG,
-    FG,
-    PROB_BG,
-    PROB_FG,
-    Box,
-    check_trimap,
-    crop_box,
-    has_foreground,
-    make_trimap,
-    person_height_px,
-    radii_for,
-)
+from torchcap.silhouette.trimap import make_trimap
 
 __all__ = [
-    "BG",
-    "CHUNK_FRAMES",
-    "DEFAULT_MARGIN_PX",
-    "FG",
-    "NEIGHBOUR_OFFSETS",
-    "PROB_BG",
-    "PROB_FG",
     "SEGMENTERS",
-    "STATUS_EMPTY",
-    "STATUS_REUSED",
-    "STATUS_SEGMENTED",
-    "Box",
+    "ClipSegmenter",
     "SilhouetteResult",
-    "check_result",
-    "check_segmenter",
-    "check_trimap",
-    "concat_results",
-    "crop_box",
-    "draw_contour",
     "extract_silhouettes",
+    "frame_masks",
     "grabcut_opencv",
-    "has_foreground",
     "make_trimap",
-    "mask_iou",
-    "model_mask",
     "model_masks",
-    "pairwise_weights",
-    "person_height_px",
-    "postprocess",
-    "radii_for",
-    "resize_prob",
     "result_from_arrays",
     "segment_frame",
     "silhouette_arrays",
-    "temporal_gradient",
     "write_silhouette_video",
 ]

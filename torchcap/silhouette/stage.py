@@ -3,12 +3,13 @@
 Functional core of stage 4, used by ``torchcap fit --stages pose,silhouette``
 and ``torchcap segment``:
 
-* :func:`model_masks` yields, per frame, the model mask ``M`` (the posed
-  template rasterised with :func:`~torchcap.render.rasterize` inside the box
-  of its projection, clipped to the image) and the skeleton mask ``R`` (bones
-  as capsules, :func:`~torchcap.render.skeleton_mask`, radius from
-  :func:`~torchcap.silhouette.trimap.radii_for`).
-* :func:`extract_silhouettes` builds each frame's trimap
+* :func:`frame_masks` gives a rendered frame's model mask ``M`` (the posed
+  template rasterised inside the box of its projection by the model render
+  service, :class:`~torchcap.render.model.ModelView`) and its skeleton mask
+  ``R`` (bones as capsules, :func:`~torchcap.render.skeleton_mask`, radius from
+  :func:`~torchcap.silhouette.trimap.radii_for`); :func:`model_masks` yields
+  them for a whole clip.
+* :func:`extract_silhouettes` (a loop over :class:`ClipSegmenter`) builds each frame's trimap
   (:func:`~torchcap.silhouette.trimap.make_trimap`) and segments it with
   torchcap's GrabCut (:func:`~torchcap.silhouette.segment.segment_frame`, the
   previous frame giving the motion cue) or OpenCV's
@@ -36,12 +37,12 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, InputFileError, ShapeError
+from torchcap.eval.metrics import silhouette_iou
 from torchcap.io.video import open_video_writer
-from torchcap.render import projected_box, rasterize, skeleton_mask
-from torchcap.rig.joints import NUM_PARAMS
+from torchcap.render.model import ModelRenderer, ModelView
+from torchcap.render.silhouette import skeleton_mask
 from torchcap.rig.template import Template
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, grabcut_opencv, postprocess
-from torchcap.silhouette.masks import CroppedMasks
 from torchcap.silhouette.segment import segment_frame
 from torchcap.silhouette.trimap import make_trimap, radii_for
 
@@ -63,9 +64,6 @@ CONTOUR_PX = 2
 
 CHUNK_FRAMES = 50
 """Frames per checkpoint of :func:`extract_silhouettes` (``on_chunk``)."""
-
-POSE_CHUNK = 32
-"""Frames skinned per call in :func:`model_masks` (bounds memory on long videos)."""
 
 MIN_DEPTH_M = 1e-3
 """Joints and vertices nearer than this (camera ``z``, metres) count as behind the camera."""
@@ -139,29 +137,29 @@ def check_segmenter(name: str) -> str:
     return key
 
 
-def model_mask(verts: torch.Tensor, faces: torch.Tensor, camera: Camera) -> np.ndarray:
-    """Rasterise a posed mesh into a full-frame mask, working in its projected box only.
+def frame_masks(view: ModelView, config: SilhouetteConfig) -> FrameMasks:
+    """The model mask ``M`` and skeleton mask ``R`` of one rendered frame.
+
+    ``R``'s bone radius is ``radii_for(M, config)[0]`` (a fraction of the
+    person's height in pixels). Joints behind the camera are left out of
+    ``R``; ``R`` is empty where ``M`` is.
 
     Args:
-        verts: Camera-frame vertices ``(V, 3)``.
-        faces: Triangles ``(F, 3)``.
-        camera: The camera (its size is the mask's).
+        view: The frame's :class:`~torchcap.render.model.ModelView`.
+        config: ``bone_radius`` (and the other fractions, unused here).
 
     Returns:
-        ``M``, bool ``(H, W)``; all ``False`` when the mesh is behind the camera
-        or outside the image.
-
-    Raises:
-        ShapeError: If the vertices are not finite or shapes are wrong.
+        ``(M, R)``, bool ``(H, W)`` each.
     """
-    out = np.zeros((camera.height, camera.width), dtype=bool)
-    box = projected_box(verts, camera, near=MIN_DEPTH_M)
-    if box is None:
-        return out
-    x0, y0, x1, y1 = box
-    frags = rasterize(verts, faces, camera.crop(box))
-    out[y0:y1, x0:x1] = frags.mask.detach().cpu().numpy()
-    return out
+    m = view.mask()
+    r = np.zeros_like(m)
+    if m.any():
+        camera = view.camera
+        bone_px = radii_for(m, config)[0]
+        ok = view.joints[:, 2] > MIN_DEPTH_M
+        r = skeleton_mask(view.joints2d, (camera.width, camera.height), bone_px,
+                          valid=ok).cpu().numpy()
+    return m, r
 
 
 def model_masks(
@@ -169,24 +167,18 @@ def model_masks(
     params: torch.Tensor | np.ndarray,
     camera: Camera,
     config: SilhouetteConfig = SilhouetteConfig(),  # noqa: B008 (frozen dataclass)
-    *,
-    given: CroppedMasks | None = None,
 ) -> Iterator[FrameMasks]:
     """Per frame, the model mask ``M`` and the skeleton mask ``R`` of the posed template.
 
-    ``R``'s bone radius is ``radii_for(M, config)[0]`` (a fraction of the
-    person's height in pixels). Joints behind the camera are left out of
-    ``R``; ``R`` is empty where ``M`` is. Frames are posed
-    :data:`POSE_CHUNK` at a time, lazily.
+    The template is posed and rasterised by the model render service
+    (:class:`~torchcap.render.model.ModelRenderer`), lazily;
+    :func:`frame_masks` gives each frame's pair.
 
     Args:
         template: The actor template.
         params: Pose parameters ``(N, 33)``, camera frame.
         camera: The camera (the masks have its size).
         config: ``bone_radius`` (and the other fractions, unused here).
-        given: ``M`` of the first ``len(given)`` frames, already rasterised
-            (``torchcap fit`` keeps them from ``overlay.mp4``); the template is
-            then only posed and rasterised for the frames beyond.
 
     Yields:
         ``(M, R)``, bool ``(H, W)`` each, for frames ``0 .. N - 1``.
@@ -194,44 +186,13 @@ def model_masks(
     Raises:
         ShapeError: If ``params`` is not ``(N, 33)`` or not finite.
     """
-    p = torch.as_tensor(np.asarray(params) if not isinstance(params, torch.Tensor) else params)
-    if p.dim() != 2 or p.shape[1] != NUM_PARAMS:
-        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
-    if not bool(torch.isfinite(p).all()):
-        frame = int(torch.nonzero(~torch.isfinite(p).all(1))[0, 0])
-        raise ShapeError(f"params of frame {frame} are not finite (NaN or inf); fix the motion")
-    if given is not None and (given.width, given.height) != (camera.width, camera.height):
-        raise ShapeError(f"given model masks are {given.width}x{given.height} but the camera is "
-                         f"{camera.width}x{camera.height}")
-    known = 0 if given is None else len(given)
-    dtype = template.vertices.dtype
-    faces = template.faces
-    size = (camera.width, camera.height)
-    for start in range(0, int(p.shape[0]), POSE_CHUNK):
-        chunk = p[start : start + POSE_CHUNK].to(dtype)
-        verts: torch.Tensor | None = None  # posed only for frames without a given M
-        with torch.no_grad():
-            joints = template.skeleton(chunk).joints.to(camera.K.dtype)
-            joints2d = camera.project(joints)
-        for c in range(int(chunk.shape[0])):
-            if given is not None and start + c < known:
-                m = given.full(start + c)
-            else:
-                if verts is None:
-                    with torch.no_grad():
-                        verts = template.pose(chunk)
-                m = model_mask(verts[c], faces, camera)
-            r = np.zeros_like(m)
-            if m.any():
-                bone_px = radii_for(m, config)[0]
-                ok = joints[c, :, 2] > MIN_DEPTH_M
-                r = skeleton_mask(joints2d[c], size, bone_px, valid=ok).cpu().numpy()
-            yield m, r
+    renderer = ModelRenderer(template, camera, params)
+    for i in range(len(renderer)):
+        yield frame_masks(renderer.view(i), config)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = int(np.count_nonzero(a | b))
-    return float(np.count_nonzero(a & b)) / union if union else 1.0
+    return float(silhouette_iou(a, b))
 
 
 def resize_prob(prob: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -348,114 +309,188 @@ def extract_silhouettes(
             or mask has a wrong shape, ``prob`` has a wrong shape, or a result
             is not valid.
     """
-    name = check_segmenter(segmenter)
     total = _count(frames)
-    probs = None
-    if prob is not None:
-        probs = np.asarray(prob)
-        if probs.ndim != 3:
-            raise ShapeError(f"prob must be (N, H', W') person probabilities, got {probs.shape}")
-        nm = _count(masks)
-        n = total if total is not None else nm
-        if n is not None and probs.shape[0] != n:
-            raise ShapeError(f"{n} frames but {probs.shape[0]} person-probability maps; give one "
-                             "map per frame (detections.npz of this video)")
-    use_prob = probs is not None and name == "torchcap" and config.person_prob_weight > 0
-    if chunk < 1:
-        raise ConfigError(f"chunk must be >= 1, got {chunk}")
-    k_done = 0
-    if done is not None:
-        check_result(done)
-        if done.segmenter != name:
-            raise ConfigError(f"cannot resume {done.segmenter} silhouettes with the {name} "
-                              "segmenter; start again without them")
-        k_done = done.num_frames
-    out: list[np.ndarray] = []  # bit-packed silhouettes
-    size: tuple[int, ...] | None = None
-    fg_fraction: list[float] = []
-    model_iou: list[float] = []
-    status: list[int] = []
-    prev_image: np.ndarray | None = None
-    prev_mask: np.ndarray | None = None
+    nm = _count(masks)
+    seg = ClipSegmenter(config, segmenter, prob=prob, num_frames=total if total is not None else nm,
+                        seed=seed, margin_px=margin_px, done=done, on_chunk=on_chunk, chunk=chunk)
     for i, (frame, pair) in enumerate(_pairs(frames, masks)):
-        img, m, r = _check_frame_masks(i, frame, pair)
-        if size is None:
-            size = img.shape[:2]
-        elif img.shape[:2] != size:
+        seg.add(frame, pair[0], pair[1])
+        if progress is not None:
+            progress(i + 1, total)
+    return seg.result()
+
+
+class ClipSegmenter:
+    """The silhouette stage frame by frame: feed each frame with its ``(M, R)``, in order.
+
+    :func:`extract_silhouettes` is a loop over :meth:`add`; ``torchcap fit``
+    calls :meth:`add` inside its frame passes, where the overlay reads the same
+    rendered views. Arguments as :func:`extract_silhouettes`; ``num_frames`` is
+    the clip's length for the check of ``prob`` (``None``: unknown).
+
+    Raises:
+        ConfigError: If ``segmenter`` is unknown, ``chunk < 1`` or ``done`` was made
+            by the other segmenter.
+        ShapeError: If ``prob`` or ``done`` is malformed, or disagrees with ``num_frames``.
+    """
+
+    def __init__(
+        self,
+        config: SilhouetteConfig = SilhouetteConfig(),  # noqa: B008 (frozen dataclass)
+        segmenter: str = "torchcap",
+        *,
+        prob: np.ndarray | None = None,
+        num_frames: int | None = None,
+        seed: int = 0,
+        margin_px: int = DEFAULT_MARGIN_PX,
+        done: SilhouetteResult | None = None,
+        on_chunk: Callable[[int, SilhouetteResult], None] | None = None,
+        chunk: int = CHUNK_FRAMES,
+    ) -> None:
+        self.name = check_segmenter(segmenter)
+        self.config, self.seed, self.margin_px = config, seed, margin_px
+        self.probs: np.ndarray | None = None
+        if prob is not None:
+            self.probs = np.asarray(prob)
+            if self.probs.ndim != 3:
+                raise ShapeError(f"prob must be (N, H', W') person probabilities, got "
+                                 f"{self.probs.shape}")
+            if num_frames is not None and self.probs.shape[0] != num_frames:
+                raise ShapeError(f"{num_frames} frames but {self.probs.shape[0]} "
+                                 "person-probability maps; give one map per frame "
+                                 "(detections.npz of this video)")
+        self.use_prob = (self.probs is not None and self.name == "torchcap"
+                         and config.person_prob_weight > 0)
+        if chunk < 1:
+            raise ConfigError(f"chunk must be >= 1, got {chunk}")
+        self.chunk, self.on_chunk = chunk, on_chunk
+        self.k_done = 0
+        if done is not None:
+            check_result(done)
+            if done.segmenter != self.name:
+                raise ConfigError(f"cannot resume {done.segmenter} silhouettes with the "
+                                  f"{self.name} segmenter; start again without them")
+            self.k_done = done.num_frames
+        self.done = done
+        self._out: list[np.ndarray] = []  # bit-packed silhouettes
+        self._size: tuple[int, ...] | None = None
+        self._fg: list[float] = []
+        self._iou: list[float] = []
+        self._status: list[int] = []
+        self._prev_image: np.ndarray | None = None
+        self._prev_mask: np.ndarray | None = None
+
+    @property
+    def num_frames(self) -> int:
+        """Frames added so far."""
+        return len(self._out)
+
+    def needs_masks(self, i: int) -> bool:
+        """Whether frame ``i`` is segmented (``False``: reused from ``done``; ``M`` unused)."""
+        return i >= self.k_done
+
+    def add(self, frame: np.ndarray, m: np.ndarray | None, r: np.ndarray | None) -> np.ndarray:
+        """Segment the next frame; return its silhouette, bool ``(H, W)``.
+
+        Args:
+            frame: BGR ``uint8 (H, W, 3)``.
+            m: The model mask ``M``, bool ``(H, W)`` (may be ``None`` for a frame
+                reused from ``done``, see :meth:`needs_masks`).
+            r: The skeleton mask ``R``, or ``None``.
+
+        Raises:
+            ShapeError: On a wrong frame or mask shape, a frame size that changes,
+                or a segmenter result of the wrong shape.
+        """
+        i = len(self._out)
+        if m is None and i < self.k_done:
+            m = np.zeros(np.asarray(frame).shape[:2], dtype=bool)
+        if m is None:
+            raise ShapeError(f"frame {i} is segmented and needs its model mask M")
+        img, m, r = _check_frame_masks(i, frame, (m, r))
+        if self._size is None:
+            self._size = img.shape[:2]
+        elif img.shape[:2] != self._size:
             raise ShapeError(f"frame {i} is {img.shape[1]}x{img.shape[0]} but frame 0 is "
-                             f"{size[1]}x{size[0]}; every frame must have one size")
-        if done is not None and i < k_done:
+                             f"{self._size[1]}x{self._size[0]}; every frame must have one size")
+        done = self.done
+        if done is not None and i < self.k_done:
             if (done.height, done.width) != img.shape[:2]:
                 raise ShapeError(f"the silhouettes to resume from are {done.width}x"
                                  f"{done.height} but the frames {img.shape[1]}x{img.shape[0]}")
-            out.append(done.packed[i])
-            fg_fraction.append(float(done.fg_fraction[i]))
-            model_iou.append(float(done.model_iou[i]))
-            status.append(int(done.status[i]))
-            if status[-1] != STATUS_EMPTY:
-                prev_mask = done.mask(i)
-            prev_image = img
-            if progress is not None:
-                progress(i + 1, total)
-            continue
+            self._out.append(done.packed[i])
+            self._fg.append(float(done.fg_fraction[i]))
+            self._iou.append(float(done.model_iou[i]))
+            self._status.append(int(done.status[i]))
+            s = done.mask(i)
+            if self._status[-1] != STATUS_EMPTY:
+                self._prev_mask = s
+            self._prev_image = img
+            return s
+        s, code = self._segment(i, img, m, r)
+        self._out.append(np.packbits(s, axis=-1))
+        self._fg.append(float(np.count_nonzero(s)) / s.size if s.size else 0.0)
+        self._iou.append(_iou(m, s))
+        self._status.append(code)
+        self._prev_image = img
+        if self.on_chunk is not None and (i + 1) % self.chunk == 0:
+            self.on_chunk(i + 1 - self.chunk, self._part(i + 1 - self.chunk, i + 1))
+        return s
+
+    def _segment(self, i: int, img: np.ndarray, m: np.ndarray, r: np.ndarray
+                 ) -> tuple[np.ndarray, int]:
         if not m.any():
-            if prev_mask is not None:
-                s, code = prev_mask.copy(), STATUS_REUSED
-            else:
-                s, code = np.zeros(m.shape, dtype=bool), STATUS_EMPTY
+            if self._prev_mask is not None:
+                return self._prev_mask.copy(), STATUS_REUSED
+            return np.zeros(m.shape, dtype=bool), STATUS_EMPTY
+        config = self.config
+        _, erode_px, dilate_px = radii_for(m, config)
+        trimap = make_trimap(m, r, erode_px, dilate_px)
+        if self.name == "torchcap":
+            probs = self.probs
+            if probs is not None and i >= probs.shape[0]:
+                raise ShapeError(f"more than {probs.shape[0]} frames but only "
+                                 f"{probs.shape[0]} person-probability maps")
+            p = (resize_prob(probs[i], img.shape[1], img.shape[0])
+                 if self.use_prob and probs is not None else None)
+            prev = self._prev_image
+            prev = prev if prev is not None and prev.shape == img.shape else None
+            s = segment_frame(img, trimap, prev_image=prev, prob=p, config=config,
+                              seed=self.seed, margin_px=self.margin_px)
         else:
-            _, erode_px, dilate_px = radii_for(m, config)
-            trimap = make_trimap(m, r, erode_px, dilate_px)
-            if name == "torchcap":
-                if probs is not None and i >= probs.shape[0]:
-                    raise ShapeError(f"more than {probs.shape[0]} frames but only "
-                                     f"{probs.shape[0]} person-probability maps")
-                p = (resize_prob(probs[i], img.shape[1], img.shape[0])
-                     if use_prob and probs is not None else None)
-                prev = prev_image if prev_image is not None and prev_image.shape == img.shape \
-                    else None
-                s = segment_frame(img, trimap, prev_image=prev, prob=p, config=config, seed=seed,
-                                  margin_px=margin_px)
-            else:
-                s = postprocess(grabcut_opencv(img, trimap, iterations=OPENCV_ITERATIONS,
-                                               margin_px=margin_px, seed=seed), trimap)
-            s = np.asarray(s, dtype=bool)
-            if s.shape != m.shape:
-                raise ShapeError(f"frame {i}: the {name} segmenter returned shape {s.shape}, "
-                                 f"expected {m.shape}")
-            code = STATUS_SEGMENTED
-            prev_mask = s
-        out.append(np.packbits(s, axis=-1))
-        fg_fraction.append(float(np.count_nonzero(s)) / s.size if s.size else 0.0)
-        model_iou.append(_iou(m, s))
-        status.append(code)
-        prev_image = img
-        if progress is not None:
-            progress(i + 1, total)
-        if on_chunk is not None and (i + 1) % chunk == 0:
-            on_chunk(i + 1 - chunk, _part(out, fg_fraction, model_iou, status, i + 1 - chunk,
-                                          i + 1, int(img.shape[1]), name))
-    n_out = len(out)
-    if on_chunk is not None and n_out % chunk and n_out > k_done and size is not None:
-        start = n_out - n_out % chunk
-        on_chunk(start, _part(out, fg_fraction, model_iou, status, start, n_out, int(size[1]),
-                              name))
-    if not out or size is None:
-        raise ShapeError("no frames to segment; give at least one frame and its model mask")
-    result = SilhouetteResult(packed=np.stack(out), width=int(size[1]),
-                              fg_fraction=np.asarray(fg_fraction),
-                              model_iou=np.asarray(model_iou),
-                              status=np.asarray(status, dtype=np.int8), segmenter=name)
-    check_result(result)
-    return result
+            s = postprocess(grabcut_opencv(img, trimap, iterations=OPENCV_ITERATIONS,
+                                           margin_px=self.margin_px, seed=self.seed), trimap)
+        s = np.asarray(s, dtype=bool)
+        if s.shape != m.shape:
+            raise ShapeError(f"frame {i}: the {self.name} segmenter returned shape {s.shape}, "
+                             f"expected {m.shape}")
+        self._prev_mask = s
+        return s, STATUS_SEGMENTED
 
+    def _part(self, a: int, b: int) -> SilhouetteResult:
+        """The :class:`SilhouetteResult` of frames ``a .. b - 1``."""
+        assert self._size is not None
+        return SilhouetteResult(packed=np.stack(self._out[a:b]), width=int(self._size[1]),
+                                fg_fraction=np.asarray(self._fg[a:b]),
+                                model_iou=np.asarray(self._iou[a:b]),
+                                status=np.asarray(self._status[a:b], dtype=np.int8),
+                                segmenter=self.name)
 
-def _part(out: list[np.ndarray], fg: list[float], iou: list[float], status: list[int],
-          a: int, b: int, width: int, segmenter: str) -> SilhouetteResult:
-    """The :class:`SilhouetteResult` of frames ``a .. b - 1`` of the lists being built."""
-    return SilhouetteResult(packed=np.stack(out[a:b]), width=width,
-                            fg_fraction=np.asarray(fg[a:b]), model_iou=np.asarray(iou[a:b]),
-                            status=np.asarray(status[a:b], dtype=np.int8), segmenter=segmenter)
+    def result(self) -> SilhouetteResult:
+        """The clip's silhouettes (the last, shorter chunk goes to ``on_chunk`` first), checked.
+
+        Raises:
+            ShapeError: If no frame was added, or the result is not valid.
+        """
+        n_out = len(self._out)
+        if not self._out or self._size is None:
+            raise ShapeError("no frames to segment; give at least one frame and its model mask")
+        if self.on_chunk is not None and n_out % self.chunk and n_out > self.k_done:
+            start = n_out - n_out % self.chunk
+            self.on_chunk(start, self._part(start, n_out))
+        result = self._part(0, n_out)
+        check_result(result)
+        return result
 
 
 def concat_results(parts: Sequence[SilhouetteResult]) -> SilhouetteResult:
@@ -636,23 +671,3 @@ def write_silhouette_video(
             if progress is not None:
                 progress(written, n)
     return written
-
-
-def mask_iou(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """Per-frame IoU of two mask stacks (1 where both are empty).
-
-    Args:
-        pred: ``(N, H, W)`` bool.
-        gt: ``(N, H, W)`` bool.
-
-    Returns:
-        ``(N,)`` float64.
-
-    Raises:
-        ShapeError: If the shapes differ (naming both).
-    """
-    p, g = np.asarray(pred, dtype=bool), np.asarray(gt, dtype=bool)
-    if p.shape != g.shape or p.ndim != 3:
-        raise ShapeError(f"masks {p.shape} and ground-truth masks {g.shape} must share an "
-                         "(N, H, W) shape")
-    return np.asarray([_iou(a, b) for a, b in zip(p, g, strict=True)], dtype=np.float64)

@@ -20,7 +20,7 @@ Example:
     ('converged', [1.0, 1.0])
 """
 
-from torchcap.solve.config import LMConfig
+from torchcap.solve.config import LMConfig, lm_config
 from torchcap.solve.jacobians import JacobianCheck, check_jacobians
 from torchcap.solve.kernels import Cauchy, Huber, RobustKernel
 from torchcap.solve.lm import gauss_newton, levenberg_marquardt
@@ -38,6 +38,7 @@ __all__ = [
     "Huber",
     "JacobianCheck",
     "LMConfig",
+    "lm_config",
     "LMResult",
     "LinearResidual",
     "Problem",

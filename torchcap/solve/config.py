@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from torchcap.config import _build
+from torchcap.config import SolverConfig, _build
 from torchcap.errors import ConfigError
 from torchcap.solve.options import resolve_choice
 
@@ -160,3 +160,27 @@ def resolve_config(config: LMConfig | Mapping[str, Any] | None) -> LMConfig:
     if isinstance(config, LMConfig):
         return config
     return LMConfig.from_dict(config)
+
+
+def lm_config(solver: SolverConfig | None = None, **stage: Any) -> LMConfig:
+    """The LM options of one stage: the ``solver`` section's defaults, then the stage's own.
+
+    Args:
+        solver: The pipeline's :class:`~torchcap.config.SolverConfig` (``None``: defaults).
+        **stage: The stage's options (``max_iterations``, ``ftol``, ``linear_solver``, ...),
+            which take precedence.
+
+    Returns:
+        A validated :class:`LMConfig`.
+
+    Raises:
+        ConfigError: On an unknown option or a bad value.
+
+    Example:
+        >>> from torchcap.config import SolverConfig
+        >>> cfg = lm_config(SolverConfig(xtol=1e-6), ftol=1e-3)
+        >>> cfg.xtol, cfg.ftol
+        (1e-06, 0.001)
+    """
+    base = dataclasses.asdict(solver if solver is not None else SolverConfig())
+    return LMConfig.from_dict({**base, **stage})

@@ -1,12 +1,15 @@
-"""The silhouette stage as a step of ``torchcap fit`` and as ``torchcap segment``.
+"""The silhouette stage's frame consumer, its checkpoints, and ``torchcap segment``.
 
-:func:`silhouette_step` runs :func:`~torchcap.silhouette.stage.extract_silhouettes`
-over a frame source with a progress bar and writes ``silhouettes.npz`` and
-``silhouettes.mp4`` through an :class:`~torchcap.fit.outdir.OutputDir`;
-:func:`run_segment` is ``torchcap segment``: the model masks come from a
-``motion.npz`` (plus a template), from detections (the batch pose estimation
-runs first) or from a mask file (``--model-masks``), and ``--gt-masks``
-scores the result (``segment.json``).
+:class:`SilhouetteConsumer` is the silhouette stage inside a frame pass
+(:mod:`torchcap.fit.stages`): it segments each frame from the trimap of its
+rendered model masks (:class:`~torchcap.silhouette.stage.ClipSegmenter`),
+draws ``silhouettes.mp4`` in the same pass, checkpoints every
+:data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames and writes
+``silhouettes.npz``. :func:`run_segment` is ``torchcap segment``: it prepares
+the model masks' source (a ``motion.npz`` plus a template, detections and the
+pose stage's estimate, or a mask file ``--model-masks``) and runs the same
+silhouette stage through :func:`~torchcap.fit.stages.run_stages`;
+``--gt-masks`` scores the result (``segment.json``).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -24,30 +27,25 @@ import numpy as np
 import torch
 
 from torchcap.camera.camera import Camera
-from torchcap.config import Config, SilhouetteConfig, load_config
-from torchcap.errors import ConfigError, InputFileError, ShapeError, TorchcapError
-from torchcap.fit.outdir import OutputDir
-from torchcap.media.sources import FrameSource
-from torchcap.progress import Progress
-from torchcap.silhouette import stage
-from torchcap.silhouette.stage import (
-    FrameMasks,
-    SilhouetteResult,
-    check_segmenter,
-    concat_results,
-    extract_silhouettes,
-    mask_iou,
-    model_masks,
-    result_from_arrays,
-    silhouette_arrays,
-    write_silhouette_video,
+from torchcap.config import Config, load_config
+from torchcap.errors import ConfigError, InputFileError
+from torchcap.eval.metrics import mask_iou
+from torchcap.fit.inputs import (
+    check_camera_options,
+    load_template,
+    messenger,
+    open_reader,
+    resolve_camera,
 )
+from torchcap.fit.outdir import OutputDir
+from torchcap.fit.pose_stage import estimate_pose
+from torchcap.fit.silhouette_stage import SilhouetteStage
+from torchcap.fit.stages import run_stages
+from torchcap.fit.state import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, FitState
+from torchcap.media.reader import FrameReader
+from torchcap.silhouette.stage import SilhouetteResult, check_segmenter
 
-SILHOUETTES_NAME = "silhouettes.npz"
-SILHOUETTE_VIDEO_NAME = "silhouettes.mp4"
 SEGMENT_JSON_NAME = "segment.json"
-PARTS_DIR = "silhouettes.parts"
-"""Folder of the silhouette stage's checkpoints, inside the output folder."""
 SEGMENT_OUTPUT_NAMES = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SEGMENT_JSON_NAME)
 """Every file ``torchcap segment`` writes into its output folder (besides the manifest)."""
 
@@ -77,150 +75,6 @@ class SegmentSummary:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def silhouette_step(
-    out_dir: OutputDir,
-    open_source: Callable[[], FrameSource],
-    masks: Iterable[FrameMasks],
-    num_frames: int,
-    fps: float,
-    config: SilhouetteConfig,
-    segmenter: str,
-    *,
-    prob: np.ndarray | None = None,
-    quiet: bool = False,
-    timings: dict[str, float] | None = None,
-    resume_key: str | None = None,
-    log: Callable[[str], Any] | None = None,
-) -> tuple[SilhouetteResult, list[Path]]:
-    """Segment every frame, then write ``silhouettes.npz`` and ``silhouettes.mp4``.
-
-    The frames are read twice (segmentation, then the contour video), so a long
-    video is never held in memory; the masks are, bit-packed.
-
-    With a ``resume_key``, every :data:`~torchcap.silhouette.stage.CHUNK_FRAMES`
-    frames are checkpointed to ``silhouettes.parts/<first frame>.npz`` (the
-    ``silhouettes.npz`` arrays of those frames plus the key); a later call with
-    the same key resumes after the checkpointed frames (parts with another key,
-    or after a gap, are ignored), and the parts are deleted once
-    ``silhouettes.npz`` is written.
-
-    Args:
-        out_dir: The output folder.
-        open_source: Opens the frame source (called twice; each source is closed).
-        masks: ``num_frames`` pairs ``(M, R)`` (:func:`~torchcap.silhouette.stage.model_masks`).
-        num_frames: ``N``, for the progress bars and the count check.
-        fps: Frame rate of the video written.
-        config: The silhouette configuration.
-        segmenter: ``"torchcap"`` or ``"opencv"``.
-        prob: Optional ``(N, H', W')`` uint8 person probabilities.
-        quiet: No progress bars.
-        timings: Receives ``silhouette`` (segmentation and ``silhouettes.npz``)
-            and ``silhouette_video`` seconds.
-        resume_key: Identifies the inputs (frames, poses, config, segmenter, cues)
-            for checkpoints; ``None``: no checkpoints.
-        log: Receives one-line messages (resuming).
-
-    Returns:
-        The :class:`~torchcap.silhouette.stage.SilhouetteResult` and the files written.
-
-    Raises:
-        TorchcapError: On a count or shape mismatch, a bad config value, an unwritable file.
-    """
-    t0 = time.perf_counter()
-    done = None if resume_key is None else load_parts(out_dir, resume_key, num_frames)
-    if done is not None and log is not None:
-        log(f"silhouette: resuming after {done.num_frames} frames checkpointed in "
-            f"{out_dir.file(PARTS_DIR)}")
-
-    def save(start: int, part: SilhouetteResult) -> None:
-        arrays: dict[str, Any] = silhouette_arrays(part, fps)
-        arrays["key"] = np.asarray(str(resume_key))
-        arrays["start"] = np.asarray(start, dtype=np.int64)
-        with out_dir.atomic(f"{PARTS_DIR}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    bar = Progress(num_frames, "silhouette", enabled=not quiet)
-    frames = open_source()
-    try:
-        result = extract_silhouettes(frames, masks, config, segmenter, prob=prob,
-                                     progress=lambda done, _t: bar.update(done - bar.done),
-                                     done=done, on_chunk=save if resume_key else None,
-                                     chunk=stage.CHUNK_FRAMES)
-    finally:
-        frames.close()
-        bar.close()
-    if result.num_frames != num_frames:
-        raise ShapeError(f"{num_frames} frames expected but {result.num_frames} were "
-                         "segmented; the video decodes to another frame count")
-    arrays: dict[str, Any] = silhouette_arrays(result, fps)
-    with out_dir.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    files = [out_dir.file(SILHOUETTES_NAME)]
-    drop_parts(out_dir)
-    t1 = time.perf_counter()
-    video_bar = Progress(num_frames, "silhouette video", enabled=not quiet)
-    frames = open_source()
-    try:
-        write_silhouette_video(out_dir.claim(SILHOUETTE_VIDEO_NAME), frames, result, fps,
-                               lambda done, _n: video_bar.update(done - video_bar.done))
-    finally:
-        frames.close()
-        video_bar.close()
-    files.append(out_dir.file(SILHOUETTE_VIDEO_NAME))
-    if timings is not None:
-        timings["silhouette"] = t1 - t0
-        timings["silhouette_video"] = time.perf_counter() - t1
-    return result, files
-
-
-def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResult | None:
-    """The checkpointed silhouettes of an interrupted run with this ``key``, or ``None``.
-
-    Parts are read in frame order from frame 0 while they are contiguous, carry
-    ``key`` and fit in ``num_frames``; anything else (another key, a gap, an
-    unreadable file) ends the run of usable parts.
-
-    Args:
-        out_dir: The output folder.
-        key: The inputs' key (:func:`silhouette_step`).
-        num_frames: Frames of the clip.
-
-    Returns:
-        The joined parts, or ``None`` when there is none to use.
-    """
-    parts: list[SilhouetteResult] = []
-    frame = 0
-    for name in _part_names(out_dir):
-        path = out_dir.file(name)
-        try:
-            with np.load(path) as z:
-                if str(z["key"]) != key or int(z["start"]) != frame:
-                    break
-                part = result_from_arrays(z, str(path))
-        except (OSError, ValueError, KeyError, TorchcapError):
-            break
-        if frame + part.num_frames > num_frames:
-            break
-        parts.append(part)
-        frame += part.num_frames
-    return concat_results(parts) if parts else None
-
-
-def _part_names(out_dir: OutputDir) -> list[str]:
-    """The checkpoint files torchcap wrote in ``out_dir`` (relative names), in frame order."""
-    return sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
-
-
-def drop_parts(out_dir: OutputDir) -> None:
-    """Delete the checkpoints of :func:`silhouette_step` (only files torchcap wrote)."""
-    for name in _part_names(out_dir):
-        out_dir.file(name).unlink(missing_ok=True)
-    folder = out_dir.file(PARTS_DIR)
-    if folder.is_dir() and not any(folder.iterdir()):
-        folder.rmdir()
-    out_dir.prune()
-
-
 def _read_motion(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     p = Path(path)
     if not p.is_file():
@@ -245,8 +99,6 @@ def _read_motion(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
 def _camera_for(width: int, height: int, motion: dict[str, np.ndarray] | None,
                 intrinsics: str | os.PathLike[str] | None, fov: float | None,
                 cfg: Config) -> Camera:
-    from torchcap.fit.pipeline import resolve_camera
-
     if intrinsics is None and fov is None and motion is not None and "K" in motion:
         k = np.asarray(motion["K"], dtype=np.float64)
         if k.shape != (3, 3) or not np.isfinite(k).all():
@@ -292,7 +144,8 @@ def run_segment(
     probabilities of the detections are passed to the segmenter when present.
     Like ``torchcap fit``, it checkpoints every
     :data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames and resumes an
-    interrupted run with the same inputs (:func:`silhouette_step`).
+    interrupted run with the same inputs
+    (:class:`~torchcap.fit.silhouette_stage.SilhouetteConsumer`).
 
     Args:
         video: The video file; exactly one of ``video`` and ``images``.
@@ -320,13 +173,6 @@ def run_segment(
         TorchcapError: On bad input, with a one-line message (missing inputs,
             frame counts that differ, a bad segmenter name, ...).
     """
-    from torchcap.fit.pipeline import (
-        load_template,
-        messenger,
-        open_frames,
-        probe_source,
-        silhouette_key,
-    )
     from torchcap.io.masks import load_masks
 
     t_start = time.perf_counter()
@@ -342,15 +188,28 @@ def run_segment(
     if model_masks_path is not None and motion is not None:
         raise ConfigError("pass --model-masks or --motion, not both (--model-masks replaces "
                           "the model masks of the motion)")
-    if intrinsics is not None and fov is not None:
-        raise ConfigError("pass --intrinsics or --fov, not both")
-    info = probe_source(video, images)
-    name, width, height, fps, count = info.name, info.width, info.height, info.fps, info.count
-    exact = count if images is not None else None  # a video's count is only an estimate
+    check_camera_options(intrinsics, fov)
+    reader = open_reader(video, images, cfg)
+    try:
+        return _segment(reader, say, seg_name, cfg, t_start, load_masks, motion=motion,
+                        detections=detections, template=template, intrinsics=intrinsics,
+                        fov=fov, out=out, model_masks_path=model_masks_path, gt_masks=gt_masks,
+                        overwrite=overwrite, quiet=quiet)
+    finally:
+        reader.close()
 
-    def open_source() -> FrameSource:
-        return open_frames(video, images)
 
+def _segment(reader: FrameReader, say: Callable[[str], None], seg_name: str, cfg: Config,
+             t_start: float, load_masks: Callable[..., np.ndarray], *,
+             motion: str | os.PathLike[str] | None, detections: str | os.PathLike[str] | None,
+             template: str | os.PathLike[str] | None, intrinsics: str | os.PathLike[str] | None,
+             fov: float | None, out: str | os.PathLike[str], overwrite: bool, quiet: bool,
+             model_masks_path: str | os.PathLike[str] | None,
+             gt_masks: str | os.PathLike[str] | None) -> SegmentSummary:
+    """:func:`run_segment` once its reader is open."""
+    info = reader.info
+    name, width, height, fps = info.name, info.width, info.height, info.fps
+    exact = info.count if info.exact_count else None  # a video's count is only an estimate
     det = None
     if detections is not None:
         from torchcap.detect.result import DetectionResult
@@ -377,7 +236,10 @@ def run_segment(
             "write; they are left untouched")
     timings: dict[str, float] = {}
     prob = det.segmentation if det is not None else None
-    masks: Iterable[FrameMasks]
+    given = None
+    tmpl = None
+    params = None
+    mot = None
     if model_masks_path is not None:
         given = load_masks(model_masks_path, what="--model-masks")
         _check_count(f"--model-masks {model_masks_path}", len(given), exact, name)
@@ -385,14 +247,11 @@ def run_segment(
             raise InputFileError(f"--model-masks {model_masks_path} are {given.shape[2]}x"
                                  f"{given.shape[1]} but {name} is {width}x{height}; give masks "
                                  "at the video's size")
-        masks = [(m, None) for m in given]
         n, source = len(given), "model-masks"
-        key = silhouette_key(info.fingerprint, None, None, cfg, seg_name, prob,
-                             model_masks=given)
     else:
         mot = _read_motion(motion) if motion is not None else None
-        camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
-        tmpl = None
+    camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
+    if given is None:
         if template is not None:
             tmpl = load_template(template)
         else:
@@ -419,8 +278,6 @@ def run_segment(
             source = "motion"
         else:
             assert det is not None  # checked above: motion, detections or model masks
-            from torchcap.fit.pipeline import estimate_pose
-
             t0 = time.perf_counter()
             if not bool(np.asarray(det.valid).any()):
                 raise InputFileError(f"--detections {detections}: no person was found in any of "
@@ -430,17 +287,20 @@ def run_segment(
             timings["pose"] = time.perf_counter() - t0
             source = "detections"
         n = int(params.shape[0])
-        masks = model_masks(tmpl, params, camera, cfg.silhouette)
-        key = silhouette_key(info.fingerprint, params, camera, cfg, seg_name, prob, template=tmpl)
 
     if gt is not None:
         _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
     if prob is not None and len(prob) != n:
         raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps but "
                              f"{n} frames")
-    result, files = silhouette_step(out_dir, open_source, masks, n, fps, cfg.silhouette, seg_name,
-                                    prob=prob, quiet=quiet, timings=timings, resume_key=key,
-                                    log=say)
+    state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say, quiet=quiet,
+                     segmenter=seg_name, fps=fps, template=tmpl, detections=det, params=params,
+                     model_masks=given)
+    state.timings.update(timings)
+    run_stages(state, [SilhouetteStage()], overlay=False)
+    result = state.silhouettes
+    assert result is not None  # run_stages checks the stage's products
+    files = list(state.files)
     iou = None
     if gt is not None:
         iou = mask_iou(result.masks, gt)
@@ -456,17 +316,14 @@ def run_segment(
         }
         files.append(out_dir.write_text(SEGMENT_JSON_NAME, json.dumps(report, indent=2) + "\n"))
     out_dir.prune()
-    timings["total"] = time.perf_counter() - t_start
+    state.timings["total"] = time.perf_counter() - t_start
     return SegmentSummary(out_dir=out_dir.path, files=files, result=result, fps=fps,
-                          size=(width, height), source=source, iou=iou, timings=timings)
+                          size=(width, height), source=source, iou=iou, timings=state.timings)
 
 
 __all__ = [
     "SEGMENT_JSON_NAME",
     "SEGMENT_OUTPUT_NAMES",
-    "SILHOUETTES_NAME",
-    "SILHOUETTE_VIDEO_NAME",
     "SegmentSummary",
     "run_segment",
-    "silhouette_step",
 ]

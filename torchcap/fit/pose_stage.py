@@ -1,0 +1,146 @@
+"""The ``pose`` stage: batch pose estimation over 50-frame windows, ``motion.npz`` and BVH."""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchcap._checks import nonfinite_frames
+from torchcap.camera.camera import Camera
+from torchcap.config import Config
+from torchcap.detect.result import DetectionResult
+from torchcap.errors import ShapeError
+from torchcap.fit.state import BVH_NAME, ENERGY_KEYS, MOTION_NAME, FitState, FrameConsumer, Stage
+from torchcap.pose.estimate import MotionEstimate
+from torchcap.progress import Progress
+from torchcap.rig.skeleton import Skeleton
+from torchcap.rig.template import Template
+
+
+def check_finite_frames(name: str, values: np.ndarray) -> None:
+    """Raise if any value of a per-frame array ``(N, ...)`` is NaN or infinite.
+
+    Raises:
+        ShapeError: Naming the first bad frame.
+
+    Example:
+        >>> check_finite_frames("params", np.zeros((2, 33)))
+    """
+    bad = nonfinite_frames(values)
+    if bool(bad.any()):
+        frame = int(np.flatnonzero(bad)[0])
+        raise ShapeError(f"the fitted {name} of frame {frame} is not finite (NaN or inf; "
+                         f"{int(bad.sum())} frame(s) in all); nothing was written to motion.npz")
+
+
+def _numpy(x: Any) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def motion_arrays(est: Any, skeleton: Skeleton, camera: Camera, fps: float) -> dict[str, Any]:
+    """The ``motion.npz`` arrays of a :class:`~torchcap.pose.MotionEstimate` (checked finite).
+
+    Raises:
+        ShapeError: If a value is not finite (naming the frame) or a shape is wrong.
+    """
+    params = _numpy(est.params).astype(np.float64)
+    n = params.shape[0]
+    arrays: dict[str, Any] = {
+        "params": params,
+        "joints3d": _numpy(est.joints3d).astype(np.float64),
+        "joints2d": _numpy(est.joints2d).astype(np.float64),
+        "detector_joints2d": _numpy(est.detector_joints2d).astype(np.float64),
+    }
+    expect = {"params": (n, 33), "joints3d": (n, 16, 3), "joints2d": (n, 16, 2),
+              "detector_joints2d": (n, 16, 2)}
+    for name, shape in expect.items():
+        if arrays[name].shape != shape:
+            raise ShapeError(f"the fitted {name} has shape {arrays[name].shape}, expected {shape}")
+        check_finite_frames(name, arrays[name])
+    for key in ENERGY_KEYS:
+        e = _numpy(est.energies[key]).astype(np.float64).reshape(-1)
+        if e.shape != (n,):
+            raise ShapeError(f"the energy {key} has shape {e.shape}, expected ({n},)")
+        check_finite_frames(f"energy {key}", e)
+        arrays[key] = e
+    arrays["use3d"] = _numpy(est.use3d).astype(bool).reshape(n)
+    arrays["sides_swapped"] = _numpy(est.swapped).astype(bool).reshape(n, 2)
+    arrays["valid"] = _numpy(est.valid).astype(bool).reshape(n)
+    arrays["K"] = camera.K.detach().cpu().double().numpy()
+    arrays["joint_names"] = np.asarray(skeleton.joint_names)
+    arrays["param_names"] = np.asarray(skeleton.param_names)
+    arrays["fps"] = np.asarray(float(fps))
+    arrays["frame"] = np.asarray("camera")
+    return arrays
+
+
+def estimate_pose(detections: DetectionResult, template: Template, camera: Camera, cfg: Config,
+                  *, quiet: bool = False) -> MotionEstimate:
+    """The batch pose estimation of ``fit`` and ``segment``, with its progress bar.
+
+    Args:
+        detections: The clip's detections.
+        template: The actor template (its skeleton is copied, never changed).
+        camera: The camera.
+        cfg: The configuration (``pose`` section; ``solver`` for the LM defaults).
+        quiet: No progress bar.
+
+    Returns:
+        The :class:`~torchcap.pose.MotionEstimate`.
+    """
+    from torchcap.pose import estimate_motion
+
+    bar = Progress(detections.num_frames, "pose", enabled=not quiet)
+
+    def step(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.done)
+
+    try:
+        # A copy: the estimator may convert the skeleton it gets (Module.double() is in place).
+        return estimate_motion(detections, copy.deepcopy(template.skeleton), camera, cfg.pose,
+                               progress=step, solver=cfg.solver)
+    finally:
+        bar.close()
+
+
+class PoseStage(Stage):
+    """The batch pose estimation over 50-frame windows; writes ``motion.npz`` and the BVH."""
+
+    name = "pose"
+    summary = "batch pose estimation over 50-frame windows (motion.npz, motion.bvh)"
+    requires = ("detect",)
+    reads = ("detections", "camera")
+    produces = ("template", "motion", "params", "valid")
+    files = (MOTION_NAME, BVH_NAME)
+
+    def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
+        """Size the default template if none was given, fit, check and write the motion."""
+        det = state.detections
+        assert det is not None  # run_stages checks the reads
+        if state.template is None:
+            from torchcap.pose import default_template_for
+
+            state.template = default_template_for(det)
+            state.say(f"fit: no --template; using the default template ({state.template.name})")
+        est = estimate_pose(det, state.template, state.camera, state.config, quiet=state.quiet)
+        arrays = motion_arrays(est, state.template.skeleton, state.camera, state.fps)
+        t0 = time.perf_counter()
+        with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        state.files.append(state.out.file(MOTION_NAME))
+        from torchcap.io.bvh import write_bvh
+
+        params = torch.as_tensor(arrays["params"])
+        write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
+                  params, state.fps)
+        state.files.append(state.out.file(BVH_NAME))
+        state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
+        state.motion, state.params, state.valid = est, params, arrays["valid"]

@@ -1,0 +1,247 @@
+"""The ``silhouette`` stage: GrabCut silhouettes from the trimap of the rendered model.
+
+:class:`SilhouetteStage` walks the frames once (:func:`~torchcap.fit.state.frame_pass`)
+with a :class:`SilhouetteConsumer`: it segments each frame from its rendered
+model masks (:class:`~torchcap.silhouette.stage.ClipSegmenter`), draws
+``silhouettes.mp4`` in the same pass, checkpoints every
+:data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames (keyed by
+:func:`silhouette_key`) and writes ``silhouettes.npz``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchcap._version import __version__
+from torchcap.camera.camera import Camera
+from torchcap.config import Config
+from torchcap.errors import InputFileError, ShapeError, TorchcapError
+from torchcap.fit.outdir import OutputDir
+from torchcap.fit.state import (
+    PARTS_DIR,
+    SILHOUETTE_VIDEO_NAME,
+    SILHOUETTES_NAME,
+    FitState,
+    FrameConsumer,
+    Stage,
+    frame_pass,
+)
+from torchcap.io.video import open_video_writer
+from torchcap.render.model import ModelView
+from torchcap.rig.template import Template
+from torchcap.silhouette import stage
+from torchcap.silhouette.stage import (
+    ClipSegmenter,
+    SilhouetteResult,
+    concat_results,
+    draw_contour,
+    frame_masks,
+    result_from_arrays,
+    silhouette_arrays,
+)
+
+
+def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: Camera | None,
+                   cfg: Config, segmenter: str, prob: np.ndarray | None, *,
+                   template: Template | None = None,
+                   model_masks: np.ndarray | None = None) -> str:
+    """The checkpoint key of the silhouette stage: a hash of everything its masks depend on.
+
+    Args:
+        source: Fingerprint of the input (:func:`~torchcap.media.reader.video_fingerprint`).
+        params: The fitted poses ``(N, 33)`` (``None`` with given model masks).
+        camera: The camera (``None`` with given model masks).
+        cfg: The resolved configuration (its ``silhouette`` section counts).
+        segmenter: The segmenter name.
+        prob: The person-probability maps, or ``None``.
+        template: The posed template (its mesh, rig and skinning shape ``M``).
+        model_masks: Given model masks ``(N, H, W)`` replacing the posed template's.
+
+    Returns:
+        A hex SHA-256 digest.
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps({"source": source, "segmenter": segmenter, "torchcap": __version__,
+                         "silhouette": dataclasses.asdict(cfg.silhouette)},
+                        sort_keys=True, default=str).encode())
+    for array in (params, None if camera is None else camera.K):
+        h.update(b"-" if array is None else
+                 np.ascontiguousarray(array.detach().cpu().numpy()).tobytes())
+    if template is not None:
+        for name, value in sorted(template.state_dict().items()):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
+    for extra in (prob, model_masks):
+        h.update(b"-" if extra is None else np.ascontiguousarray(extra).tobytes())
+    return h.hexdigest()
+
+
+class SilhouetteStage(Stage):
+    """GrabCut silhouettes from the trimap of the rendered model; ``silhouettes.npz`` and video."""
+
+    name = "silhouette"
+    summary = "GrabCut silhouettes from the fitted model (silhouettes.npz, silhouettes.mp4)"
+    requires = ("pose",)
+    reads = ("reader", "camera")
+    produces = ("silhouettes",)
+    files = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME)
+    frame_pass = True
+
+    def key(self, state: FitState) -> str | None:
+        """:func:`silhouette_key` of the run's input, pose, template, cues and settings."""
+        prob = state.detections.segmentation if state.detections is not None else None
+        if state.model_masks is not None:
+            return silhouette_key(state.reader.info.fingerprint, None, None, state.config,
+                                  state.segmenter, prob, model_masks=state.model_masks)
+        return silhouette_key(state.reader.info.fingerprint, state.params, state.camera,
+                              state.config, state.segmenter, prob, template=state.template)
+
+    def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
+        """Segment every frame in one pass (with ``extra`` consumers), then write the results."""
+        if state.model_masks is None and (state.params is None or state.template is None):
+            raise ShapeError("the silhouette stage needs the fitted pose and template, or "
+                             "given model masks")
+        consumer = SilhouetteConsumer(state, self.key(state))
+        frame_pass(state, [consumer, *extra], "silhouette")
+
+
+class SilhouetteConsumer:
+    """The silhouette stage in a frame pass: segment, draw the contour, checkpoint, write.
+
+    With a ``resume_key``, every :data:`~torchcap.silhouette.stage.CHUNK_FRAMES`
+    frames are checkpointed to ``silhouettes.parts/<first frame>.npz`` (the
+    ``silhouettes.npz`` arrays of those frames plus the key); a later run with
+    the same key resumes after the checkpointed frames (parts with another key,
+    or after a gap, are ignored), and the parts are deleted once
+    ``silhouettes.npz`` is written.
+
+    Args:
+        state: The run: its output folder, config, segmenter, the detections'
+            person-probability maps, and given model masks if any.
+        resume_key: Identifies the inputs for checkpoints; ``None``: no checkpoints.
+    """
+
+    label = "silhouette"
+
+    def __init__(self, state: FitState, resume_key: str | None) -> None:
+        self.state, self.key = state, resume_key
+        self.out = state.out
+        self.n = state.num_frames
+        prob = state.detections.segmentation if state.detections is not None else None
+        if prob is not None and len(prob) != self.n:
+            raise InputFileError(f"the detections have {len(prob)} segmentation maps but the "
+                                 f"clip has {self.n} frames")
+        done = None if resume_key is None else load_parts(self.out, resume_key, self.n)
+        if done is not None:
+            state.say(f"silhouette: resuming after {done.num_frames} frames checkpointed in "
+                      f"{self.out.file(PARTS_DIR)}")
+        self.segmenter = ClipSegmenter(state.config.silhouette, state.segmenter, prob=prob,
+                                       num_frames=self.n, done=done,
+                                       on_chunk=self._save if resume_key else None,
+                                       chunk=stage.CHUNK_FRAMES)
+        self.video_seconds = 0.0
+
+    def _save(self, start: int, part: SilhouetteResult) -> None:
+        arrays: dict[str, Any] = silhouette_arrays(part, self.state.fps)
+        arrays["key"] = np.asarray(str(self.key))
+        arrays["start"] = np.asarray(start, dtype=np.int64)
+        with self.out.atomic(f"{PARTS_DIR}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    def open(self, stack: contextlib.ExitStack) -> None:
+        """Open the contour video's writer."""
+        reader = self.state.reader
+        self.writer = stack.enter_context(open_video_writer(
+            self.out.claim(SILHOUETTE_VIDEO_NAME), reader.width, reader.height, self.state.fps))
+
+    def needs_view(self, i: int) -> bool:
+        """The rendered ``M`` is used where a frame is segmented and no mask was given."""
+        return self.state.model_masks is None and self.segmenter.needs_masks(i)
+
+    def add(self, i: int, frame: np.ndarray, view: ModelView | None) -> None:
+        """Segment frame ``i`` and draw its contour."""
+        m: np.ndarray | None = None
+        r: np.ndarray | None = None
+        if self.state.model_masks is not None:
+            m = self.state.model_masks[i]
+        elif view is not None:
+            m, r = frame_masks(view, self.state.config.silhouette)
+        s = self.segmenter.add(frame, m, r)
+        t = time.perf_counter()
+        self.writer.write(draw_contour(np.ascontiguousarray(frame.copy()), s))
+        self.video_seconds += time.perf_counter() - t
+
+    def finish(self, state: FitState, count: int) -> None:
+        """Check the count, write ``silhouettes.npz`` and drop the checkpoints."""
+        if count != self.n:
+            raise ShapeError(f"{self.n} frames expected but {count} were segmented; the video "
+                             "decodes to another frame count")
+        result = self.segmenter.result()
+        arrays: dict[str, Any] = silhouette_arrays(result, state.fps)
+        with self.out.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        drop_parts(self.out)
+        state.files.extend([self.out.file(SILHOUETTES_NAME), self.out.file(SILHOUETTE_VIDEO_NAME)])
+        state.timings["silhouette_video"] = (state.timings.get("silhouette_video", 0.0)
+                                             + self.video_seconds)
+        state.silhouettes = result
+
+
+def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResult | None:
+    """The checkpointed silhouettes of an interrupted run with this ``key``, or ``None``.
+
+    Parts are read in frame order from frame 0 while they are contiguous, carry
+    ``key`` and fit in ``num_frames``; anything else (another key, a gap, an
+    unreadable file) ends the run of usable parts.
+
+    Args:
+        out_dir: The output folder.
+        key: The inputs' key (:class:`SilhouetteConsumer`).
+        num_frames: Frames of the clip.
+
+    Returns:
+        The joined parts, or ``None`` when there is none to use.
+    """
+    parts: list[SilhouetteResult] = []
+    frame = 0
+    for name in _part_names(out_dir):
+        path = out_dir.file(name)
+        try:
+            with np.load(path) as z:
+                if str(z["key"]) != key or int(z["start"]) != frame:
+                    break
+                part = result_from_arrays(z, str(path))
+        except (OSError, ValueError, KeyError, TorchcapError):
+            break
+        if frame + part.num_frames > num_frames:
+            break
+        parts.append(part)
+        frame += part.num_frames
+    return concat_results(parts) if parts else None
+
+
+def _part_names(out_dir: OutputDir) -> list[str]:
+    """The checkpoint files torchcap wrote in ``out_dir`` (relative names), in frame order."""
+    return sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
+
+
+def drop_parts(out_dir: OutputDir) -> None:
+    """Delete the checkpoints of :class:`SilhouetteConsumer` (only files torchcap wrote)."""
+    for name in _part_names(out_dir):
+        out_dir.file(name).unlink(missing_ok=True)
+    folder = out_dir.file(PARTS_DIR)
+    if folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+    out_dir.prune()
+
+
+__all__ = ["SilhouetteConsumer", "SilhouetteStage", "drop_parts", "load_parts", "silhouette_key"]
