@@ -7,6 +7,7 @@ EXPECTED = {
     "Huber",
     "JacobianCheck",
     "LMConfig",
+    "lm_config",
     "LMResult",
     "LinearResidual",
     "Problem",
