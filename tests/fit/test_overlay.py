@@ -151,7 +151,7 @@ def test_one_frame_pass_rasterises_each_frame_once_for_overlay_and_silhouettes(
     consumers = [SilhouetteConsumer(state, None), OverlayConsumer(state)]
     assert frame_pass(state, consumers, "test") == 4
     assert state.rasterised == 3  # frames 0, 1, 3; frame 2 is behind the camera
-    assert state.decoded_passes == 1
+    assert reader.decodes == 1
     # the same silhouettes as the library on the separately rendered masks
     masks = list(model_masks(template, params, cam))
     assert masks[0][0].sum() > 20 and not masks[2][0].any() and 0 < masks[3][0].sum()
@@ -172,4 +172,4 @@ def test_one_frame_pass_rasterises_each_frame_once_for_overlay_and_silhouettes(
     # a second pass reads the kept frames, not the file
     state.files.clear()
     frame_pass(state, [OverlayConsumer(state)], "again")
-    assert state.decoded_passes == 1 and reader.decodes == 1
+    assert reader.decodes == 1

@@ -116,6 +116,17 @@ def draw_view(frame: np.ndarray, view: ModelView, colors: torch.Tensor | None = 
     return draw_skeleton(out, view.joints2d.cpu().numpy(), label)
 
 
+def check_frame(i: int, frame: np.ndarray, camera: Camera) -> None:
+    """Raise unless frame ``i`` has the camera's size.
+
+    Raises:
+        ShapeError: Naming the frame and both sizes.
+    """
+    if frame.shape[:2] != (camera.height, camera.width):
+        raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the camera is "
+                         f"{camera.width}x{camera.height}")
+
+
 def frame_label(i: int, valid: np.ndarray | None) -> str:
     """The overlay's header of frame ``i``: its index, and ``no detection`` where not valid."""
     note = "" if valid is None or bool(valid[i]) else "  no detection"
@@ -200,9 +211,7 @@ def write_fit_overlay(
         for i, frame in enumerate(frames):
             if i >= n:
                 break
-            if frame.shape[:2] != (camera.height, camera.width):
-                raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the "
-                                 f"camera is {camera.width}x{camera.height}")
+            check_frame(i, frame, camera)
             writer.write(draw_view(frame, renderer.view(i), template.vertex_colors,
                                    frame_label(i, valid)))
             written += 1
@@ -235,9 +244,7 @@ class OverlayConsumer:
     def add(self, i: int, frame: np.ndarray, view: ModelView | None) -> None:
         """Draw frame ``i``."""
         assert view is not None
-        if frame.shape[:2] != (self.state.camera.height, self.state.camera.width):
-            raise ShapeError(f"frame {i} is {frame.shape[1]}x{frame.shape[0]} but the camera is "
-                             f"{self.state.camera.width}x{self.state.camera.height}")
+        check_frame(i, frame, self.state.camera)
         self.writer.write(draw_view(frame, view, self.colors, frame_label(i, self.state.valid)))
 
     def finish(self, state: FitState, count: int) -> None:

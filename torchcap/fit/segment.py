@@ -14,6 +14,7 @@ silhouette stage through :func:`~torchcap.fit.stages.run_stages`;
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -42,7 +43,6 @@ from torchcap.fit.pose_stage import estimate_pose
 from torchcap.fit.silhouette_stage import SilhouetteStage
 from torchcap.fit.stages import run_stages
 from torchcap.fit.state import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, FitState
-from torchcap.media.reader import FrameReader
 from torchcap.silhouette.stage import SilhouetteResult, check_segmenter
 
 SEGMENT_JSON_NAME = "segment.json"
@@ -109,6 +109,23 @@ def _camera_for(width: int, height: int, motion: dict[str, np.ndarray] | None,
     return resolve_camera(width, height, intrinsics=intrinsics, fov=fov, config=cfg)
 
 
+def _frame_masks_file(flag: str, path: str | os.PathLike[str], exact: int | None, name: str,
+                      width: int, height: int) -> np.ndarray:
+    """The masks of ``--gt-masks`` or ``--model-masks``, one per frame at the video's size.
+
+    Raises:
+        InputFileError: If the file is unreadable, or its count or size differs from the video's.
+    """
+    from torchcap.io.masks import load_masks
+
+    masks = load_masks(path, what=flag)
+    _check_count(f"{flag} {path}", len(masks), exact, name)
+    if masks.shape[1:] != (height, width):
+        raise InputFileError(f"{flag} {path} are {masks.shape[2]}x{masks.shape[1]} but {name} is "
+                             f"{width}x{height}; give masks at the video's size")
+    return masks
+
+
 def _check_count(what: str, n: int, frames: int | None, name: str) -> None:
     if frames is not None and n != frames:
         raise InputFileError(f"{what} has {n} frames but {name} has {frames}; give the "
@@ -173,8 +190,6 @@ def run_segment(
         TorchcapError: On bad input, with a one-line message (missing inputs,
             frame counts that differ, a bad segmenter name, ...).
     """
-    from torchcap.io.masks import load_masks
-
     t_start = time.perf_counter()
     say = messenger(log, quiet)
 
@@ -189,136 +204,111 @@ def run_segment(
         raise ConfigError("pass --model-masks or --motion, not both (--model-masks replaces "
                           "the model masks of the motion)")
     check_camera_options(intrinsics, fov)
-    reader = open_reader(video, images, cfg)
-    try:
-        return _segment(reader, say, seg_name, cfg, t_start, load_masks, motion=motion,
-                        detections=detections, template=template, intrinsics=intrinsics,
-                        fov=fov, out=out, model_masks_path=model_masks_path, gt_masks=gt_masks,
-                        overwrite=overwrite, quiet=quiet)
-    finally:
-        reader.close()
+    with contextlib.closing(open_reader(video, images, cfg)) as reader:
+        info = reader.info
+        name, width, height, fps = info.name, info.width, info.height, info.fps
+        exact = info.count if info.exact_count else None  # a video's count is only an estimate
+        det = None
+        if detections is not None:
+            from torchcap.detect.result import DetectionResult
 
+            det = DetectionResult.load(detections)
+            _check_count(f"--detections {detections}", det.num_frames, exact, name)
+            if (det.width, det.height) != (width, height):
+                raise InputFileError(f"--detections {detections} are for {det.width}x{det.height} "
+                                     f"frames but {name} is {width}x{height}; give the detections "
+                                     "of this video")
+            if det.fps > 0:
+                fps = float(det.fps)
+        gt = None
+        if gt_masks is not None:
+            gt = _frame_masks_file("--gt-masks", gt_masks, exact, name, width, height)
 
-def _segment(reader: FrameReader, say: Callable[[str], None], seg_name: str, cfg: Config,
-             t_start: float, load_masks: Callable[..., np.ndarray], *,
-             motion: str | os.PathLike[str] | None, detections: str | os.PathLike[str] | None,
-             template: str | os.PathLike[str] | None, intrinsics: str | os.PathLike[str] | None,
-             fov: float | None, out: str | os.PathLike[str], overwrite: bool, quiet: bool,
-             model_masks_path: str | os.PathLike[str] | None,
-             gt_masks: str | os.PathLike[str] | None) -> SegmentSummary:
-    """:func:`run_segment` once its reader is open."""
-    info = reader.info
-    name, width, height, fps = info.name, info.width, info.height, info.fps
-    exact = info.count if info.exact_count else None  # a video's count is only an estimate
-    det = None
-    if detections is not None:
-        from torchcap.detect.result import DetectionResult
-
-        det = DetectionResult.load(detections)
-        _check_count(f"--detections {detections}", det.num_frames, exact, name)
-        if (det.width, det.height) != (width, height):
-            raise InputFileError(f"--detections {detections} are for {det.width}x{det.height} "
-                                 f"frames but {name} is {width}x{height}; give the detections "
-                                 "of this video")
-        if det.fps > 0:
-            fps = float(det.fps)
-    gt = None
-    if gt_masks is not None:
-        gt = load_masks(gt_masks, what="--gt-masks")
-        _check_count(f"--gt-masks {gt_masks}", len(gt), exact, name)
-        if gt.shape[1:] != (height, width):
-            raise InputFileError(f"--gt-masks {gt_masks} are {gt.shape[2]}x{gt.shape[1]} but "
-                                 f"{name} is {width}x{height}; give masks at the video's size")
-
-    out_dir = OutputDir.open(out, overwrite=overwrite, outputs=SEGMENT_OUTPUT_NAMES)
-    if out_dir.foreign:
-        say(f"segment: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
-            "write; they are left untouched")
-    timings: dict[str, float] = {}
-    prob = det.segmentation if det is not None else None
-    given = None
-    tmpl = None
-    params = None
-    mot = None
-    if model_masks_path is not None:
-        given = load_masks(model_masks_path, what="--model-masks")
-        _check_count(f"--model-masks {model_masks_path}", len(given), exact, name)
-        if given.shape[1:] != (height, width):
-            raise InputFileError(f"--model-masks {model_masks_path} are {given.shape[2]}x"
-                                 f"{given.shape[1]} but {name} is {width}x{height}; give masks "
-                                 "at the video's size")
-        n, source = len(given), "model-masks"
-    else:
-        mot = _read_motion(motion) if motion is not None else None
-    camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
-    if given is None:
-        if template is not None:
-            tmpl = load_template(template)
+        out_dir = OutputDir.open(out, overwrite=overwrite, outputs=SEGMENT_OUTPUT_NAMES)
+        if out_dir.foreign:
+            say(f"segment: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
+                "write; they are left untouched")
+        timings: dict[str, float] = {}
+        prob = det.segmentation if det is not None else None
+        given = None
+        tmpl = None
+        params = None
+        mot = None
+        if model_masks_path is not None:
+            given = _frame_masks_file("--model-masks", model_masks_path, exact, name, width,
+                                      height)
+            n, source = len(given), "model-masks"
         else:
-            from torchcap.pose import default_template_for
-
-            if det is not None:
-                tmpl = default_template_for(det)
-            elif mot is not None and "joints3d" in mot:
-                valid = mot.get("valid", np.ones(len(mot["params"]), dtype=bool))
-                tmpl = default_template_for(SimpleNamespace(joints3d=mot["joints3d"],
-                                                            valid=valid))
+            mot = _read_motion(motion) if motion is not None else None
+        camera = _camera_for(width, height, mot, intrinsics, fov, cfg)
+        if given is None:
+            if template is not None:
+                tmpl = load_template(template)
             else:
-                raise InputFileError(f"--motion {motion} has no joints3d to size the default "
-                                     "template from; pass --template or --detections")
-            say(f"segment: no --template; using the default template ({tmpl.name})")
-        if mot is not None:
-            params = torch.as_tensor(mot["params"], dtype=torch.float64)
-            _check_count(f"--motion {motion}", int(params.shape[0]), exact, name)
-            if det is not None and det.num_frames != int(params.shape[0]):
-                raise InputFileError(f"--motion {motion} has {int(params.shape[0])} frames but "
-                                     f"--detections {detections} has {det.num_frames}")
-            if "fps" in mot and float(mot["fps"]) > 0 and det is None:
-                fps = float(mot["fps"])
-            source = "motion"
-        else:
-            assert det is not None  # checked above: motion, detections or model masks
-            t0 = time.perf_counter()
-            if not bool(np.asarray(det.valid).any()):
-                raise InputFileError(f"--detections {detections}: no person was found in any of "
-                                     f"its {det.num_frames} frames")
-            est = estimate_pose(det, tmpl, camera, cfg, quiet=quiet)
-            params = torch.as_tensor(np.asarray(est.params.detach().cpu()), dtype=torch.float64)
-            timings["pose"] = time.perf_counter() - t0
-            source = "detections"
-        n = int(params.shape[0])
+                from torchcap.pose import default_template_for
 
-    if gt is not None:
-        _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
-    if prob is not None and len(prob) != n:
-        raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps but "
-                             f"{n} frames")
-    state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say, quiet=quiet,
-                     segmenter=seg_name, fps=fps, template=tmpl, detections=det, params=params,
-                     model_masks=given)
-    state.timings.update(timings)
-    run_stages(state, [SilhouetteStage()], overlay=False)
-    result = state.silhouettes
-    assert result is not None  # run_stages checks the stage's products
-    files = list(state.files)
-    iou = None
-    if gt is not None:
-        iou = mask_iou(result.masks, gt)
-        report = {
-            "num_frames": int(n),
-            "segmenter": seg_name,
-            "source": source,
-            "mean_iou": float(iou.mean()),
-            "per_frame_iou": [float(v) for v in iou],
-            "status": [int(s) for s in result.status],
-            "pred": str(out_dir.file(SILHOUETTES_NAME)),
-            "gt": str(gt_masks),
-        }
-        files.append(out_dir.write_text(SEGMENT_JSON_NAME, json.dumps(report, indent=2) + "\n"))
-    out_dir.prune()
-    state.timings["total"] = time.perf_counter() - t_start
-    return SegmentSummary(out_dir=out_dir.path, files=files, result=result, fps=fps,
-                          size=(width, height), source=source, iou=iou, timings=state.timings)
+                if det is not None:
+                    tmpl = default_template_for(det)
+                elif mot is not None and "joints3d" in mot:
+                    valid = mot.get("valid", np.ones(len(mot["params"]), dtype=bool))
+                    tmpl = default_template_for(SimpleNamespace(joints3d=mot["joints3d"],
+                                                                valid=valid))
+                else:
+                    raise InputFileError(f"--motion {motion} has no joints3d to size the default "
+                                         "template from; pass --template or --detections")
+                say(f"segment: no --template; using the default template ({tmpl.name})")
+            if mot is not None:
+                params = torch.as_tensor(mot["params"], dtype=torch.float64)
+                _check_count(f"--motion {motion}", int(params.shape[0]), exact, name)
+                if det is not None and det.num_frames != int(params.shape[0]):
+                    raise InputFileError(f"--motion {motion} has {int(params.shape[0])} frames but "
+                                         f"--detections {detections} has {det.num_frames}")
+                if "fps" in mot and float(mot["fps"]) > 0 and det is None:
+                    fps = float(mot["fps"])
+                source = "motion"
+            else:
+                assert det is not None  # checked above: motion, detections or model masks
+                t0 = time.perf_counter()
+                if not bool(np.asarray(det.valid).any()):
+                    raise InputFileError(f"--detections {detections}: no person was found in "
+                                         f"any of its {det.num_frames} frames")
+                est = estimate_pose(det, tmpl, camera, cfg, quiet=quiet)
+                params = torch.as_tensor(np.asarray(est.params.detach().cpu()), dtype=torch.float64)
+                timings["pose"] = time.perf_counter() - t0
+                source = "detections"
+            n = int(params.shape[0])
+
+        if gt is not None:
+            _check_count(f"--gt-masks {gt_masks}", len(gt), n, name)
+        if prob is not None and len(prob) != n:
+            raise InputFileError(f"--detections {detections} has {len(prob)} segmentation maps "
+                                 f"but {n} frames")
+        state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say,
+                         quiet=quiet, segmenter=seg_name, fps=fps, template=tmpl, detections=det,
+                         params=params, model_masks=given)
+        state.timings.update(timings)
+        run_stages(state, [SilhouetteStage()], overlay=False)
+        result = state.silhouettes
+        assert result is not None  # run_stages checks the stage's products
+        files = list(state.files)
+        iou = None
+        if gt is not None:
+            iou = mask_iou(result.masks, gt)
+            report = {
+                "num_frames": int(n),
+                "segmenter": seg_name,
+                "source": source,
+                "mean_iou": float(iou.mean()),
+                "per_frame_iou": [float(v) for v in iou],
+                "status": [int(s) for s in result.status],
+                "pred": str(out_dir.file(SILHOUETTES_NAME)),
+                "gt": str(gt_masks),
+            }
+            files.append(out_dir.write_text(SEGMENT_JSON_NAME, json.dumps(report, indent=2) + "\n"))
+        out_dir.prune()
+        state.timings["total"] = time.perf_counter() - t_start
+        return SegmentSummary(out_dir=out_dir.path, files=files, result=result, fps=fps,
+                              size=(width, height), source=source, iou=iou, timings=state.timings)
 
 
 __all__ = [

@@ -24,7 +24,7 @@ import torch
 from torchcap._version import __version__
 from torchcap.camera.camera import Camera
 from torchcap.config import Config
-from torchcap.errors import InputFileError, ShapeError, TorchcapError
+from torchcap.errors import ShapeError, TorchcapError
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.state import (
     PARTS_DIR,
@@ -137,9 +137,6 @@ class SilhouetteConsumer:
         self.out = state.out
         self.n = state.num_frames
         prob = state.detections.segmentation if state.detections is not None else None
-        if prob is not None and len(prob) != self.n:
-            raise InputFileError(f"the detections have {len(prob)} segmentation maps but the "
-                                 f"clip has {self.n} frames")
         done = None if resume_key is None else load_parts(self.out, resume_key, self.n)
         if done is not None:
             state.say(f"silhouette: resuming after {done.num_frames} frames checkpointed in "

@@ -58,9 +58,6 @@ STAGE_TYPES: tuple[type[Stage], ...] = (DetectStage, PoseStage, SilhouetteStage)
 STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TYPES)
 """The implemented stage names, in pipeline order."""
 
-ALL_STAGES: tuple[str, ...] = (*STAGES, *PLANNED)
-"""Every stage name ``--stages`` knows, in pipeline order (the planned ones last)."""
-
 STAGE_REQUIRES: dict[str, tuple[str, ...]] = {s.name: s.requires for s in STAGE_TYPES}
 """Stages each stage needs; :func:`parse_stages` adds them."""
 
@@ -176,9 +173,7 @@ def make_stages(names: Sequence[str], config: Config) -> list[Stage]:
     return out
 
 
-
 __all__ = [
-    "ALL_STAGES",
     "PLANNED",
     "STAGES",
     "STAGE_REQUIRES",

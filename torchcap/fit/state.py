@@ -77,7 +77,6 @@ class FitState:
         cache_used: Whether the detections came from the cache.
         cache_reason: Why the cache was (not) used.
         rasterised: Rasterisations of the template by the render service.
-        decoded_passes: Passes that decoded the input from its file.
     """
 
     reader: FrameReader
@@ -102,7 +101,6 @@ class FitState:
     cache_used: bool = False
     cache_reason: str = ""
     rasterised: int = 0
-    decoded_passes: int = 0
 
     @property
     def num_frames(self) -> int:
@@ -175,7 +173,6 @@ def frame_pass(state: FitState, consumers: Sequence[FrameConsumer], label: str) 
     bar = Progress(n, label, enabled=not state.quiet)
     spent = dict.fromkeys([c.label for c in consumers] + ["read", "render"], 0.0)
     count = 0
-    decodes = state.reader.decodes
     try:
         with contextlib.ExitStack() as stack:
             for c in consumers:
@@ -190,7 +187,7 @@ def frame_pass(state: FitState, consumers: Sequence[FrameConsumer], label: str) 
                 view = None
                 if renderer is not None and any(c.needs_view(i) for c in consumers):
                     view = renderer.view(i)
-                    _ = view.fragments
+                    _ = view.fragments  # rasterise here, so that "render" times it
                 t = time.perf_counter()
                 spent["render"] += t - now
                 for c in consumers:
@@ -213,5 +210,4 @@ def frame_pass(state: FitState, consumers: Sequence[FrameConsumer], label: str) 
         state.timings[k] = state.timings.get(k, 0.0) + v
     if renderer is not None:
         state.rasterised += renderer.rasterised
-    state.decoded_passes += state.reader.decodes - decodes
     return count

@@ -191,10 +191,6 @@ def model_masks(
         yield frame_masks(renderer.view(i), config)
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    return float(silhouette_iou(a, b))
-
-
 def resize_prob(prob: np.ndarray, width: int, height: int) -> np.ndarray:
     """A stored ``uint8`` person-probability map at the frame's size, float64 in ``[0, 1]``.
 
@@ -430,7 +426,7 @@ class ClipSegmenter:
         s, code = self._segment(i, img, m, r)
         self._out.append(np.packbits(s, axis=-1))
         self._fg.append(float(np.count_nonzero(s)) / s.size if s.size else 0.0)
-        self._iou.append(_iou(m, s))
+        self._iou.append(float(silhouette_iou(m, s)))
         self._status.append(code)
         self._prev_image = img
         if self.on_chunk is not None and (i + 1) % self.chunk == 0:
