@@ -339,6 +339,10 @@ def real_video(data: Path) -> dict[str, Any] | None:
             "window_s": full.timings["solve"] * 50 / n}
 
 
+OVERLAY_PARTS = ("read_ms", "render_ms", "overlay_ms")
+"""The parts of the overlay's frame pass in ``FitSummary.timings`` (per frame)."""
+
+
 def whole_fit(data: Path) -> dict[str, Any] | None:
     """``torchcap fit --stages pose`` on the real video: wall time per frame and per stage."""
     from torchcap.fit.pipeline import run_fit
@@ -351,7 +355,8 @@ def whole_fit(data: Path) -> dict[str, Any] | None:
         summary = run_fit(path, out=Path(tmp) / "fit", stages="pose", quiet=True)
         wall = time.perf_counter() - t0
     n = summary.num_frames
-    return {"frames": n, "wall_ms": 1000 * wall / n,
+    return {"frames": n, "wall_ms": 1000 * wall / n, "decodes": summary.decoded_passes,
+            "rasterised": summary.rasterised,
             **{f"{k}_ms": 1000 * v / n for k, v in summary.timings.items()}}
 
 
@@ -435,7 +440,11 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
                   f"({whole['frames']} frames, 1080p, nothing cached): "
                   f"{whole['wall_ms']:.0f} ms per frame in all: "
                   f"detection {whole.get('detect_ms', 0):.0f}, pose {whole.get('pose_ms', 0):.0f}, "
-                  f"overlay video {whole.get('overlay_ms', 0):.0f} ms per frame."]
+                  f"overlay video {sum(whole.get(k, 0) for k in OVERLAY_PARTS):.0f} ms per frame "
+                  f"(its frame pass: reading the kept frames {whole.get('read_ms', 0):.0f}, "
+                  f"rasterising {whole.get('render_ms', 0):.0f}, shading, drawing and encoding "
+                  f"{whole.get('overlay_ms', 0):.0f}); the input decoded {whole['decodes']} "
+                  f"time(s), the template rasterised {whole['rasterised']} times."]
     return "\n".join(lines)
 
 
