@@ -22,6 +22,12 @@ def test_overrides_and_types(tmp_path):
     cfg = load_config(overrides=["pose.window=40", "pose.w3d=2", "solver.xtol=1.0e-6"])
     assert cfg.pose.window == 40 and cfg.pose.w3d == 2.0 and isinstance(cfg.pose.w3d, float)
     assert cfg.solver.xtol == 1e-6
+    # exponent notation without a dot, a string to YAML 1.1, is a number here too
+    assert load_config(overrides=["solver.xtol=1e-6"]).solver.xtol == 1e-6
+    assert load_config(overrides=["pose.w3d=2E+3"]).pose.w3d == 2000.0
+    f = tmp_path / "exp.yaml"
+    f.write_text("solver:\n  gtol: 1e-9\n")
+    assert load_config(f).solver.gtol == 1e-9
     f = tmp_path / "c.yaml"
     f.write_text("pose:\n  overlap: 5\n")
     cfg = load_config(f, ["pose.window=30"])
@@ -52,6 +58,10 @@ def test_bad_values(tmp_path):
         load_config(overrides=["pose.overlap=60"])
     with pytest.raises(ConfigError, match="must be a number"):
         load_config(overrides=["pose.w3d=true"])
+    with pytest.raises(ConfigError, match="must be a number"):
+        load_config(overrides=["pose.w3d=1e"])
+    with pytest.raises(ConfigError, match="pose.window must be an integer"):
+        load_config(overrides=["pose.window=1e2"])
     with pytest.raises(ConfigError, match="non-negative"):
         load_config(overrides=["pose.wd=-1"])
     with pytest.raises(ConfigError, match="runtime.frame_cache_mb must be >= 0"):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
@@ -145,6 +146,10 @@ def check_e3d_align(name: str) -> None:
              f"pose.e3d_align must be one of {', '.join(E3D_ALIGNMENTS)}, got {name!r}")
 
 
+_EXPONENT_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+"""A number in exponent notation, which YAML 1.1 (PyYAML) leaves a string without a dot."""
+
+
 def _convert(value: Any, kind: type, where: str) -> Any:
     if kind is bool:
         if isinstance(value, bool):
@@ -157,6 +162,8 @@ def _convert(value: Any, kind: type, where: str) -> Any:
             raise ConfigError(f"{where} must be an integer, got {value!r}")
         return int(value)
     if kind is float:
+        if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value.strip()):
+            return float(value)  # YAML 1.1 reads 1e-6 (no dot) as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
         return float(value)

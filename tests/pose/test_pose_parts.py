@@ -10,17 +10,10 @@ from torchcap.camera.camera import Camera
 from torchcap.config import PoseConfig
 from torchcap.errors import ConfigError, ShapeError
 from torchcap.motion.procedural import procedural_motion
-from torchcap.pose import (
-    blend_weights,
-    dct_basis,
-    dct_null_space,
-    param_scales,
-    prepare,
-    rescale_to_bones,
-    root_translation,
-    window_spans,
-)
-from torchcap.pose.data import bone_lengths_of
+from torchcap.pose import dct_basis, dct_null_space, window_spans
+from torchcap.pose.data import bone_lengths_of, prepare, rescale_to_bones, root_translation
+from torchcap.pose.estimate import param_scales
+from torchcap.pose.windows import blend_weights
 from torchcap.rig.skeleton import Skeleton
 
 CAM = Camera.from_fov(640, 480, 55.0)
