@@ -149,8 +149,40 @@ def _take(obj: _T, tensors: Mapping[str, torch.Tensor], index: torch.Tensor) -> 
     return out
 
 
+_TermT = TypeVar("_TermT", bound="_Term")
+
+
+class _Term:
+    """What the terms of a :class:`Problem` share: slicing their per-problem tensors."""
+
+    name: str
+
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """The term's per-problem tensors by field name (leading batch dimension ``B``)."""
+        raise NotImplementedError
+
+    def select(self: _TermT, rows: torch.Tensor, batch_size: int | None = None) -> _TermT:
+        """The term for the problems ``rows`` of the batch.
+
+        Args:
+            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
+            batch_size: ``B``, checked against the per-problem tensors
+                (:meth:`per_problem`); taken from them when ``None``.
+
+        Returns:
+            The term with each per-problem tensor sliced from ``(B, ...)`` to
+            ``(K, ...)``; the term itself when it has none. Shared fields stay shared.
+
+        Raises:
+            ShapeError: On a bad ``rows`` or a batch size mismatch.
+        """
+        tensors = self.per_problem()
+        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
+        return _take(self, tensors, index)
+
+
 @dataclass(frozen=True, eq=False)
-class ResidualBlock:
+class ResidualBlock(_Term):
     """``R`` residual rows computed together; row ``i`` depends on ``x[:, indices[i]]``.
 
     The weighted residual is ``sqrt_weight * fn(x[:, indices])``, shape ``(B, R, m)``.
@@ -223,28 +255,10 @@ class ResidualBlock:
         w = _batched(self.sqrt_weight, 3)
         return {} if w is None else {"sqrt_weight": w}
 
-    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> ResidualBlock:
-        """The block for the problems ``rows`` of the batch.
-
-        Args:
-            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
-            batch_size: ``B``, checked against the per-problem tensors; taken from
-                them when ``None``.
-
-        Returns:
-            The block with a per-problem ``sqrt_weight (B, R, m)`` sliced to
-            ``(K, R, m)``; the block itself when it has no per-problem tensor.
-
-        Raises:
-            ShapeError: On a bad ``rows`` or a batch size mismatch.
-        """
-        tensors = self.per_problem()
-        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
-        return _take(self, tensors, index)
 
 
 @dataclass(frozen=True, eq=False)
-class LinearResidual:
+class LinearResidual(_Term):
     """``r = sqrt_weight * (x @ matrix.T - target)``: a linear term, shape ``(B, m)``.
 
     Attributes:
@@ -279,23 +293,6 @@ class LinearResidual:
         t = _batched(self.target, 2)
         return {} if t is None else {"target": t}
 
-    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> LinearResidual:
-        """The term for the problems ``rows`` of the batch.
-
-        Args:
-            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
-            batch_size: ``B``, checked against ``target``; taken from it when ``None``.
-
-        Returns:
-            The term with a per-problem ``target (B, m)`` sliced to ``(K, m)``; the
-            term itself when ``target`` is shared. ``matrix`` is always shared.
-
-        Raises:
-            ShapeError: On a bad ``rows`` or a batch size mismatch.
-        """
-        tensors = self.per_problem()
-        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
-        return _take(self, tensors, index)
 
     def residual(self, x: torch.Tensor) -> torch.Tensor:
         """Weighted residual ``(B, m)`` at ``x (B, N)``."""
@@ -330,7 +327,7 @@ class LinearResidual:
 
 
 @dataclass(frozen=True, eq=False)
-class SubspaceResidual:
+class SubspaceResidual(_Term):
     """``r = sqrt_weight * (I - V V^T)(x - target)``: the part of ``x`` outside ``span(V)``.
 
     A linear term whose ``J^T J = w^2 (I - V V^T)`` is a scaled identity minus a
@@ -377,23 +374,6 @@ class SubspaceResidual:
         t = _batched(self.target, 2)
         return {} if t is None else {"target": t}
 
-    def select(self, rows: torch.Tensor, batch_size: int | None = None) -> SubspaceResidual:
-        """The term for the problems ``rows`` of the batch.
-
-        Args:
-            rows: Bool mask ``(B,)`` or integer index ``(K,)`` (see :func:`batch_index`).
-            batch_size: ``B``, checked against ``target``; taken from it when ``None``.
-
-        Returns:
-            The term with a per-problem ``target (B, N)`` sliced to ``(K, N)``; the
-            term itself when ``target`` is shared. ``basis`` is always shared.
-
-        Raises:
-            ShapeError: On a bad ``rows`` or a batch size mismatch.
-        """
-        tensors = self.per_problem()
-        index = batch_index(rows, _batch_size(tensors, batch_size, f"{self.name}."))
-        return _take(self, tensors, index)
 
     def _v(self, like: torch.Tensor) -> torch.Tensor:
         key = (like.dtype, like.device)
