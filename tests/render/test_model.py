@@ -80,3 +80,30 @@ def test_chunks_and_bad_input(template: Template) -> None:
     bad[1, 4] = float("inf")
     with pytest.raises(ShapeError, match="params of frame 1 are not finite"):
         ModelRenderer(template, cam, bad)
+
+
+def test_views_without_normals_cover_the_same_pixels(template: Template) -> None:
+    cam = Camera.from_fov(W, H, 60.0)
+    params = _params(2)
+    params[1, 5] = 0.4
+    shaded = ModelRenderer(template, cam, params)
+    plain = ModelRenderer(template, cam, params, normals=False)
+    for i in range(2):
+        a, b = shaded.view(i), plain.view(i)
+        assert a.normals is not None and a.normals.shape == a.vertices.shape
+        assert b.normals is None
+        torch.testing.assert_close(b.vertices, a.vertices, rtol=0, atol=0)
+        np.testing.assert_array_equal(b.mask(), a.mask())
+
+
+def test_only_the_latest_view_keeps_its_rasterisation(template: Template) -> None:
+    cam = Camera.from_fov(W, H, 60.0)
+    renderer = ModelRenderer(template, cam, _params(2))
+    first = renderer.view(0)
+    m0 = first.mask()
+    assert first.fragments is not None and renderer.rasterised == 1
+    renderer.view(1).mask()
+    assert renderer.rasterised == 2
+    assert first._frags is None  # released when the pass moved on
+    np.testing.assert_array_equal(renderer.view(0).mask(), m0)  # made again, and counted
+    assert renderer.rasterised == 3

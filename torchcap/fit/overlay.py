@@ -224,6 +224,7 @@ class OverlayConsumer:
     """``overlay.mp4``: the shaded template and skeleton of each frame's view, drawn."""
 
     label = "overlay"
+    needs_normals = True
 
     def __init__(self, state: FitState) -> None:
         self.state = state

@@ -131,6 +131,7 @@ class SilhouetteConsumer:
     """
 
     label = "silhouette"
+    needs_normals = False
 
     def __init__(self, state: FitState, resume_key: str | None) -> None:
         self.state, self.key = state, resume_key

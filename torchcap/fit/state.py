@@ -120,6 +120,9 @@ class FrameConsumer(Protocol):
     label: str
     """Its key in :attr:`FitState.timings`."""
 
+    needs_normals: bool
+    """Whether it shades the views (the renderer then skins the vertex normals too)."""
+
     def open(self, stack: contextlib.ExitStack) -> None:
         """Open writers on ``stack`` (closed, atomically, when the pass ends)."""
 
@@ -169,7 +172,8 @@ def frame_pass(state: FitState, consumers: Sequence[FrameConsumer], label: str) 
     n = state.num_frames
     renderer = None
     if state.params is not None and state.template is not None:
-        renderer = ModelRenderer(state.template, state.camera, state.params)
+        renderer = ModelRenderer(state.template, state.camera, state.params,
+                                 normals=any(c.needs_normals for c in consumers))
     bar = Progress(n, label, enabled=not state.quiet)
     spent = dict.fromkeys([c.label for c in consumers] + ["read", "render"], 0.0)
     count = 0

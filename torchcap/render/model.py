@@ -9,7 +9,8 @@ template is skinned and rasterised once per frame and pose:
   ``(N, 33)``; :meth:`ModelRenderer.view` poses :data:`POSE_CHUNK` frames at a
   time (skinned vertices, normals, joints and their projections) and keeps
   the views of the current chunk, so consumers of one pass over the frames
-  share them;
+  share them; only the latest view's rasterisation is kept (a 1080p crop's
+  fragments take ~12 MB);
 * :class:`ModelView` rasterises its frame on first use of
   :attr:`ModelView.fragments`, inside the pixel box of the projection
   (:func:`~torchcap.render.rasterize.projected_box`), and gives the face ids,
@@ -49,7 +50,8 @@ class ModelView:
     Attributes:
         index: The frame.
         vertices: Skinned vertices ``(V, 3)``, the template's dtype.
-        normals: Unit vertex normals ``(V, 3)``.
+        normals: Unit vertex normals ``(V, 3)``, or ``None`` when the renderer
+            was asked for none.
         joints: Joint positions ``(16, 3)``, the camera's dtype.
         joints2d: Projected joints ``(16, 2)``, pixels (with lens distortion).
         faces: The template's triangles ``(F, 3)``.
@@ -59,7 +61,7 @@ class ModelView:
 
     index: int
     vertices: torch.Tensor
-    normals: torch.Tensor
+    normals: torch.Tensor | None
     joints: torch.Tensor
     joints2d: torch.Tensor
     faces: torch.Tensor
@@ -94,6 +96,10 @@ class ModelView:
         self._render()
         return self._frags
 
+    def release(self) -> None:
+        """Drop the rasterisation (it is made again, and counted, if asked for once more)."""
+        self._done, self._box, self._frags = False, None, None
+
     def mask(self) -> np.ndarray:
         """The model mask ``M``: coverage of the full frame, bool ``(H, W)``."""
         out = np.zeros((self.camera.height, self.camera.width), dtype=bool)
@@ -125,13 +131,15 @@ class ModelRenderer:
         template: The actor template.
         camera: The camera (views and masks have its size).
         params: Pose parameters ``(N, 33)``, camera frame.
+        normals: Skin the vertex normals too (for shading; masks, depth and
+            outlines do not need them, and skinning them costs ~25x the vertices).
 
     Raises:
         ShapeError: If ``params`` is not ``(N, 33)`` or not finite.
     """
 
     def __init__(self, template: Template, camera: Camera,
-                 params: torch.Tensor | np.ndarray) -> None:
+                 params: torch.Tensor | np.ndarray, *, normals: bool = True) -> None:
         p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
         if p.dim() != 2 or p.shape[1] != NUM_PARAMS:
             raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
@@ -139,10 +147,12 @@ class ModelRenderer:
             frame = int(torch.nonzero(~torch.isfinite(p).all(1))[0, 0])
             raise ShapeError(f"params of frame {frame} are not finite (NaN or inf); fix the motion")
         self.template, self.camera, self.params = template, camera, p.detach()
+        self.normals = normals
         self.rasterised = 0
         """Rasterisations so far (one per frame and pose when consumers share the views)."""
         self._start = -1
         self._views: list[ModelView] = []
+        self._current: ModelView | None = None
 
     def __len__(self) -> int:
         return int(self.params.shape[0])
@@ -158,17 +168,25 @@ class ModelRenderer:
         start = i - i % POSE_CHUNK
         if start != self._start:
             self._pose(start)
-        return self._views[i - start]
+        view = self._views[i - start]
+        if self._current is not None and self._current is not view:
+            self._current.release()  # one frame's rasterisation alive at a time
+        self._current = view
+        return view
 
     def _pose(self, start: int) -> None:
         t = self.template
         chunk = self.params[start : start + POSE_CHUNK].to(t.vertices.dtype)
         with torch.no_grad():
-            verts, normals = t.pose_with_normals(chunk)
+            if self.normals:
+                verts, normals = t.pose_with_normals(chunk)
+            else:
+                verts, normals = t.pose(chunk), None
             joints = t.skeleton(chunk).joints.to(self.camera.K.dtype)
             joints2d = self.camera.project(joints)
         self._start = start
-        self._views = [ModelView(start + c, verts[c], normals[c], joints[c], joints2d[c],
+        self._views = [ModelView(start + c, verts[c], None if normals is None else normals[c],
+                                 joints[c], joints2d[c],
                                  t.faces, self.camera, self)
                        for c in range(int(chunk.shape[0]))]
 

@@ -186,7 +186,7 @@ def model_masks(
     Raises:
         ShapeError: If ``params`` is not ``(N, 33)`` or not finite.
     """
-    renderer = ModelRenderer(template, camera, params)
+    renderer = ModelRenderer(template, camera, params, normals=False)
     for i in range(len(renderer)):
         yield frame_masks(renderer.view(i), config)
 
