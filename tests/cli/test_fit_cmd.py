@@ -159,6 +159,8 @@ def test_fit_end_to_end_on_synth(tmp_path: Path, real_models: Path,
     assert "running the detector" in cap.err and "12 frames 320x240" in cap.out
     assert "detect [" in cap.err and "pose [" in cap.err and "overlay [" in cap.err
     assert "detections detected" in cap.out and "files: " in cap.out
+    # detection keeps the frames for the overlay's pass: one decode of the video
+    assert "the input decoded in 1 pass(es)" in cap.out
     for name in FIVE_FILES:
         assert (fit / name).is_file(), name
     assert not [p for p in fit.iterdir() if ".tmp" in p.name]

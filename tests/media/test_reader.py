@@ -79,3 +79,12 @@ def test_open_images_once_and_bad_input(tmp_path: Path) -> None:
     with pytest.raises(InputFileError, match="no such video file"):
         FrameReader.open(video=tmp_path / "missing.mp4")
     assert isinstance(ImageFrames(tmp_path), FrameSource)
+
+
+def test_a_last_pass_keeps_nothing() -> None:
+    Counted.opened = 0
+    reader = FrameReader(Counted, budget_bytes=1 << 20)
+    reader.keep = False
+    assert _values(reader) == [0, 1, 2] and not reader.cached
+    reader.keep = True
+    assert _values(reader) == [0, 1, 2] and reader.cached and reader.decodes == 2

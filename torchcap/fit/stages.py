@@ -144,9 +144,12 @@ def run_stages(state: FitState, stages: Sequence[Stage], *, overlay: bool = True
     """
     last_pose = max((k for k, s in enumerate(stages) if "params" in s.produces), default=-1)
     host = next((k for k, s in enumerate(stages) if s.frame_pass and k > last_pose), None)
+    trailing = overlay and host is None  # the overlay walks the frames after the stages
     drawn = False
     for k, stage in enumerate(stages):
         _check_fields(stage, state, stage.reads, "reads")
+        # keep the decoded frames only for a pass that follows
+        state.reader.keep = trailing or any("reader" in s.reads for s in stages[k + 1:])
         extra: list[FrameConsumer] = []
         if overlay and k == host and state.params is not None:
             extra.append(OverlayConsumer(state))
@@ -158,6 +161,7 @@ def run_stages(state: FitState, stages: Sequence[Stage], *, overlay: bool = True
                                          + time.perf_counter() - t0)
         _check_fields(stage, state, stage.produces, "did not produce")
     if overlay and not drawn and state.params is not None and state.template is not None:
+        state.reader.keep = False
         frame_pass(state, [OverlayConsumer(state)], "overlay")
 
 

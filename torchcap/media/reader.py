@@ -5,9 +5,11 @@ A ``torchcap fit`` or ``torchcap segment`` run opens its input once, as a
 video, or a folder of images); while the decoded frames fit the memory budget
 (``runtime.frame_cache_mb``, :data:`DEFAULT_BUDGET_MB` MiB by default: 300
 frames of 1080p take 1.8 GiB) it keeps them, and later passes are served from
-memory. A clip larger than the budget is streamed: each later pass opens the
-file again and decodes it anew (the kept frames are dropped as soon as the
-budget is passed). :attr:`FrameReader.decodes` counts the passes that read the
+memory. Keeping costs about what a decode does (fresh pages for every frame), so
+the run sets :attr:`FrameReader.keep` off for its last pass over the frames. A
+clip larger than the budget is streamed: each later pass opens the file again
+and decodes it anew (the kept frames are dropped as soon as the budget is
+passed). :attr:`FrameReader.decodes` counts the passes that read the
 file.
 
 Example:
@@ -136,6 +138,8 @@ class FrameReader(FrameSource):
         self.info = SourceInfo(src.name, src.width, src.height, src.fps, src.count, exact_count,
                                fingerprint or {})
         self._frames: list[np.ndarray] | None = None
+        self.keep = True
+        """Keep a decoding pass's frames (within the budget) for a later pass."""
         self.decodes = 0
         """Passes that decoded the input from the file (1 while the frames fit the budget)."""
 
@@ -180,7 +184,7 @@ class FrameReader(FrameSource):
         source = self._source if self._source is not None else self._open()
         self._source = None
         self.decodes += 1
-        keep: list[np.ndarray] | None = [] if self.budget_bytes > 0 else None
+        keep: list[np.ndarray] | None = [] if self.budget_bytes > 0 and self.keep else None
         used = 0
         complete = False
         try:
