@@ -37,6 +37,24 @@ silhouette:                # GrabCut with motion cues (stage 4)
   person_prob_weight: 30.0 # unary -w log p from the detector's person probability (0 = off)
   max_crop_px: 540         # crops taller than this are segmented at this many rows (0 = never)
 
+refine:                    # silhouette pose refinement (stage 5, --stages ...,refine)
+  icp_iterations: 3        # ICP rounds: render the outline, match it, solve (paper: re-render each round)
+  max_iterations: 3        # LM iterations per ICP round
+  ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
+  normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
+  matcher: kdtree          # correspondence search: kdtree (scipy, per frame) or brute (exact, batched)
+  max_distance: 0.06       # reject matches farther than this fraction of the person's height in pixels
+  w_stab: 100.0            # weight of E_stab (metres^2, joints to the batch pose) against E_con (pixels^2)
+  stab_depth: 1.0          # E_stab weight of a depth shift of the whole body (1 = the paper; 0.1 measured worse)
+  wd: 100.0                # weight of the DCT null-space penalty, refined inside the pose windows
+  huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
+  min_matches: 30          # a frame with fewer matches keeps its batch pose (status few_matches)
+  border_px: 2             # silhouette points this close to the image border are never matched
+  render_scale: 0.35       # resolution of the coverage that picks the outline vertices
+  max_outline: 300         # outline vertices per frame, thinned evenly (0 = all)
+  max_shift_m: 0.3         # a frame whose joints move more than this (mean, metres) keeps its batch pose
+  resegment: true          # extract the silhouettes again from the refined pose (paper)
+
 solver:                    # Levenberg-Marquardt defaults of every stage (each sets its own
                            # iteration cap and cost tolerance, e.g. pose.max_iterations, pose.ftol)
   initial_damping: 1.0e-3  # starting damping lambda

@@ -42,7 +42,7 @@ def test_unknown_keys_list_valid_ones(tmp_path):
         load_config(overrides=["pose.windw=3"])
     with pytest.raises(
         ConfigError,
-        match=r"unknown config key .posx.; valid keys: camera, pose, silhouette, solver, runtime",
+        match=r"unknown config key .posx.; valid keys: camera, pose, silhouette, refine, solver, runtime",
     ):
         load_config(overrides=["posx.window=3"])
     f = tmp_path / "c.yaml"
@@ -66,10 +66,26 @@ def test_bad_values(tmp_path):
         load_config(overrides=["pose.wd=-1"])
     with pytest.raises(ConfigError, match="runtime.frame_cache_mb must be >= 0"):
         load_config(overrides=["runtime.frame_cache_mb=-1"])
-    for gone in ("surface.graph_nodes=5", "refine.w_stab=1", "template.height=1.8",
+    for gone in ("surface.graph_nodes=5", "refine.graph_nodes=1", "template.height=1.8",
                  "solver.ftol=1e-9"):  # read by no code: removed (pose.ftol is the pose's)
         with pytest.raises(ConfigError, match="unknown config key"):
             load_config(overrides=[gone])
+    for bad, message in (("refine.icp_iterations=0", "refine.icp_iterations must be at least 1"),
+                         ("refine.max_iterations=0", "refine.max_iterations must be at least 1"),
+                         ("refine.normal_angle_deg=200", "refine.normal_angle_deg must be in"),
+                         ("refine.matcher=octree", "refine.matcher must be kdtree or brute"),
+                         ("refine.max_distance=0", "refine.max_distance must be positive"),
+                         ("refine.stab_depth=2", "refine.stab_depth must be in"),
+                         ("refine.huber_px=0", "refine.huber_px must be positive"),
+                         ("refine.min_matches=0", "refine.min_matches must be at least 1"),
+                         ("refine.border_px=-1", "refine.border_px must be >= 0"),
+                         ("refine.render_scale=0", "refine.render_scale must be in"),
+                         ("refine.max_outline=-1", "refine.max_outline must be >= 0"),
+                         ("refine.max_shift_m=0", "refine.max_shift_m must be positive"),
+                         ("refine.w_stab=-1", "refine.w_stab must be non-negative"),
+                         ("refine.resegment=3", "refine.resegment must be")):
+        with pytest.raises(ConfigError, match=message):
+            load_config(overrides=[bad])
     with pytest.raises(ConfigError, match="pose.swap_cost must be non-negative"):
         load_config(overrides=["pose.swap_cost=-0.1"])
     with pytest.raises(ConfigError, match="section.key=value"):

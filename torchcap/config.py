@@ -77,6 +77,28 @@ class SilhouetteConfig:
 
 
 @dataclass(frozen=True)
+class RefineConfig:
+    """Silhouette pose refinement (stage 5); see torchcap.refine and docs/conventions.md."""
+
+    icp_iterations: int = 3
+    max_iterations: int = 3
+    ftol: float = 1e-3
+    normal_angle_deg: float = 45.0
+    matcher: str = "kdtree"
+    max_distance: float = 0.06
+    w_stab: float = 100.0
+    stab_depth: float = 1.0
+    wd: float = 100.0
+    huber_px: float = 3.0
+    min_matches: int = 30
+    border_px: int = 2
+    render_scale: float = 0.35
+    max_outline: int = 300
+    max_shift_m: float = 0.3
+    resegment: bool = True
+
+
+@dataclass(frozen=True)
 class SolverConfig:
     """Levenberg-Marquardt defaults of every stage's solves (:func:`lm_config`).
 
@@ -103,6 +125,7 @@ class Config:
     camera: CameraConfig = field(default_factory=CameraConfig)
     pose: PoseConfig = field(default_factory=PoseConfig)
     silhouette: SilhouetteConfig = field(default_factory=SilhouetteConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
@@ -124,6 +147,20 @@ class Config:
         _require(p.swap_cost >= 0.0, "pose.swap_cost must be non-negative (0 turns it off)")
         check_e3d_align(p.e3d_align)
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
+        r = self.refine
+        _require(r.icp_iterations >= 1, "refine.icp_iterations must be at least 1")
+        _require(r.max_iterations >= 1, "refine.max_iterations must be at least 1")
+        _require(0.0 <= r.normal_angle_deg <= 180.0, "refine.normal_angle_deg must be in [0, 180]")
+        _require(r.matcher in ("kdtree", "brute"), "refine.matcher must be kdtree or brute")
+        _require(r.max_distance > 0.0, "refine.max_distance must be positive (a fraction of "
+                 "the person's height in pixels)")
+        _require(0.0 <= r.stab_depth <= 1.0, "refine.stab_depth must be in [0, 1]")
+        _require(r.huber_px > 0.0, "refine.huber_px must be positive")
+        _require(r.min_matches >= 1, "refine.min_matches must be at least 1")
+        _require(r.border_px >= 0, "refine.border_px must be >= 0")
+        _require(0.0 < r.render_scale <= 1.0, "refine.render_scale must be in (0, 1]")
+        _require(r.max_outline >= 0, "refine.max_outline must be >= 0 (0 = every outline vertex)")
+        _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.runtime.frame_cache_mb >= 0.0,
                  "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")

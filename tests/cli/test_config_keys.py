@@ -1,11 +1,12 @@
 """Every key of configs/default.yaml reaches the code it configures.
 
-One ``torchcap fit --stages pose,silhouette`` of a short synthetic clip sets a changed
+One ``torchcap fit --stages refine`` of a short synthetic clip sets a changed
 value for every key with ``--set``. While it runs, each config section records every read
 of its fields with the module that read it; the solver defaults are caught where the pose
 stage hands them to Levenberg-Marquardt. Each key must be read with its changed value by
 the code of its section: ``pose`` keys inside ``torchcap.pose``, ``silhouette`` keys inside
-``torchcap.silhouette``, the camera and runtime keys where ``fit`` builds the camera and the
+``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
+the refine stage), the camera and runtime keys where ``fit`` builds the camera and the
 reader, the ``solver`` keys in the LM options of the pose stage's solves.
 """
 
@@ -28,9 +29,15 @@ CONSUMERS = {
     "camera": "torchcap.fit.inputs",  # resolve_camera
     "pose": "torchcap.pose",
     "silhouette": "torchcap.silhouette",
+    "refine": "torchcap.refine",
     "runtime": "torchcap.fit.inputs",  # open_reader -> FrameReader's budget
 }
 """Where each section's keys must be read (a module or a package prefix)."""
+
+KEY_CONSUMERS = {
+    "refine.resegment": "torchcap.fit",  # the refine stage's second silhouette pass
+}
+"""Keys read outside their section's package."""
 
 SPIED = ("solver",)
 """Sections checked at the LM call instead (``dataclasses.asdict`` reads them)."""
@@ -42,6 +49,9 @@ CHANGED: dict[str, Any] = {
     "pose.dct_k": 6,
     "silhouette.max_crop_px": 100,  # below the clip's crop height, so the reduced path runs
     "runtime.frame_cache_mb": 64.0,
+    "refine.matcher": "brute",
+    "refine.stab_depth": 0.5,  # in [0, 1]
+    "refine.min_matches": 5,  # the 320x240 clip's outlines are short
 }
 """Changed values where ``x * 1.25`` or ``x + 1`` would not exercise the key."""
 
@@ -109,7 +119,7 @@ def test_every_key_reaches_its_consumer(tmp_path: Path, monkeypatch: pytest.Monk
     # no --intrinsics: the camera comes from camera.fov_deg
     argv = ["fit", "--video", str(syn / "video.mp4"), "--template", str(syn / "template.npz"),
             "--out", str(tmp_path / "F"),
-            "--stages", "pose,silhouette", "--quiet", *sets]
+            "--stages", "refine", "--quiet", *sets]
     assert main(argv) == 0, capsys.readouterr().err
     monkeypatch.undo()  # stop recording; the written config must hold every changed value
     assert load_config(tmp_path / "F" / "config.yaml").to_dict() == {
@@ -120,7 +130,7 @@ def test_every_key_reaches_its_consumer(tmp_path: Path, monkeypatch: pytest.Monk
             if not lm_configs or any(getattr(c, key) != value for c in lm_configs):
                 missing.append(f"{section}.{key}: not in the pose stage's LM options")
             continue
-        where = CONSUMERS[section]
+        where = KEY_CONSUMERS.get(f"{section}.{key}", CONSUMERS[section])
         if not any(s == section and k == key and v == value
                    and (m == where or m.startswith(where + "."))
                    for s, k, v, m in reads):

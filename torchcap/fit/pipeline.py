@@ -13,7 +13,9 @@ file                what
 ==================  =========================================================
 ``detections.npz``  the detection cache (with ``detections.key.json``)
 ``motion.npz``      docs/formats.md ``motion.npz`` (camera frame) plus the
-                    per-frame energies ``e2d``, ``e3d``, ``ed`` and ``use3d``
+                    per-frame energies ``e2d``, ``e3d``, ``ed`` and ``use3d``;
+                    with ``refine`` the refined pose, the batch pose beside it
+                    (``params_batch``) and ``refine_*`` per frame
 ``motion.bvh``      :func:`~torchcap.io.bvh.write_bvh` (y-up)
 ``overlay.mp4``     the final pose's template and skeleton over the frames
                     (:mod:`torchcap.fit.overlay`)
@@ -21,6 +23,9 @@ file                what
                     ``silhouettes.npz`` (:mod:`torchcap.fit.silhouette_stage`)
 ``silhouettes.mp4`` with the silhouette stage: the silhouette contours over
                     the frames
+``silhouettes_batch.npz`` with ``refine`` (``refine.resegment``): the batch
+                    pose's silhouettes; ``silhouettes.npz`` is then the
+                    refined pose's (:mod:`torchcap.fit.refine_stage`)
 ``config.yaml``     the resolved configuration (every section)
 ==================  =========================================================
 """
@@ -50,6 +55,7 @@ from torchcap.fit.inputs import (
     resolve_camera,
 )
 from torchcap.fit.outdir import OutputDir
+from torchcap.fit.refine_stage import SILHOUETTES_BATCH_NAME
 from torchcap.fit.stages import STAGES, make_stages, parse_stages, parse_stages_raw, run_stages
 from torchcap.fit.state import (
     BVH_NAME,
@@ -63,7 +69,7 @@ from torchcap.fit.state import (
 )
 
 OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, BVH_NAME, OVERLAY_NAME, SILHOUETTES_NAME,
-                SILHOUETTE_VIDEO_NAME, CONFIG_NAME, KEY_NAME)
+                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, CONFIG_NAME, KEY_NAME)
 """Every file ``torchcap fit`` writes into its output folder (besides the manifest)."""
 
 

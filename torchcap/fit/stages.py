@@ -24,9 +24,12 @@ stage      requires     produces                         files
 detect     (none)       detections                       detections.npz, detections.key.json
 pose       detect       template, params, motion         motion.npz, motion.bvh
 silhouette pose         silhouettes                      silhouettes.npz, silhouettes.mp4
+refine     silhouette   params, refinement, silhouettes  motion.npz, motion.bvh,
+                                                         silhouettes_batch.npz, silhouettes.npz,
+                                                         silhouettes.mp4
 ========== ============ ================================ =====================================
 
-``refine`` and ``surface`` are planned (:data:`PLANNED`): named in
+``surface`` is planned (:data:`PLANNED`): named in
 ``--stages`` they are refused with a one-line error until they land. A new
 stage is a ``Stage`` subclass in a module of its own, added to
 :data:`STAGE_TYPES` in pipeline order (docs/architecture.md).
@@ -42,17 +45,17 @@ from torchcap.errors import ConfigError, ShapeError
 from torchcap.fit.detect_stage import DetectStage, need_segmentation
 from torchcap.fit.overlay import OverlayConsumer
 from torchcap.fit.pose_stage import PoseStage
+from torchcap.fit.refine_stage import RefineStage
 from torchcap.fit.silhouette_stage import SilhouetteStage
 from torchcap.fit.state import FitState, FrameConsumer, Stage, frame_pass
 
 PLANNED: dict[str, str] = {
-    "refine": "silhouette pose refinement (stage 5)",
     "surface": "non-rigid surface refinement (stage 6)",
 }
 """Stages ``--stages`` knows but that are not implemented yet, with what they will do."""
 
 
-STAGE_TYPES: tuple[type[Stage], ...] = (DetectStage, PoseStage, SilhouetteStage)
+STAGE_TYPES: tuple[type[Stage], ...] = (DetectStage, PoseStage, SilhouetteStage, RefineStage)
 """The implemented stages, in pipeline order."""
 
 STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TYPES)
@@ -135,15 +138,15 @@ def run_stages(state: FitState, stages: Sequence[Stage], *, overlay: bool = True
     """Run ``stages`` in order on ``state``, timing each; draw the overlay of the final pose.
 
     The overlay (``overlay=True`` and a pose at the end) joins the first frame
-    pass after the last stage that produces ``params``, or walks the frames
-    alone after the stages.
+    pass from the last stage that produces ``params`` on (that stage's own pass
+    renders its new pose), or walks the frames alone after the stages.
 
     Raises:
         TorchcapError: From the stages; ShapeError if a stage's declared reads
             are not set before it runs, or its products after.
     """
     last_pose = max((k for k, s in enumerate(stages) if "params" in s.produces), default=-1)
-    host = next((k for k, s in enumerate(stages) if s.frame_pass and k > last_pose), None)
+    host = next((k for k, s in enumerate(stages) if s.frame_pass and k >= last_pose), None)
     trailing = overlay and host is None  # the overlay walks the frames after the stages
     drawn = False
     for k, stage in enumerate(stages):
@@ -172,6 +175,8 @@ def make_stages(names: Sequence[str], config: Config) -> list[Stage]:
     for name in names:
         if name == "detect":
             out.append(DetectStage(segmentation=need_segmentation(config, names)))
+        elif name == "refine":
+            out.append(RefineStage(resegment=config.refine.resegment))
         else:
             out.append(by_name[name]())
     return out

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 import torch
@@ -35,6 +35,9 @@ from torchcap.progress import Progress
 from torchcap.render.model import ModelRenderer, ModelView
 from torchcap.rig.template import Template
 from torchcap.silhouette.stage import SilhouetteResult
+
+if TYPE_CHECKING:
+    from torchcap.refine.refine import RefineResult
 
 MOTION_NAME = "motion.npz"
 BVH_NAME = "motion.bvh"
@@ -71,7 +74,8 @@ class FitState:
         valid: ``(N,)`` bool: frames with a detected person.
         model_masks: Given model masks ``(N, H, W)`` replacing the rendered
             template's ``M`` (``torchcap segment --model-masks``).
-        silhouettes: The silhouettes.
+        silhouettes: The silhouettes (the refined pose's once ``refine`` re-extracts them).
+        refinement: The refine stage's result (refined and batch poses, figures).
         files: Files written, in order.
         timings: Seconds per stage and per part of a frame pass.
         cache_used: Whether the detections came from the cache.
@@ -96,6 +100,7 @@ class FitState:
     valid: np.ndarray | None = None
     model_masks: np.ndarray | None = None
     silhouettes: SilhouetteResult | None = None
+    refinement: RefineResult | None = None
     files: list[Path] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     cache_used: bool = False
@@ -147,7 +152,8 @@ class Stage:
     produces: ClassVar[tuple[str, ...]] = ()
     files: ClassVar[tuple[str, ...]] = ()
     frame_pass: ClassVar[bool] = False
-    """Whether the stage walks the frames over the rendered views of ``params``."""
+    """Whether the stage walks the frames over the rendered views of ``params`` (a stage
+    that produces ``params`` and walks the frames renders its new ``params``)."""
 
     def key(self, state: FitState) -> str | None:
         """The checkpoint key of this stage's results (``None``: no checkpoint)."""

@@ -144,6 +144,69 @@ def rasterize(
     return Fragments(*(torch.stack(parts) for parts in zip(*outs, strict=True)))
 
 
+def coverage_depth(
+    vertices_cam: torch.Tensor,
+    faces: torch.Tensor,
+    camera: Camera,
+    *,
+    near: float = DEFAULT_NEAR,
+    cull_backfaces: bool = False,
+    max_candidates: int = DEFAULT_MAX_CANDIDATES,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Coverage and nearest depth of ``B`` posed copies of a mesh, in one scan for all images.
+
+    The same coverage test and perspective-correct depth as :func:`rasterize`,
+    without face indices or barycentrics, and with the triangles of every image
+    scanned together (no loop over images): for consumers that need only which
+    pixels a mesh covers and how near it is (silhouette outlines), where the
+    per-image overhead of :func:`rasterize` would dominate at low resolution.
+
+    Args:
+        vertices_cam: Camera-frame vertices ``(B, V, 3)``.
+        faces: Triangles ``(F, 3)``.
+        camera: The camera (pinhole ``K`` and size).
+        near: Near-plane depth, metres; faces are clipped at it.
+        cull_backfaces: Drop faces turned away from the camera.
+        max_candidates: Chunk size in candidate pixels.
+
+    Returns:
+        ``mask (B, H, W)`` bool and ``depth (B, H, W)`` (``+inf`` for background,
+        the dtype of ``vertices_cam``).
+
+    Raises:
+        ShapeError: If a shape, dtype or value is invalid.
+    """
+    if not isinstance(vertices_cam, torch.Tensor) or vertices_cam.dim() != 3 \
+            or vertices_cam.shape[-1] != 3:
+        got = tuple(vertices_cam.shape) if isinstance(vertices_cam, torch.Tensor) else "?"
+        raise ShapeError(f"vertices_cam must have shape (B, V, 3), got {got}")
+    check_floating(vertices_cam, "vertices_cam")
+    check_finite(vertices_cam, "vertices_cam")
+    faces = _checked_faces(faces, vertices_cam.shape[-2], vertices_cam.device)
+    if not (isinstance(near, (int, float)) and near > 0):
+        raise ShapeError(f"near must be a positive number of metres, got {near!r}")
+    b, h, w = vertices_cam.shape[0], camera.height, camera.width
+    dev = vertices_cam.device
+    depth = torch.full((b * h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
+    if b and faces.shape[0]:
+        k = camera.K.detach().to(device=dev, dtype=_INTERNAL_DTYPE)
+        tri = vertices_cam.detach().to(_INTERNAL_DTYPE)[:, faces].reshape(-1, 3, 3)
+        ids = torch.arange(tri.shape[0], device=dev)
+        if cull_backfaces:
+            normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            front = (normal * tri[:, 0]).sum(-1) < 0
+            tri, ids = tri[front], ids[front]
+        tri, ids, _ = _clip_near(tri, ids, float(near))
+        z = tri[..., 2]
+        u = k[0, 0] * tri[..., 0] / z + k[0, 2]
+        v = k[1, 1] * tri[..., 1] / z + k[1, 2]
+        pix, frag_z, frag_tri, _ = _scan(u, v, z, h, w, max_candidates)
+        image = torch.div(ids.index_select(0, frag_tri), faces.shape[0], rounding_mode="floor")
+        depth.scatter_reduce_(0, image * (h * w) + pix, frag_z, reduce="amin")
+    depth = depth.view(b, h, w)
+    return torch.isfinite(depth), depth.to(vertices_cam.dtype)
+
+
 def _checked_faces(faces: torch.Tensor, num_vertices: int, device: torch.device) -> torch.Tensor:
     if not isinstance(faces, torch.Tensor):
         raise ShapeError(f"faces must be a torch.Tensor, got {type(faces).__name__}")

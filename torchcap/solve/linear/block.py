@@ -124,7 +124,7 @@ class BlockSolver(LinearSolver):
             utz = torch.einsum("bpdr,bpd->br", u, z)
             eye = torch.eye(r, dtype=uty.dtype, device=uty.device)
             cap = eye + self.s @ uty
-            t, info = torch.linalg.solve_ex(cap, (utz @ self.s.T)[..., None])
+            t, info = solve_each(cap, (utz @ self.s.T)[..., None])
             ok = ok & (info == 0)
             z = z - torch.einsum("bpdr,br->bpd", y, t[..., 0])
         step = z.reshape(b, n)
@@ -133,6 +133,24 @@ class BlockSolver(LinearSolver):
         if free is not None:
             step = torch.where(free, step, torch.zeros_like(step))
         return LinearSolution(step, used, ok)
+
+
+def solve_each(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.linalg.solve_ex(a, b)`` for ``a (B, r, r)``, one problem at a time.
+
+    Batched LU in torch 2.13's CPU build (MKL ``getrf`` in a parallel loop, 2
+    threads) can return a batch element without its pivots, and the solve then
+    fails with "Pivots given to lu_solve must all be greater or equal to 1"
+    (seen for ``B = 2``, ``r = 264``). These ``r x r`` systems are few and
+    small, so they are solved one by one.
+
+    Returns:
+        ``(x (B, r, c), info (B,))`` as ``solve_ex``.
+    """
+    if a.shape[0] <= 1:
+        return torch.linalg.solve_ex(a, b)
+    parts = [torch.linalg.solve_ex(a[i], b[i]) for i in range(a.shape[0])]
+    return torch.stack([x for x, _ in parts]), torch.stack([i for _, i in parts])
 
 
 class _Separable:
@@ -204,7 +222,7 @@ class _Separable:
         uty = g.permute(0, 3, 1, 4, 2).reshape(b, d * k, d * k)
         utz = (self.coef.T @ zf).transpose(1, 2).reshape(b, d * k)  # U^T z
         cap = torch.eye(d * k, dtype=z.dtype, device=z.device) + self.s @ uty
-        t, info = torch.linalg.solve_ex(cap, (utz @ self.s.T)[..., None])
+        t, info = solve_each(cap, (utz @ self.s.T)[..., None])
         ut = self.coef @ t[..., 0].reshape(b, d, k).transpose(1, 2)  # U t, (B, P, d)
         if free is not None:
             ut = torch.where(free, ut, torch.zeros((), dtype=ut.dtype, device=ut.device))

@@ -1,0 +1,144 @@
+"""The ``refine`` stage: silhouette-based pose refinement, then the silhouettes again.
+
+:class:`RefineStage` refines the batch poses against the silhouette stage's
+silhouettes (:func:`~torchcap.refine.refine_pose`), rewrites ``motion.npz``
+and ``motion.bvh`` with the refined pose (the batch pose kept beside it) and,
+with ``refine.resegment`` (the default, as MonoPerfCap does before its
+surface stage), extracts the silhouettes again from the refined model in one
+frame pass: the first ones are kept as ``silhouettes_batch.npz``. The overlay
+video joins that pass, so it shows the refined pose.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import shutil
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchcap.fit.pose_stage import motion_arrays
+from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
+from torchcap.fit.state import (
+    BVH_NAME,
+    MOTION_NAME,
+    SILHOUETTE_VIDEO_NAME,
+    SILHOUETTES_NAME,
+    FitState,
+    FrameConsumer,
+    Stage,
+    frame_pass,
+)
+from torchcap.progress import Progress
+
+SILHOUETTES_BATCH_NAME = "silhouettes_batch.npz"
+"""The silhouettes of the batch pose, kept when the refined pose re-extracts them."""
+
+
+def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:
+    """The ``motion.npz`` arrays of the refined pose, with the batch pose and the figures.
+
+    ``params``, ``joints3d``, ``joints2d`` and ``detector_joints2d`` are the
+    refined pose's; ``params_batch`` and ``joints3d_batch`` the batch stage's;
+    ``refine_cost``, ``refine_cost_batch``, ``refine_matches`` and
+    ``refine_status`` (with ``refine_status_names``) are per frame. The
+    energies ``e2d``, ``e3d`` and ``ed`` stay the batch stage's.
+    """
+    from torchcap.pose.estimate import model_joints
+    from torchcap.refine import STATUS_NAMES
+
+    est = state.motion
+    assert est is not None and state.template is not None
+    params = result.params
+    joints = result.joints3d
+    det = model_joints(state.detections) @ joints
+    refined = dataclasses.replace(est, params=params, joints3d=joints,
+                                  joints2d=state.camera.project(joints),
+                                  detector_joints2d=state.camera.project(det))
+    arrays = motion_arrays(refined, state.template.skeleton, state.camera, state.fps)
+    arrays["params_batch"] = result.params_batch.numpy().astype(np.float64)
+    arrays["joints3d_batch"] = np.asarray(est.joints3d, dtype=np.float64)
+    arrays["refine_cost"] = np.asarray(result.cost, dtype=np.float64)
+    arrays["refine_cost_batch"] = np.asarray(result.cost_batch, dtype=np.float64)
+    arrays["refine_matches"] = np.asarray(result.matches, dtype=np.int64)
+    arrays["refine_status"] = np.asarray(result.status, dtype=np.int8)
+    arrays["refine_status_names"] = np.asarray(STATUS_NAMES)
+    from torchcap.fit.pose_stage import check_finite_frames
+
+    for key in ("params_batch", "refine_cost", "refine_cost_batch"):
+        check_finite_frames(key, arrays[key])
+    return arrays
+
+
+class RefineStage(Stage):
+    """Silhouette ICP of the batch poses; re-extracts the silhouettes from the refined pose."""
+
+    name = "refine"
+    summary = ("silhouette pose refinement: ICP of the model's outline to the silhouettes "
+               "(motion.npz refined, silhouettes.npz extracted again)")
+    requires = ("silhouette",)
+    reads = ("reader", "camera", "template", "motion", "params", "silhouettes")
+    produces = ("params", "refinement", "silhouettes")
+    files = (MOTION_NAME, BVH_NAME, SILHOUETTES_BATCH_NAME, SILHOUETTES_NAME,
+             SILHOUETTE_VIDEO_NAME)
+
+    def __init__(self, resegment: bool = True) -> None:
+        self.resegment = bool(resegment)
+        self.frame_pass = self.resegment  # type: ignore[misc]
+
+    def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
+        """Refine, write the motion, then (``resegment``) segment again with ``extra``."""
+        from torchcap.refine import STATUS_NAMES, refine_pose
+
+        assert state.template is not None and state.params is not None
+        bar = Progress(state.num_frames, "refine", enabled=not state.quiet)
+
+        def step(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.done)
+
+        t0 = time.perf_counter()
+        try:
+            result = refine_pose(state.silhouettes, state.template, state.camera, state.params,
+                                 state.config, valid=state.valid, progress=step)
+        finally:
+            bar.close()
+        arrays = refined_motion_arrays(state, result)
+        t1 = time.perf_counter()
+        with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        from torchcap.io.bvh import write_bvh
+
+        params = torch.as_tensor(arrays["params"])
+        write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
+                  params, state.fps)
+        for name in (MOTION_NAME, BVH_NAME):
+            if state.out.file(name) not in state.files:
+                state.files.append(state.out.file(name))
+        state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t1
+        for part, seconds in result.timings.items():
+            if part != "total":
+                state.timings[f"refine_{part}"] = state.timings.get(f"refine_{part}", 0.0) \
+                    + seconds
+        state.timings["refine"] = state.timings.get("refine", 0.0) + t1 - t0
+        counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
+        kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)
+                         if c and name != "refined")
+        state.say(f"refine: {int(counts[0])} of {len(result.status)} frames refined"
+                  + (f"; batch pose kept: {kept}" if kept else ""))
+        state.params, state.refinement = params, result
+        if not self.resegment:
+            return
+        with state.out.atomic(SILHOUETTES_BATCH_NAME) as tmp:  # silhouettes.npz stays until
+            shutil.copyfile(state.out.file(SILHOUETTES_NAME), tmp)  # the new one replaces it
+        state.files = [f for f in state.files if f.name != SILHOUETTES_NAME]
+        state.files.append(state.out.file(SILHOUETTES_BATCH_NAME))
+        key = SilhouetteStage().key(state)
+        frame_pass(state, [SilhouetteConsumer(state, key), *extra], "resegment")
+
+
+__all__ = ["SILHOUETTES_BATCH_NAME", "RefineStage", "refined_motion_arrays"]

@@ -1,0 +1,126 @@
+"""The image side of silhouette ICP: contour points of the silhouettes and their 2D normals.
+
+:func:`silhouette_contours` traces every silhouette's outer and inner
+contours (:func:`cv2.findContours`, every boundary pixel), estimates the
+outward normal of each contour point from its neighbours along the contour
+and returns them padded to one batch, ``(B, C, ...)``.
+
+Pixel conventions as in docs/conventions.md: pixel centres at integer
+coordinates. A contour pixel is a foreground pixel with a background
+neighbour, so the silhouette's edge lies half a pixel further out along the
+normal; the returned points are moved there.
+
+Points within ``border_px`` of the image border are dropped: there the
+silhouette is cut by the frame, not by the person's outline, and matching the
+model to it would pull the model towards the border.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import torch
+
+from torchcap.errors import ShapeError
+
+DEFAULT_BORDER_PX = 2
+"""Contour points this close to the image border (pixels) are dropped."""
+
+NORMAL_SPAN = 3
+"""The tangent at a contour point joins the points this many steps before and after it."""
+
+MIN_CONTOUR_POINTS = 8
+"""Contours with fewer points (specks of noise) are dropped."""
+
+
+class Contours(NamedTuple):
+    """Contour points of a batch of silhouettes, padded to the longest.
+
+    Attributes:
+        points: ``(B, C, 2)`` float64 pixels ``(u, v)`` on the silhouette's edge.
+        normals: ``(B, C, 2)`` float64 unit outward normals (zero where padded).
+        valid: ``(B, C)`` bool: real points (``False`` for padding and dropped points).
+    """
+
+    points: torch.Tensor
+    normals: torch.Tensor
+    valid: torch.Tensor
+
+    @property
+    def counts(self) -> torch.Tensor:
+        """``(B,)`` int64: the valid points of each frame."""
+        return self.valid.sum(-1)
+
+
+def _frame_contours(mask: np.ndarray, border_px: int, span: int, min_points: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, 2)`` edge points and ``(P, 2)`` outward normals of one bool mask."""
+    h, w = mask.shape
+    found, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    pts, nrm = [], []
+    for c in found:
+        p = c[:, 0, :].astype(np.float64)  # (P, 2) pixel centres, in contour order
+        if len(p) < min_points:
+            continue
+        t = np.roll(p, -span, axis=0) - np.roll(p, span, axis=0)
+        n = np.stack([t[:, 1], -t[:, 0]], -1)
+        length = np.linalg.norm(n, axis=-1, keepdims=True)
+        ok = length[:, 0] > 0
+        n = np.where(ok[:, None], n / np.maximum(length, 1e-12), 0.0)
+        # orient outwards: a step of 2 px along an outward normal leaves the silhouette
+        probe = np.rint(p + 2.0 * n).astype(np.int64)
+        px = np.clip(probe[:, 0], 0, w - 1)
+        py = np.clip(probe[:, 1], 0, h - 1)
+        inside = mask[py, px] & (probe[:, 0] == px) & (probe[:, 1] == py)
+        n = np.where(inside[:, None], -n, n)
+        keep = ok & (p[:, 0] >= border_px) & (p[:, 0] <= w - 1 - border_px) \
+            & (p[:, 1] >= border_px) & (p[:, 1] <= h - 1 - border_px)
+        pts.append(p[keep] + 0.5 * n[keep])
+        nrm.append(n[keep])
+    if not pts:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def silhouette_contours(masks: np.ndarray, *, border_px: int = DEFAULT_BORDER_PX,
+                        span: int = NORMAL_SPAN, min_points: int = MIN_CONTOUR_POINTS
+                        ) -> Contours:
+    """Contour points and outward normals of every silhouette in ``masks``.
+
+    Args:
+        masks: Silhouettes ``(B, H, W)``, bool (or 0/1).
+        border_px: Drop points within this many pixels of the image border.
+        span: Tangent estimate over ``+-span`` contour steps (smooths pixel steps).
+        min_points: Drop contours with fewer points.
+
+    Returns:
+        :class:`Contours`; a frame with an empty silhouette has no valid point.
+
+    Raises:
+        ShapeError: If ``masks`` is not ``(B, H, W)``.
+
+    Example:
+        >>> m = np.zeros((1, 20, 20), bool); m[0, 5:15, 5:15] = True
+        >>> c = silhouette_contours(m)
+        >>> int(c.counts[0]), [round(v, 1) for v in c.points[0, 0].tolist()]
+        (36, [5.0, 4.5])
+    """
+    a = np.asarray(masks)
+    if a.ndim != 3 or a.shape[1] < 1 or a.shape[2] < 1:
+        raise ShapeError(f"masks must have shape (B, H, W), got {a.shape}")
+    if int(border_px) < 0 or int(span) < 1:
+        raise ShapeError(f"border_px must be >= 0 and span >= 1, got {border_px}, {span}")
+    per = [_frame_contours(a[b].astype(bool), int(border_px), int(span), int(min_points))
+           for b in range(a.shape[0])]
+    size = max([1] + [len(p) for p, _ in per])
+    points = np.zeros((a.shape[0], size, 2))
+    normals = np.zeros((a.shape[0], size, 2))
+    valid = np.zeros((a.shape[0], size), dtype=bool)
+    for b, (p, n) in enumerate(per):
+        points[b, : len(p)], normals[b, : len(p)], valid[b, : len(p)] = p, n, True
+    return Contours(torch.from_numpy(points), torch.from_numpy(normals), torch.from_numpy(valid))
+
+
+__all__ = ["DEFAULT_BORDER_PX", "Contours", "silhouette_contours"]

@@ -1,0 +1,156 @@
+"""The refinement energy of one frame, as residual rows for the LM engine.
+
+``E_ref(S_f) = E_con(S_f) + w_stab E_stab(S_f)`` (MonoPerfCap), per frame ``f``:
+
+* ``E_con = (1 / M) sum_k rho([n_k^T (Pi(v_k(S_f)) - s_k)]^2)``: point-to-line
+  distances (pixels) of the matched outline vertices ``v_k`` to the tangent
+  lines of their silhouette points ``s_k`` (normal ``n_k``), under a Huber
+  kernel ``rho``; ``M`` is the mean match count of the frames solved together
+  (one number, so that one kernel threshold in pixels holds for all of them).
+  ``v_k`` is the template's vertex skinned by ``S_f`` with the rig's own
+  linear-blend skinning, evaluated for the matched vertices only
+  (:func:`vertex_bags`), and differentiated by autograd.
+* ``E_stab = (1 / 16) sum_i |J_i(S_f) - J_i(S_f^*)|^2`` (metres^2): the joints
+  stay near the batch pose ``S_f^*``.
+
+Rows are frames: the residual functions map ``y (B, R, 33)`` (scaled
+parameters ``y = Lambda s`` as in the batch stage) to ``(B, R, m)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.functional.kinematics_jacobian import joints_jacobian
+from torchcap.rig.joints import NUM_JOINTS
+from torchcap.rig.skeleton import Skeleton
+from torchcap.rig.template import Template
+from torchcap.solve.jacobians import block_jacobian
+
+
+def dense_bags(template: Template, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """Every vertex's skinning weights folded with its rest position, dense ``(V, 64)``.
+
+    Column ``4 j + c`` holds ``w_vj [x, y, z, 1]_c``, so that the posed vertex is
+    ``bags @ A`` with ``A (64, 3)`` the joints' affine skinning matrices
+    (:func:`skinning_table`).
+    """
+    sk = template.skinning
+    out = torch.zeros(template.num_vertices, 4 * NUM_JOINTS, dtype=dtype)
+    return out.scatter_add_(1, sk.bag_indices, sk.bag_weights.to(dtype))
+
+
+def vertex_bags(bags: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
+    """The rows of :func:`dense_bags` for ``indices (...)``: ``(..., 64)``."""
+    return bags[indices]
+
+
+def skinning_table(transforms: torch.Tensor, inv_rest: torch.Tensor) -> torch.Tensor:
+    """``(..., 16, 4, 4)`` posed transforms to the ``(..., 64, 3)`` table of :func:`dense_bags`."""
+    a = (transforms @ inv_rest.to(transforms))[..., :3, :]  # (..., 16, 3, 4)
+    return a.transpose(-1, -2).reshape(*a.shape[:-3], 4 * NUM_JOINTS, 3)
+
+
+def con_residual(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
+                 inv_scale: torch.Tensor) -> Callable[..., torch.Tensor]:
+    """The ``E_con`` rows ``(B, R, M)``: weighted point-to-line distances of each frame.
+
+    The returned function takes ``y (B, R, 33)`` and the solver's ``args``:
+    ``bags (B, R, M, 64)``, ``targets (B, R, M, 2)``, ``normals (B, R, M, 2)``,
+    ``weight (B, R, M)`` (square-root weights, 0 where unmatched) and the
+    ``E_stab`` reference joints (unused here).
+    """
+
+    def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
+           weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        s = y * inv_scale.to(y)
+        transforms = skeleton.forward_kinematics(s, check=False).transforms
+        verts = bags @ skinning_table(transforms, inv_rest)  # (B, R, M, 3)
+        pix = camera.project(verts)
+        return ((pix - targets) * normals).sum(-1) * weight
+
+    return fn
+
+
+def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
+                 inv_scale: torch.Tensor) -> Callable[..., torch.Tensor] | None:
+    """The Jacobian ``(B, R, M, 33)`` of :func:`con_residual`, by the chain rule through LBS.
+
+    Autograd (forward mode) differentiates the ``(64, 3)`` skinning table of each
+    frame, the one part that depends non-linearly on the pose; each vertex is
+    linear in that table (``bags @ A``), and the pinhole projection and the
+    point-to-line distance are differentiated in closed form. This costs one
+    forward-mode pass over the 16 joints per frame instead of one over every
+    matched vertex. ``None`` for a camera with lens distortion (autograd then
+    differentiates :func:`con_residual` whole).
+    """
+    if camera.has_distortion:
+        return None
+    k = camera.K.double()
+    fx, fy = float(k[0, 0]), float(k[1, 1])
+
+    def table(s: torch.Tensor) -> torch.Tensor:
+        transforms = skeleton.forward_kinematics(s, check=False).transforms
+        return skinning_table(transforms, inv_rest).flatten(-2)  # (B, R, 192)
+
+    def jac(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
+            weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        inv = inv_scale.to(y)
+        tab, dtab = block_jacobian(table, y * inv, "forward")  # (B, R, 192), (B, R, 192, 33)
+        b, r = dtab.shape[:2]
+        verts = bags @ tab.reshape(b, r, 4 * NUM_JOINTS, 3)  # (B, R, M, 3)
+        x, yy, z = verts.unbind(-1)
+        # d e / d v = (fx n_u / z, fy n_v / z, -(fx n_u x + fy n_v y) / z^2), times the weight
+        iz = weight / z
+        au = fx * normals[..., 0] * iz
+        av = fy * normals[..., 1] * iz
+        a = torch.stack([au, av, -(au * x + av * yy) / z], -1)  # (B, R, M, 3)
+        # e is linear in the table: d e / d table[q, c] = bags[q] a[c]
+        g = (bags[..., :, None] * a[..., None, :]).flatten(-2)  # (B, R, M, 192)
+        return (g @ dtab) * inv
+
+    return jac
+
+
+def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torch.Tensor | float,
+                  depth: float = 1.0
+                  ) -> tuple[Callable[..., torch.Tensor], Callable[..., torch.Tensor]]:
+    """The ``E_stab`` rows ``(B, R, 48)`` and their analytic Jacobian ``(B, R, 48, 33)``.
+
+    Row ``i`` is ``sqrt_weight (d_i - (1 - depth) e_z (d_root . e_z))`` with
+    ``d_i = J_i(S_f) - ref_i`` (``ref (B, R, 16, 3)``, the last arg): with
+    ``depth = 1`` the paper's ``J_i(S_f) - J_i(S_f^*)``; below 1 a shift of the
+    whole body along the camera's ``z`` costs ``depth^2`` times as much, so the
+    silhouette's size can correct the batch stage's depth while the joints'
+    depths relative to the root (which a silhouette cannot see) stay held.
+    """
+    keep = 1.0 - float(depth)
+
+    def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
+           weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        joints = skeleton.forward_kinematics(y * inv_scale.to(y), check=False).joints
+        d = joints - ref
+        if keep:
+            shift = torch.zeros_like(d)
+            shift[..., 2] = d[..., :1, 2]
+            d = d - keep * shift
+        return (d * sqrt_weight).flatten(-2)
+
+    def jac(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
+            weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        inv = inv_scale.to(y)
+        _, dj = joints_jacobian(y * inv, skeleton.rest_joints.to(y), skeleton._parents,
+                                skeleton.dof_axes, skeleton._dof_joint)  # (B, R, 16, 3, 33)
+        if keep:
+            dj = dj.clone()
+            dj[..., 2, :] = dj[..., 2, :] - keep * dj[..., :1, 2, :]
+        return dj.flatten(-3, -2) * (inv * sqrt_weight)
+
+    return fn, jac
+
+
+__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table", "stab_residual",
+           "vertex_bags"]

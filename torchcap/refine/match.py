@@ -1,0 +1,184 @@
+"""Correspondences of silhouette ICP: each outline vertex's silhouette point, batched.
+
+For outline vertex ``k`` (pixel ``p_k``, outward normal ``m_k``) the match is
+the nearest contour point ``s`` of the same frame whose outward normal ``n_s``
+lies within ``normal_angle_deg`` of ``m_k`` (``n_s . m_k >= cos angle``).
+Matches farther than ``max_distance_px`` are rejected: they are another body
+part, a part the template does not have (a skirt, a bag) or a segmentation
+error, and pulling the model there would be wrong.
+
+The search is brute force over padded ``(B, M, C)`` distance tables, in
+chunks of frames that bound the table's size: an outline has a few hundred
+vertices and a contour a few thousand points, so a frame costs about a million
+distances, which torch evaluates in about a millisecond. A KD-tree over
+``(u, v, a n_u, a n_v)`` answers the same query but needs a Python loop over
+frames and cannot apply the angle gate exactly; ``tools/bench_fit.py``
+measures both.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from torchcap.errors import ShapeError
+from torchcap.refine.contour import Contours
+from torchcap.refine.outline import Outline
+
+DEFAULT_NORMAL_ANGLE_DEG = 45.0
+DEFAULT_MAX_DISTANCE_PX = 20.0
+
+TABLE_ENTRIES = 1 << 23
+"""Distances evaluated per chunk of frames (bounds the search's memory)."""
+
+METHODS = ("brute", "kdtree")
+"""Search methods of :func:`match_outline`."""
+
+KDTREE_NEIGHBOURS = 8
+"""Candidates a KD-tree query returns before the angle gate picks among them."""
+
+KDTREE_NORMAL_PX = 10.0
+"""Pixels one unit of normal difference counts for in the KD-tree's 4D points."""
+
+
+class Matches(NamedTuple):
+    """Silhouette points of the outline vertices, ``(B, M, ...)`` like the :class:`Outline`.
+
+    Attributes:
+        targets: ``(B, M, 2)`` the matched contour points ``s_k`` (pixels).
+        normals: ``(B, M, 2)`` their unit outward normals ``n_k``.
+        matched: ``(B, M)`` bool: a match within the gates.
+        distance: ``(B, M)`` pixels to the match (``inf`` where unmatched).
+    """
+
+    targets: torch.Tensor
+    normals: torch.Tensor
+    matched: torch.Tensor
+    distance: torch.Tensor
+
+    @property
+    def counts(self) -> torch.Tensor:
+        """``(B,)`` int64: matches per frame."""
+        return self.matched.sum(-1)
+
+
+def match_outline(outline: Outline, contours: Contours, *,
+                  normal_angle_deg: float = DEFAULT_NORMAL_ANGLE_DEG,
+                  max_distance_px: float | torch.Tensor = DEFAULT_MAX_DISTANCE_PX,
+                  method: str = "brute") -> Matches:
+    """Match every outline vertex to its silhouette point (module doc).
+
+    Args:
+        outline: ``B`` frames' outline vertices.
+        contours: The same ``B`` frames' silhouette contours.
+        normal_angle_deg: Largest angle between the two outward normals, ``[0, 180]``.
+        max_distance_px: Reject matches farther than this, ``> 0``: one number,
+            or one per frame ``(B,)``.
+        method: ``"brute"`` (exact, batched) or ``"kdtree"`` (scipy's cKDTree
+            over ``(u, v, a n)`` per frame, :data:`KDTREE_NEIGHBOURS`
+            candidates, the angle gate applied to them; it can miss a match
+            whose nearer points all fail the gate).
+
+    Returns:
+        :class:`Matches`.
+
+    Raises:
+        ShapeError: If the batch sizes differ or an option is out of range.
+
+    Example:
+        >>> from torchcap.refine.outline import Outline
+        >>> o = Outline(torch.zeros(1, 1, dtype=torch.long), torch.tensor([[[0.0, 0.0]]]),
+        ...             torch.tensor([[[1.0, 0.0]]]), torch.ones(1, 1, dtype=torch.bool),
+        ...             torch.ones(1, dtype=torch.bool))
+        >>> c = Contours(torch.tensor([[[3.0, 0.0], [1.0, 0.0]]]),
+        ...              torch.tensor([[[1.0, 0.0], [-1.0, 0.0]]]),
+        ...              torch.ones(1, 2, dtype=torch.bool))
+        >>> m = match_outline(o, c)
+        >>> m.targets[0, 0].tolist(), float(m.distance[0, 0])
+        ([3.0, 0.0], 3.0)
+    """
+    b = outline.pixels.shape[0]
+    if contours.points.shape[0] != b:
+        raise ShapeError(f"outline has {b} frames but contours have {contours.points.shape[0]}")
+    if not 0.0 <= float(normal_angle_deg) <= 180.0:
+        raise ShapeError(f"normal_angle_deg must be in [0, 180], got {normal_angle_deg}")
+    limit = torch.as_tensor(max_distance_px, dtype=outline.pixels.dtype)
+    if limit.dim() > 1 or (limit.dim() == 1 and limit.shape[0] != b):
+        raise ShapeError(f"max_distance_px must be a number or ({b},), got {tuple(limit.shape)}")
+    if not bool((limit > 0).all()):
+        raise ShapeError(f"max_distance_px must be positive, got {max_distance_px}")
+    limit = limit[:, None] if limit.dim() == 1 else limit
+    if method not in METHODS:
+        raise ShapeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    cos_gate = math.cos(math.radians(float(normal_angle_deg))) - 1e-12
+    if method == "kdtree":
+        targets, normals, dist = _kdtree(outline, contours, cos_gate)
+    else:
+        targets, normals, dist = _brute(outline, contours, cos_gate)
+    matched = torch.isfinite(dist) & (dist <= limit)
+    dist = torch.where(matched, dist, torch.full_like(dist, math.inf))
+    return Matches(targets, normals, matched, dist)
+
+
+def _brute(outline: Outline, contours: Contours, cos_gate: float
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    b, m, c = outline.pixels.shape[0], outline.pixels.shape[1], contours.points.shape[1]
+    dt = outline.pixels.dtype
+    targets = torch.zeros(b, m, 2, dtype=dt)
+    normals = torch.zeros(b, m, 2, dtype=dt)
+    dist = torch.full((b, m), math.inf, dtype=dt)
+    step = max(1, TABLE_ENTRIES // max(1, m * c))
+    for a in range(0, b, step):
+        z = slice(a, min(b, a + step))
+        p, q = outline.pixels[z], contours.points[z].to(dt)
+        d2 = (p.square().sum(-1)[..., None] + q.square().sum(-1)[:, None, :]
+              - 2.0 * p @ q.transpose(1, 2)).clamp_min(0.0)  # (b, M, C)
+        ok = (outline.normals[z] @ contours.normals[z].to(dt).transpose(1, 2)) >= cos_gate
+        ok &= contours.valid[z][:, None, :] & outline.valid[z][..., None]
+        d2 = torch.where(ok, d2, torch.full_like(d2, math.inf))
+        best, at = d2.min(-1)
+        idx = at[..., None].expand(*at.shape, 2)
+        targets[z] = q.gather(1, idx)
+        normals[z] = contours.normals[z].to(dt).gather(1, idx)
+        dist[z] = best.sqrt()
+    return targets, normals, dist
+
+
+def _kdtree(outline: Outline, contours: Contours, cos_gate: float
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    from scipy.spatial import cKDTree
+
+    b, m = outline.pixels.shape[:2]
+    targets = np.zeros((b, m, 2))
+    normals = np.zeros((b, m, 2))
+    dist = np.full((b, m), math.inf)
+    a = KDTREE_NORMAL_PX
+    for f in range(b):
+        cv = contours.valid[f].numpy()
+        ov = outline.valid[f].numpy()
+        if not cv.any() or not ov.any():
+            continue
+        q, qn = contours.points[f].numpy()[cv], contours.normals[f].numpy()[cv]
+        p, pn = outline.pixels[f].double().numpy()[ov], outline.normals[f].double().numpy()[ov]
+        tree = cKDTree(np.concatenate([q, a * qn], 1))
+        k = min(KDTREE_NEIGHBOURS, len(q))
+        _, at = tree.query(np.concatenate([p, a * pn], 1), k=k)
+        at = at.reshape(len(p), k)
+        d = np.linalg.norm(q[at] - p[:, None], axis=-1)
+        ok = (qn[at] * pn[:, None]).sum(-1) >= cos_gate
+        d = np.where(ok, d, math.inf)
+        pick = d.argmin(1)
+        rows = np.flatnonzero(ov)
+        chosen = at[np.arange(len(p)), pick]
+        targets[f, rows], normals[f, rows] = q[chosen], qn[chosen]
+        dist[f, rows] = d[np.arange(len(p)), pick]
+    dt = outline.pixels.dtype
+    return (torch.from_numpy(targets).to(dt), torch.from_numpy(normals).to(dt),
+            torch.from_numpy(dist).to(dt))
+
+
+__all__ = ["DEFAULT_MAX_DISTANCE_PX", "DEFAULT_NORMAL_ANGLE_DEG", "METHODS", "Matches",
+           "match_outline"]

@@ -1,0 +1,288 @@
+"""The model side of silhouette ICP: the posed template's outline vertices, batched over frames.
+
+A vertex is on the model's outline in a frame when all three hold:
+
+* it is on the **contour generator**: an edge of it joins a face turned towards
+  the camera and one turned away (:class:`OutlineMesh` lists each mesh edge's
+  two faces once per template);
+* it is **visible**: its depth is at most ``depth_tolerance`` behind the
+  rasterised surface at its pixel;
+* it has a **background pixel beside** its projection in the rasterised
+  coverage (within ``radius_px``), so that interior folds and contours seen
+  against the body are dropped.
+
+Every test runs on ``(B, V)`` tensors at once, and the z-buffers of all the
+frames are filled in one scan by the project's rasteriser
+(:func:`~torchcap.render.rasterize.coverage_depth`): no loop over frames. The coverage is rasterised
+at ``scale`` of the camera's resolution: the outline's vertices keep their
+exact projections, only the choice of which vertices are on it is made on the
+coarser grid, and at ``scale = 0.5`` it costs a quarter of the pixels. It is
+also rasterised from a decimated copy of the mesh over the same vertices
+(:data:`COVERAGE_FACES` faces, :class:`OutlineMesh`), whose outline lies
+within a fraction of a pixel of the full mesh's at that scale.
+
+Each outline vertex also gets its 2D outward normal: the image direction of a
+small step along its 3D vertex normal.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.errors import ShapeError
+from torchcap.geometry.mesh import face_normals
+from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
+
+DEFAULT_SCALE = 0.5
+"""Resolution of the coverage used to pick the outline, relative to the camera's."""
+
+DEFAULT_DEPTH_TOLERANCE_M = 0.02
+"""An outline vertex may lie this far behind the visible surface at its pixel."""
+
+DEFAULT_RADIUS_PX = 1.5
+"""An outline vertex projects within this many (full-resolution) pixels of the background."""
+
+
+COVERAGE_FACES = 6000
+"""Faces of the decimated copy of the mesh whose rasterisation picks the outline."""
+
+
+class OutlineMesh(NamedTuple):
+    """What :func:`model_outline` needs of a mesh, computed once per template.
+
+    Attributes:
+        faces: ``(F, 3)`` the triangles.
+        edges: ``(E, 2)`` the edges shared by exactly two faces.
+        edge_faces: ``(E, 2)`` those two faces.
+        vertex_faces: ``(V, D)`` the faces around each vertex, padded with ``F``.
+        coverage_faces: ``(F', 3)`` triangles over the same vertices whose
+            coverage and depth stand in for the mesh's: the mesh decimated
+            (fast-simplification) with its corners snapped to the nearest
+            original vertices, or ``faces`` itself when the mesh is small.
+    """
+
+    faces: torch.Tensor
+    edges: torch.Tensor
+    edge_faces: torch.Tensor
+    vertex_faces: torch.Tensor
+    coverage_faces: torch.Tensor
+
+
+def _edges(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values
+    owner = torch.arange(f.shape[0]).repeat(3)
+    key = e[:, 0] * (int(f.max()) + 1) + e[:, 1]
+    key, order = key.sort(stable=True)
+    e, owner = e[order], owner[order]
+    first = torch.ones_like(key, dtype=torch.bool)
+    first[1:] = key[1:] != key[:-1]
+    count = torch.bincount(torch.cumsum(first, 0) - 1)
+    s = torch.nonzero(first).flatten()[count == 2]
+    return e[s], torch.stack([owner[s], owner[s + 1]], -1)
+
+
+def _vertex_faces(f: torch.Tensor, num_vertices: int) -> torch.Tensor:
+    corner = f.reshape(-1)
+    face = torch.arange(f.shape[0]).repeat_interleave(3)
+    order = torch.argsort(corner, stable=True)
+    corner, face = corner[order], face[order]
+    count = torch.bincount(corner, minlength=num_vertices)
+    start = torch.cumsum(count, 0) - count
+    slot = torch.arange(corner.shape[0]) - start[corner]
+    out = torch.full((num_vertices, max(1, int(count.max()))), f.shape[0], dtype=torch.long)
+    out[corner, slot] = face
+    return out
+
+
+def _coverage_faces(vertices: torch.Tensor, f: torch.Tensor, target: int) -> torch.Tensor:
+    if f.shape[0] <= target:
+        return f
+    import fast_simplification
+    from scipy.spatial import cKDTree
+
+    pts = vertices.detach().double().cpu().numpy()
+    small_v, small_f = fast_simplification.simplify(
+        pts, f.cpu().numpy().astype(np.int64), target_reduction=1.0 - target / f.shape[0])
+    snap = cKDTree(pts).query(small_v)[1]
+    g = torch.from_numpy(snap[small_f].astype(np.int64))
+    keep = (g[:, 0] != g[:, 1]) & (g[:, 1] != g[:, 2]) & (g[:, 2] != g[:, 0])
+    return g[keep] if bool(keep.any()) else f
+
+
+def outline_mesh(vertices: torch.Tensor, faces: torch.Tensor, *,
+                 coverage_faces: int = COVERAGE_FACES) -> OutlineMesh:
+    """The :class:`OutlineMesh` of a mesh ``vertices (V, 3)`` (any pose), ``faces (F, 3)``.
+
+    Example:
+        >>> m = outline_mesh(torch.rand(4, 3), torch.tensor([[0, 1, 2], [2, 1, 3]]))
+        >>> m.edges.tolist(), m.edge_faces.tolist(), m.vertex_faces.tolist()
+        ([[1, 2]], [[0, 1]], [[0, 2], [0, 1], [0, 1], [1, 2]])
+    """
+    f = torch.as_tensor(faces).long()
+    if f.dim() != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+        raise ShapeError(f"faces must have shape (F, 3) with F > 0, got {tuple(f.shape)}")
+    v = torch.as_tensor(vertices)
+    if v.dim() != 2 or v.shape[1] != 3 or int(f.max()) >= v.shape[0] or int(f.min()) < 0:
+        raise ShapeError(f"vertices must have shape (V, 3) and cover the faces' indices, got "
+                         f"{tuple(v.shape)}")
+    edges, owners = _edges(f)
+    return OutlineMesh(f, edges, owners, _vertex_faces(f, v.shape[0]),
+                       _coverage_faces(v, f, int(coverage_faces)))
+
+
+class Outline(NamedTuple):
+    """Outline vertices of ``B`` posed frames, padded to the longest.
+
+    Attributes:
+        indices: ``(B, M)`` int64 vertex indices (0 where padded).
+        pixels: ``(B, M, 2)`` their projections, full-resolution pixels.
+        normals: ``(B, M, 2)`` unit 2D outward normals.
+        valid: ``(B, M)`` bool: real outline vertices.
+        covered: ``(B,)`` bool: frames where the model covers any pixel.
+    """
+
+    indices: torch.Tensor
+    pixels: torch.Tensor
+    normals: torch.Tensor
+    valid: torch.Tensor
+    covered: torch.Tensor
+
+    @property
+    def counts(self) -> torch.Tensor:
+        """``(B,)`` int64: outline vertices per frame."""
+        return self.valid.sum(-1)
+
+
+def scaled_camera(camera: Camera, scale: float) -> Camera:
+    """The pinhole camera of the image resized by ``scale`` (pixel centres kept consistent)."""
+    k = camera.K.detach().double().cpu()
+    w = max(1, round(camera.width * scale))
+    h = max(1, round(camera.height * scale))
+    sx, sy = w / camera.width, h / camera.height
+    return Camera(float(k[0, 0]) * sx, float(k[1, 1]) * sy, (float(k[0, 2]) + 0.5) * sx - 0.5,
+                  (float(k[1, 2]) + 0.5) * sy - 0.5, w, h)
+
+
+def projection_normals(points: torch.Tensor, normals: torch.Tensor, camera: Camera
+                       ) -> torch.Tensor:
+    """Unit image direction ``(..., 2)`` of a small step along 3D ``normals`` at ``points``."""
+    k = camera.K.to(points)
+    x, y, z = points.unbind(-1)
+    nx, ny, nz = normals.unbind(-1)
+    du = k[0, 0] * (nx / z - x * nz / (z * z))
+    dv = k[1, 1] * (ny / z - y * nz / (z * z))
+    d = torch.stack([du, dv], -1)
+    return d / d.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(d.dtype).tiny)
+
+
+def _vertex_normals(fn: torch.Tensor, vertex_faces: torch.Tensor, idx: torch.Tensor
+                    ) -> torch.Tensor:
+    """Area-weighted unit normals ``(B, M, 3)`` of vertices ``idx (B, M)``; ``fn (B, F, 3)``."""
+    padded = torch.cat([fn, fn.new_zeros(fn.shape[0], 1, 3)], 1)
+    around = vertex_faces[idx]  # (B, M, D)
+    b, m, d = around.shape
+    out = padded.gather(1, around.reshape(b, m * d, 1).expand(b, m * d, 3)).reshape(b, m, d, 3)
+    out = out.sum(2)
+    return out / out.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(fn.dtype).tiny)
+
+
+def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
+                  scale: float = DEFAULT_SCALE,
+                  depth_tolerance: float = DEFAULT_DEPTH_TOLERANCE_M,
+                  radius_px: float = DEFAULT_RADIUS_PX,
+                  max_vertices: int | None = None) -> Outline:
+    """The outline vertices of ``B`` posed copies of a mesh (module doc).
+
+    Args:
+        vertices: Camera-frame vertices ``(B, V, 3)``.
+        mesh: :func:`outline_mesh` of the mesh (triangles counter-clockwise
+            from outside).
+        camera: The camera.
+        scale: Resolution of the coverage, ``(0, 1]`` of the camera's.
+        depth_tolerance: Metres.
+        radius_px: Full-resolution pixels.
+        max_vertices: Thin a frame's outline evenly (every ``k``-th vertex in
+            index order) to at most this many vertices; ``None``: all.
+
+    Returns:
+        :class:`Outline`. Vertices behind the camera or outside the image are
+        never on it; a frame whose model is entirely outside has none.
+
+    Raises:
+        ShapeError: On bad shapes or options.
+    """
+    if vertices.dim() != 3 or vertices.shape[-1] != 3:
+        raise ShapeError(f"vertices must have shape (B, V, 3), got {tuple(vertices.shape)}")
+    if not 0.0 < float(scale) <= 1.0:
+        raise ShapeError(f"scale must be in (0, 1], got {scale}")
+    if max_vertices is not None and int(max_vertices) < 1:
+        raise ShapeError(f"max_vertices must be at least 1, got {max_vertices}")
+    v = vertices.detach()
+    b, nv = v.shape[:2]
+    faces = mesh.faces
+    fn = face_normals(v, faces)
+    front = (fn * v[:, faces[:, 0]]).sum(-1) < 0  # (B, F): any point of the face's plane
+    flip = front[:, mesh.edge_faces[:, 0]] != front[:, mesh.edge_faces[:, 1]]  # (B, E)
+    gen = torch.zeros(b, nv, dtype=torch.bool)
+    rows = torch.arange(b)[:, None].expand_as(flip)
+    for side in (0, 1):
+        gen[rows[flip], mesh.edges[:, side].expand_as(flip)[flip]] = True
+
+    small = scaled_camera(camera, float(scale))
+    # the front faces of a closed mesh cover its whole projection, and are the visible ones
+    covered_px, zbuf = coverage_depth(v, mesh.coverage_faces, small, near=DEFAULT_NEAR,
+                                      cull_backfaces=True)  # (B, h, w) each
+    sk = small.K.to(v)
+    z = v[..., 2]
+    ahead = z > DEFAULT_NEAR
+    zs = torch.where(ahead, z, torch.ones_like(z))
+    pix = camera.project(torch.where(ahead[..., None], v, torch.ones_like(v)))
+    us = sk[0, 0] * v[..., 0] / zs + sk[0, 2]
+    vs = sk[1, 1] * v[..., 1] / zs + sk[1, 2]
+    col, row = us.round().long(), vs.round().long()
+    inside = ahead & (col >= 0) & (col < small.width) & (row >= 0) & (row < small.height)
+    col, row = col.clamp(0, small.width - 1), row.clamp(0, small.height - 1)
+    fi, vi = torch.nonzero(gen & inside, as_tuple=True)  # candidates: (frame, vertex)
+    r0, c0 = row[fi, vi], col[fi, vi]
+    zb = zbuf.reshape(-1)
+    hw = small.height * small.width
+    visible = z[fi, vi] <= zb[fi * hw + r0 * small.width + c0] + depth_tolerance
+    reach = max(1, math.ceil(radius_px * float(scale)))
+    bg = ~covered_px.reshape(-1)
+    beside = torch.zeros_like(visible)
+    for dy in range(-reach, reach + 1):  # a background pixel (or the border) nearby
+        for dx in range(-reach, reach + 1):
+            rr, cc = r0 + dy, c0 + dx
+            out = (rr < 0) | (rr >= small.height) | (cc < 0) | (cc >= small.width)
+            at = fi * hw + rr.clamp(0, small.height - 1) * small.width \
+                + cc.clamp(0, small.width - 1)
+            beside |= out | bg[at]
+    keep = torch.zeros_like(gen)
+    ok = visible & beside
+    keep[fi[ok], vi[ok]] = True
+    if max_vertices is not None:  # thin evenly (every k-th in vertex order) to at most this
+        total = keep.sum(1, keepdim=True)
+        stride = torch.div(total + max_vertices - 1, max_vertices, rounding_mode="floor")
+        rank = torch.cumsum(keep, 1) - 1
+        keep &= (rank % stride.clamp_min(1)) == 0
+    counts = keep.sum(1)
+    m = max(1, int(counts.max()))
+    order = torch.argsort(keep.to(torch.int8), dim=1, descending=True, stable=True)[:, :m]
+    valid = torch.arange(m)[None] < counts[:, None]
+    idx = torch.where(valid, order, torch.zeros_like(order))
+    pts = v.gather(1, idx[..., None].expand(b, m, 3))
+    nrm3 = _vertex_normals(fn, mesh.vertex_faces, idx)
+    n2 = projection_normals(torch.where(valid[..., None], pts, torch.ones_like(pts)), nrm3, camera)
+    px = pix.gather(1, idx[..., None].expand(b, m, 2))
+    covered = covered_px.reshape(b, -1).any(1)
+    return Outline(idx, torch.where(valid[..., None], px, 0.0),
+                   torch.where(valid[..., None], n2, 0.0), valid, covered)
+
+
+__all__ = ["COVERAGE_FACES", "Outline", "OutlineMesh", "model_outline", "outline_mesh",
+           "projection_normals", "scaled_camera"]

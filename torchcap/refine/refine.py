@@ -1,0 +1,378 @@
+"""Silhouette-based pose refinement (MonoPerfCap stage 5): :func:`refine_pose`.
+
+The batch poses ``S^*`` are refined against the clip's silhouettes by ICP.
+Each round renders the template's outline in every frame at the current pose
+(:func:`~torchcap.refine.outline.model_outline`), matches it to the
+silhouette contours (:func:`~torchcap.refine.match.match_outline`) and
+solves ``E_con + w_stab E_stab`` (:mod:`torchcap.refine.energy`) with the
+project's LM engine, within the joint limits.
+
+**Temporal coherence.** The frames are refined inside the batch stage's
+windows (``pose.window`` frames overlapping by ``pose.overlap``) with the DCT
+null-space term kept (weight ``refine.wd``, the ``pose.dct_k`` lowest
+frequencies, the same ``Lambda`` scaling), and the windows are blended as in
+the batch stage; so a refined trajectory is as smooth as a batch one. Windows
+of equal length are solved together, one LM problem each (at most
+:data:`GROUP_FRAMES` frames at a time); per-window data go to the solver as
+``args``, so converged windows leave the batch.
+
+**Frames that keep the batch pose.** A frame without a detection, with an
+empty silhouette, whose model covers no pixel of the image, or with fewer than
+``refine.min_matches`` matches has its variables fixed to the batch pose
+(equal bounds), so its neighbours move smoothly around it. A refined frame
+whose joints move more than ``refine.max_shift_m`` (mean, metres) from the
+batch pose, or that is not finite, is set back to it. :attr:`RefineResult.status`
+records which (:data:`STATUS_NAMES`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
+from torchcap.errors import ShapeError
+from torchcap.pose.dct import dct_basis
+from torchcap.pose.estimate import param_scales
+from torchcap.pose.windows import blend_weights, window_spans
+from torchcap.refine.contour import Contours, silhouette_contours
+from torchcap.refine.energy import con_jacobian, con_residual, dense_bags, stab_residual
+from torchcap.refine.match import Matches, match_outline
+from torchcap.refine.outline import Outline, model_outline, outline_mesh
+from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
+from torchcap.rig.skeleton import Skeleton
+from torchcap.rig.template import Template
+from torchcap.solve import Problem, ResidualBlock, SubspaceResidual, levenberg_marquardt, lm_config
+
+STATUS_NAMES = ("refined", "no_detection", "no_silhouette", "outside", "few_matches", "diverged")
+"""``RefineResult.status`` codes, by value: refined; kept the batch pose because the
+frame has no detection, an empty silhouette, a model outside the image, too few
+matches, or because its refinement diverged."""
+(STATUS_REFINED, STATUS_NO_DETECTION, STATUS_NO_SILHOUETTE, STATUS_OUTSIDE,
+ STATUS_FEW_MATCHES, STATUS_DIVERGED) = range(len(STATUS_NAMES))
+
+GROUP_FRAMES = 100
+"""Frames (window frames, overlaps counted twice) refined together; bounds memory."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineResult:
+    """The refined motion of a clip.
+
+    Attributes:
+        params: ``(N, 33)`` float64, the refined poses (camera frame).
+        params_batch: ``(N, 33)`` float64, the batch poses given.
+        joints3d: ``(N, 16, 3)`` float64, joints of ``params``.
+        cost: ``(N,)`` mean squared point-to-line distance (pixels^2) of the last
+            round's matches at the refined pose; 0 where there is none.
+        cost_batch: ``(N,)`` the same distance at the batch pose, first round's matches.
+        matches: ``(N,)`` int64, matches of the last round (0 for frames kept).
+        status: ``(N,)`` int8, :data:`STATUS_NAMES` codes.
+        timings: Seconds: ``contours``, ``render``, ``outline``, ``match``,
+            ``solve``, ``total``.
+    """
+
+    params: torch.Tensor
+    params_batch: torch.Tensor
+    joints3d: torch.Tensor
+    cost: np.ndarray
+    cost_batch: np.ndarray
+    matches: np.ndarray
+    status: np.ndarray
+    timings: dict[str, float]
+
+    @property
+    def refined(self) -> np.ndarray:
+        """``(N,)`` bool: frames whose pose was refined."""
+        return self.status == STATUS_REFINED
+
+
+class _Masks:
+    """Silhouettes from an ``(N, H, W)`` array, a sequence of masks or a SilhouetteResult."""
+
+    def __init__(self, masks: Any, n: int, camera: Camera) -> None:
+        self.source = masks
+        if hasattr(masks, "mask") and hasattr(masks, "num_frames"):
+            count = int(masks.num_frames)
+            shape = (int(masks.height), int(masks.width))
+        else:
+            if not isinstance(masks, np.ndarray):
+                masks = np.stack([np.asarray(m) for m in masks]) if len(masks) else np.zeros(0)
+            if masks.ndim != 3:
+                raise ShapeError(f"frames_masks must have shape (N, H, W), got {masks.shape}")
+            self.source = masks
+            count, shape = masks.shape[0], masks.shape[1:]
+        if count != n:
+            raise ShapeError(f"frames_masks has {count} frames but params has {n}; give one "
+                             "silhouette per frame")
+        if tuple(shape) != (camera.height, camera.width):
+            raise ShapeError(f"the silhouettes are {shape[1]}x{shape[0]} but the camera is "
+                             f"{camera.width}x{camera.height}; use the camera of the video")
+
+    def take(self, frames: Sequence[int] | np.ndarray) -> np.ndarray:
+        if isinstance(self.source, np.ndarray):
+            return self.source[list(frames)].astype(bool)
+        return np.stack([np.asarray(self.source.mask(int(f)), dtype=bool) for f in frames])
+
+
+def _configs(config: Config | RefineConfig | None
+             ) -> tuple[RefineConfig, PoseConfig, SolverConfig | None]:
+    if isinstance(config, Config):
+        return config.refine, config.pose, config.solver
+    return config or RefineConfig(), PoseConfig(), None
+
+
+def _groups(spans: list[tuple[int, int]]) -> list[list[int]]:
+    """Consecutive spans of equal length, at most :data:`GROUP_FRAMES` frames per group."""
+    out: list[list[int]] = []
+    for i, (a, b) in enumerate(spans):
+        if out:
+            last = out[-1]
+            la, lb = spans[last[0]]
+            if lb - la == b - a and (len(last) + 1) * (b - a) <= GROUP_FRAMES:
+                last.append(i)
+                continue
+        out.append([i])
+    return out
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.spent: dict[str, float] = {}
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.spent[name] = self.spent.get(name, 0.0) + now - self.t
+        self.t = now
+
+
+def refine_pose(
+    frames_masks: Any,
+    template: Template,
+    camera: Camera,
+    params: torch.Tensor | np.ndarray,
+    config: Config | RefineConfig | None = None,
+    *,
+    valid: np.ndarray | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RefineResult:
+    """Refine the batch poses of a clip against its silhouettes (module doc).
+
+    Args:
+        frames_masks: The silhouettes: ``(N, H, W)`` bool array, a sequence of
+            ``(H, W)`` masks, or a :class:`~torchcap.silhouette.stage.SilhouetteResult`.
+        template: The actor template the poses drive.
+        camera: The camera of the video (its size is the masks').
+        params: The batch poses ``S^*``, ``(N, 33)``, camera frame.
+        config: A :class:`~torchcap.config.Config` (its ``refine``, ``pose`` and
+            ``solver`` sections) or a :class:`~torchcap.config.RefineConfig`
+            (with the default ``pose`` windows); defaults when ``None``.
+        valid: ``(N,)`` bool, frames with a detected person (all when ``None``).
+        progress: Called as ``progress(frames_done, N)``.
+
+    Returns:
+        The :class:`RefineResult`.
+
+    Raises:
+        ShapeError: If the shapes disagree, or ``params`` is not finite.
+    """
+    t_start = time.perf_counter()
+    rcfg, pcfg, scfg = _configs(config)
+    p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
+    if p.dim() != 2 or p.shape[1] != NUM_PARAMS or p.shape[0] < 1:
+        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
+    batch = p.detach().to(torch.float64).cpu()
+    if not bool(torch.isfinite(batch).all()):
+        frame = int(torch.nonzero(~torch.isfinite(batch).all(1))[0, 0])
+        raise ShapeError(f"the batch pose of frame {frame} is not finite; fix the motion first")
+    n = batch.shape[0]
+    masks = _Masks(frames_masks, n, camera)
+    ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
+    if ok.shape != (n,):
+        raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
+    timer = _Timer()
+    solver = _Solver(template, camera, rcfg, pcfg, scfg)
+    spans = window_spans(n, pcfg.window, pcfg.overlap)
+    solutions: list[torch.Tensor] = [batch[a:b] for a, b in spans]
+    stats: list[dict[str, np.ndarray]] = [{} for _ in spans]
+    done = 0
+    for group in _groups(spans):
+        frames = np.stack([np.arange(*spans[i]) for i in group])  # (G, R)
+        timer.lap("other")
+        contours = silhouette_contours(masks.take(frames.reshape(-1)), border_px=rcfg.border_px)
+        timer.lap("contours")
+        x, st = solver.solve(batch[torch.from_numpy(frames)], contours, ok[frames], timer)
+        for g, i in enumerate(group):
+            solutions[i] = x[g]
+            stats[i] = {k: v[g] for k, v in st.items()}
+        done = max(done, int(frames.max()) + 1)
+        if progress is not None:
+            progress(done, n)
+    weights = torch.from_numpy(blend_weights(spans, n))
+    refined = torch.zeros_like(batch)
+    best = np.full(n, -1.0)
+    out = {k: np.zeros(n, dtype=v.dtype) for k, v in stats[0].items()}
+    for w, (a, b), sol, st in zip(weights, spans, solutions, stats, strict=True):
+        refined[a:b] += w[a:b, None] * sol
+        wins = w[a:b].numpy() > best[a:b]  # a frame's figures come from its heaviest window
+        for k, v in st.items():
+            out[k][a:b][wins] = v[wins]
+        best[a:b] = np.where(wins, w[a:b].numpy(), best[a:b])
+    status = out["status"].astype(np.int8)
+    sk = solver.skeleton
+    with torch.no_grad():
+        j_ref = sk(refined).joints
+        j_batch = sk(batch).joints
+    shift = (j_ref - j_batch).norm(dim=-1).mean(-1)
+    bad = ~torch.isfinite(refined).all(1) | ~torch.isfinite(shift) | (shift > rcfg.max_shift_m)
+    bad_np = bad.numpy() & (status == STATUS_REFINED)
+    if bad_np.any():
+        refined[torch.from_numpy(bad_np)] = batch[torch.from_numpy(bad_np)]
+        status[bad_np] = STATUS_DIVERGED
+        j_ref = sk(refined).joints
+    kept = status != STATUS_REFINED
+    for k in ("cost", "matches"):
+        out[k][kept] = 0
+    timer.lap("other")
+    timings = dict(timer.spent)
+    timings["total"] = time.perf_counter() - t_start
+    return RefineResult(params=refined, params_batch=batch, joints3d=j_ref.detach(),
+                        cost=out["cost"].astype(np.float64),
+                        cost_batch=out["cost_batch"].astype(np.float64),
+                        matches=out["matches"].astype(np.int64), status=status,
+                        timings=timings)
+
+
+class _Solver:
+    """The ICP rounds of one group of equal-length windows."""
+
+    def __init__(self, template: Template, camera: Camera, rcfg: RefineConfig,
+                 pcfg: PoseConfig, scfg: SolverConfig | None) -> None:
+        self.template, self.camera, self.cfg, self.pcfg = template, camera, rcfg, pcfg
+        self.skeleton = Skeleton(template.skeleton.rest_joints.detach().double().cpu())
+        self.mesh = outline_mesh(template.vertices, template.faces)
+        self.bags = dense_bags(template)
+        self.inv_rest = template.skinning.inv_rest_transforms.detach().double()
+        self.lam = param_scales(pcfg)
+        self.lm = lm_config(scfg, linear_solver="block", max_iterations=rcfg.max_iterations,
+                            ftol=rcfg.ftol)
+
+    def _outline(self, x: torch.Tensor, timer: _Timer) -> Outline:
+        t = self.template
+        with torch.no_grad():
+            verts = t.pose(x.reshape(-1, NUM_PARAMS).to(t.vertices.dtype))
+        timer.lap("render")
+        out = model_outline(verts, self.mesh, self.camera, scale=self.cfg.render_scale,
+                            max_vertices=self.cfg.max_outline or None)
+        timer.lap("outline")
+        return out
+
+    def _match(self, outline: Outline, contours: Contours, timer: _Timer) -> Matches:
+        v = outline.pixels[..., 1]
+        big = torch.where(outline.valid, v, torch.full_like(v, -math.inf)).amax(-1)
+        small = torch.where(outline.valid, v, torch.full_like(v, math.inf)).amin(-1)
+        height = torch.where(outline.counts > 0, big - small, torch.zeros_like(big))
+        limit = (self.cfg.max_distance * height).clamp_min(1.0)
+        m = match_outline(outline, contours, normal_angle_deg=self.cfg.normal_angle_deg,
+                          max_distance_px=limit, method=self.cfg.matcher)
+        timer.lap("match")
+        return m
+
+    def solve(self, batch: torch.Tensor, contours: Contours, valid: np.ndarray, timer: _Timer
+              ) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
+        """Refine ``batch (G, R, 33)``; returns the poses and per-frame figures ``(G, R)``."""
+        g, r = batch.shape[:2]
+        cfg, lam = self.cfg, self.lam
+        sk = self.skeleton
+        with torch.no_grad():
+            ref = sk(batch).joints  # (G, R, 16, 3)
+        static = ~torch.from_numpy(valid.reshape(-1))
+        status = torch.where(static, STATUS_NO_DETECTION, STATUS_REFINED)
+        empty = contours.counts == 0
+        status = torch.where(~static & empty, STATUS_NO_SILHOUETTE, status)
+        x = batch.clone()
+        lower0 = (sk.lower * lam).repeat(r)
+        upper0 = (sk.upper * lam).repeat(r)
+        inv = 1.0 / lam
+        con = con_residual(sk, self.inv_rest, self.camera, inv)
+        con_jac = con_jacobian(sk, self.inv_rest, self.camera, inv)
+        stab_w = math.sqrt(cfg.w_stab / NUM_JOINTS / r)
+        stab, stab_jac = stab_residual(sk, inv, stab_w, depth=cfg.stab_depth)
+        rows = torch.arange(r * NUM_PARAMS).reshape(r, NUM_PARAMS)
+        linear = []
+        if cfg.wd > 0 and self.pcfg.dct_k < r:
+            basis = torch.kron(dct_basis(r, self.pcfg.dct_k), torch.eye(NUM_PARAMS,
+                                                                       dtype=torch.float64))
+            linear.append(SubspaceResidual(basis, sqrt_weight=math.sqrt(cfg.wd / r), name="dct"))
+        cost_batch = torch.zeros(g * r, dtype=torch.float64)
+        counts = torch.zeros(g * r, dtype=torch.int64)
+        args: tuple[torch.Tensor, ...] = ()
+        matches: Matches | None = None
+        for round_ in range(cfg.icp_iterations):
+            outline = self._outline(x, timer)
+            matches = self._match(outline, contours, timer)
+            counts = matches.counts
+            s = status.clone()
+            s = torch.where((s == STATUS_REFINED) & ~outline.covered, STATUS_OUTSIDE, s)
+            s = torch.where((s == STATUS_REFINED) & (counts < cfg.min_matches),
+                            STATUS_FEW_MATCHES, s)
+            free = s == STATUS_REFINED
+            use = matches.matched & free[:, None]
+            m_ref = float(counts[free].double().mean()) if bool(free.any()) else 1.0
+            sw = use.to(torch.float64) / math.sqrt(max(m_ref, 1.0) * r)
+            m = outline.indices.shape[1]
+            args = (self.bags[outline.indices].reshape(g, r, m, -1),
+                    matches.targets.reshape(g, r, m, 2), matches.normals.reshape(g, r, m, 2),
+                    sw.reshape(g, r, m), ref)
+            if round_ == 0:
+                cost_batch = _mean_sq(con, batch * lam, args, use, r)
+            blocks = [
+                ResidualBlock(con, rows, kernel="huber",
+                              kernel_scale=cfg.huber_px / math.sqrt(max(m_ref, 1.0) * r),
+                              kernel_group=1, jacobian=con_jac, name="e_con"),
+                ResidualBlock(stab, rows, jacobian=stab_jac, name="e_stab"),
+            ]
+            problem = Problem(r * NUM_PARAMS, blocks=blocks, linear=linear,
+                              block_size=NUM_PARAMS)
+            fixed = (~free).reshape(g, r, 1).expand(g, r, NUM_PARAMS).reshape(g, -1)
+            y_batch = (batch * lam).reshape(g, -1)
+            lower = torch.where(fixed, y_batch, lower0.expand(g, -1))
+            upper = torch.where(fixed, y_batch, upper0.expand(g, -1))
+            y0 = torch.where(fixed, y_batch, (x * lam).reshape(g, -1))
+            timer.lap("other")
+            if bool(free.any()):
+                result = levenberg_marquardt(problem, y0, lower=lower, upper=upper, args=args,
+                                             config=self.lm)
+                x = (result.x.reshape(g, r, NUM_PARAMS) / lam).detach()
+            timer.lap("solve")
+            status_round = s
+        assert matches is not None
+        cost = _mean_sq(con, x * lam, args, matches.matched, r)
+        timer.lap("solve")
+        out = {"status": status_round.reshape(g, r).numpy().astype(np.int64),
+               "cost": cost.reshape(g, r).numpy(), "cost_batch": cost_batch.reshape(g, r).numpy(),
+               "matches": counts.reshape(g, r).numpy().astype(np.int64)}
+        return x, out
+
+
+def _mean_sq(con: Callable[..., torch.Tensor], y: torch.Tensor, args: tuple[torch.Tensor, ...],
+             use: torch.Tensor, r: int) -> torch.Tensor:
+    """Mean squared point-to-line distance ``(G R,)`` of the matches ``use`` at ``y (G, R, 33)``."""
+    g = y.shape[0]
+    w = use.to(torch.float64).reshape(g, r, -1)
+    with torch.no_grad():
+        e = con(y, args[0], args[1], args[2], w, args[4])
+    num = w.sum(-1).reshape(-1)
+    return torch.where(num > 0, e.square().sum(-1).reshape(-1) / num.clamp_min(1.0),
+                       torch.zeros_like(num))
+
+
+__all__ = ["GROUP_FRAMES", "STATUS_NAMES", "RefineResult", "refine_pose"]
