@@ -81,11 +81,12 @@ def test_fov_and_intrinsics_together(tmp_path: Path, clip: Path,
 
 
 def test_unknown_stage(clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    err = _error(capsys, ["--video", str(clip), "--stages", "pose,refine"])
-    assert "stage 'refine' (silhouette pose refinement (stage 5)) is not implemented yet; " \
-        "implemented stages: detect, pose, silhouette" in err
+    err = _error(capsys, ["--video", str(clip), "--stages", "refine,surface"])
+    assert "stage 'surface' (non-rigid surface refinement (stage 6)) is not implemented yet; " \
+        "implemented stages: detect, pose, silhouette, refine" in err
     err = _error(capsys, ["--video", str(clip), "--stages", "pose,dance"])
-    assert "unknown stage 'dance' in --stages; valid stages: detect, pose, silhouette" in err
+    assert "unknown stage 'dance' in --stages; valid stages: detect, pose, silhouette, " \
+        "refine" in err
     err = _error(capsys, ["--video", str(clip), "--stages"])
     assert "--stages needs a comma list of stages: detect:" in err and "surface:" in err
     assert "--stages needs a comma list" in _error(capsys, ["--video", str(clip), "--stages", ","])
@@ -257,8 +258,9 @@ def test_default_out_dir_and_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert parse_stages(["pose", "pose"]) == ("detect", "pose")
     assert parse_stages("silhouette") == ("detect", "pose", "silhouette")
     assert parse_stages("detect") == ("detect",)
-    with pytest.raises(ConfigError, match="implemented stages: detect, pose, silhouette"):
-        parse_stages("refine")
+    assert parse_stages("refine") == ("detect", "pose", "silhouette", "refine")
+    with pytest.raises(ConfigError, match="implemented stages: detect, pose, silhouette, refine"):
+        parse_stages("surface")
     with pytest.raises(ConfigError, match="'surface' .* is not implemented yet"):
         parse_stages("pose,surface")
 

@@ -271,3 +271,37 @@ def test_projected_box_bounds_the_rasterised_mask():
     behind[0, 2] = -1.0  # one vertex behind: the whole image
     assert projected_box(behind, cam) == (0, 0, 160, 120)
     assert projected_box(verts + torch.tensor([50.0, 0.0, 0.0], dtype=torch.float64), cam) is None
+
+
+@pytest.mark.parametrize("cull", [False, True])
+def test_coverage_depth_equals_rasterize_per_image(cull: bool) -> None:
+    from torchcap.render.rasterize import coverage_depth
+    from torchcap.rig.template import Template
+
+    t = Template.default().double()
+    cam = Camera.from_fov(96, 72, 60.0)
+    params = torch.zeros(3, 33, dtype=torch.float64)
+    params[:, 2] = torch.tensor([3.0, 4.0, 0.4])  # the last is cut by the near plane
+    params[1, 3:6] = torch.tensor([0.3, 1.0, 0.0])
+    verts = t.pose(params)
+    mask, depth = coverage_depth(verts, t.faces, cam, cull_backfaces=cull, max_candidates=5000)
+    for b in range(3):
+        ref = rasterize(verts[b], t.faces, cam, cull_backfaces=cull)
+        assert torch.equal(mask[b], ref.mask)
+        torch.testing.assert_close(depth[b][ref.mask], ref.depth[ref.mask], rtol=0, atol=1e-9)
+        assert bool(torch.isinf(depth[b][~ref.mask]).all())
+
+
+def test_coverage_depth_bad_inputs() -> None:
+    from torchcap.render.rasterize import coverage_depth
+
+    cam = Camera.from_fov(8, 8, 90.0)
+    tri = torch.tensor([[[-1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [0.0, 1.0, 1.0]]])
+    with pytest.raises(ShapeError, match=r"\(B, V, 3\)"):
+        coverage_depth(tri[0], torch.tensor([[0, 1, 2]]), cam)
+    with pytest.raises(ShapeError, match="near"):
+        coverage_depth(tri, torch.tensor([[0, 1, 2]]), cam, near=0.0)
+    with pytest.raises(ShapeError):
+        coverage_depth(tri, torch.tensor([[0, 1, 5]]), cam)
+    m, d = coverage_depth(tri[:0], torch.tensor([[0, 1, 2]]), cam)
+    assert m.shape == (0, 8, 8) and d.shape == (0, 8, 8)

@@ -105,7 +105,7 @@ def silhouette_contours(masks: np.ndarray, *, border_px: int = DEFAULT_BORDER_PX
         >>> m = np.zeros((1, 20, 20), bool); m[0, 5:15, 5:15] = True
         >>> c = silhouette_contours(m)
         >>> int(c.counts[0]), [round(v, 1) for v in c.points[0, 0].tolist()]
-        (36, [5.0, 4.5])
+        (36, [4.6, 4.6])
     """
     a = np.asarray(masks)
     if a.ndim != 3 or a.shape[1] < 1 or a.shape[2] < 1:

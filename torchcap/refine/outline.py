@@ -121,7 +121,7 @@ def outline_mesh(vertices: torch.Tensor, faces: torch.Tensor, *,
     Example:
         >>> m = outline_mesh(torch.rand(4, 3), torch.tensor([[0, 1, 2], [2, 1, 3]]))
         >>> m.edges.tolist(), m.edge_faces.tolist(), m.vertex_faces.tolist()
-        ([[1, 2]], [[0, 1]], [[0, 2], [0, 1], [0, 1], [1, 2]])
+        ([[1, 2]], [[1, 0]], [[0, 2], [0, 1], [0, 1], [1, 2]])
     """
     f = torch.as_tensor(faces).long()
     if f.dim() != 2 or f.shape[1] != 3 or f.shape[0] == 0:

@@ -352,6 +352,11 @@ class _Solver:
                 result = levenberg_marquardt(problem, y0, lower=lower, upper=upper, args=args,
                                              config=self.lm)
                 x = (result.x.reshape(g, r, NUM_PARAMS) / lam).detach()
+            broken = ~torch.isfinite(x).all(-1).reshape(-1)  # never hand NaN on
+            if bool(broken.any()):
+                x = torch.where(broken.reshape(g, r, 1), batch, x)
+                status = torch.where(broken, STATUS_DIVERGED, status)
+                s = torch.where(broken, STATUS_DIVERGED, s)
             timer.lap("solve")
             status_round = s
         assert matches is not None

@@ -1,0 +1,94 @@
+"""E_con and E_stab residual rows and their Jacobians (torchcap.refine.energy)."""
+
+from __future__ import annotations
+
+import torch
+from torch.autograd import gradcheck
+
+from torchcap.camera import Camera
+from torchcap.refine.energy import (
+    con_jacobian,
+    con_residual,
+    dense_bags,
+    skinning_table,
+    stab_residual,
+)
+from torchcap.rig.skeleton import Skeleton
+from torchcap.rig.template import Template
+from torchcap.solve.jacobians import block_jacobian
+
+
+def _setup(b: int = 2, r: int = 2, m: int = 5) -> tuple:
+    t = Template.default().double()
+    sk = Skeleton(t.skeleton.rest_joints)
+    cam = Camera.from_fov(320, 240, 60.0)
+    g = torch.Generator().manual_seed(0)
+    y = torch.randn(b, r, 33, dtype=torch.float64, generator=g) * 0.2
+    y[..., 2] = 9.0
+    bags = dense_bags(t)[torch.randint(0, t.num_vertices, (b, r, m), generator=g)]
+    targets = torch.randn(b, r, m, 2, dtype=torch.float64, generator=g) * 40 + 160
+    normals = torch.nn.functional.normalize(torch.randn(b, r, m, 2, dtype=torch.float64,
+                                                        generator=g), dim=-1)
+    weight = torch.rand(b, r, m, dtype=torch.float64, generator=g)
+    ref = torch.randn(b, r, 16, 3, dtype=torch.float64, generator=g) * 0.1
+    ref[..., 2] += 3.0
+    inv = torch.full((33,), 1.0 / 3.0, dtype=torch.float64)
+    return t, sk, cam, y, (bags, targets, normals, weight, ref), inv
+
+
+def test_skinned_subset_equals_the_rigs_lbs() -> None:
+    t = Template.default().double()
+    params = torch.randn(3, 33, dtype=torch.float64) * 0.3
+    params[:, 2] = 3.0
+    table = skinning_table(t.skeleton(params).transforms, t.skinning.inv_rest_transforms)
+    ours = dense_bags(t) @ table  # (3, V, 3)
+    torch.testing.assert_close(ours, t.pose(params), rtol=0, atol=1e-12)
+
+
+def test_con_residual_is_a_point_to_line_distance() -> None:
+    t, sk, cam, y, args, inv = _setup(1, 1, 3)
+    bags, targets, normals, weight, ref = args
+    fn = con_residual(sk, t.skinning.inv_rest_transforms, cam, inv)
+    r = fn(y, *args)
+    verts = bags @ skinning_table(sk(y * inv).transforms, t.skinning.inv_rest_transforms)
+    expect = ((cam.project(verts) - targets) * normals).sum(-1) * weight
+    torch.testing.assert_close(r, expect)
+
+
+def test_con_gradcheck_and_chain_rule_jacobian() -> None:
+    t, sk, cam, y, args, inv = _setup()
+    inv_rest = t.skinning.inv_rest_transforms
+    fn = con_residual(sk, inv_rest, cam, inv)
+    assert gradcheck(lambda z: fn(z, *args), (y[:1, :1].clone().requires_grad_(),),
+                     atol=1e-6, rtol=1e-5)
+    _, auto = block_jacobian(lambda z: fn(z, *args), y, "forward")
+    jac = con_jacobian(sk, inv_rest, cam, inv)
+    assert jac is not None
+    torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+
+
+def test_distorted_camera_falls_back_to_autograd() -> None:
+    t, sk, _, _, _, inv = _setup()
+    cam = Camera(300.0, 300.0, 160.0, 120.0, 320, 240, distortion=[0.1, 0, 0, 0, 0])
+    assert con_jacobian(sk, t.skinning.inv_rest_transforms, cam, inv) is None
+
+
+def test_stab_jacobian_and_depth_discount() -> None:
+    _, sk, _, y, args, inv = _setup()
+    for depth in (1.0, 0.3, 0.0):
+        fn, jac = stab_residual(sk, inv, 2.0, depth=depth)
+        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
+        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+    ref = args[-1]
+    fn1, _ = stab_residual(sk, inv, 1.0, depth=1.0)
+    joints = sk(y * inv).joints
+    torch.testing.assert_close(fn1(y, *args), (joints - ref).flatten(-2))
+    # with depth = 0 a shift of the whole body along z costs nothing
+    fn0, _ = stab_residual(sk, inv, 1.0, depth=0.0)
+    moved = y.clone()
+    moved[..., 2] += 0.5 / inv[2]
+    here = list(args)
+    here[-1] = joints
+    assert float(fn0(moved, *here).abs().max()) < 1e-12
+    assert float(fn1(moved, *here).abs().max()) > 0.4
+    assert gradcheck(lambda z: fn0(z, *args), (y[:1, :1].clone().requires_grad_(),))

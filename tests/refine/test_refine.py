@@ -1,0 +1,207 @@
+"""refine_pose: silhouette ICP of batch poses on rendered silhouettes (torchcap.refine)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from torchcap.camera import Camera
+from torchcap.config import Config, RefineConfig
+from torchcap.errors import ShapeError
+from torchcap.eval.metrics import silhouette_iou
+from torchcap.refine import STATUS_NAMES, refine_pose
+from torchcap.refine.refine import (
+    STATUS_DIVERGED,
+    STATUS_NO_DETECTION,
+    STATUS_NO_SILHOUETTE,
+    STATUS_OUTSIDE,
+    STATUS_REFINED,
+)
+from torchcap.render.model import ModelRenderer
+from torchcap.rig.template import Template
+
+N = 12
+
+
+@pytest.fixture(scope="module")
+def scene() -> tuple[Template, Camera, torch.Tensor, np.ndarray]:
+    t = Template.default()
+    cam = Camera.from_fov(200, 150, 55.0)
+    truth = torch.zeros(N, 33, dtype=torch.float64)
+    f = torch.arange(N, dtype=torch.float64)
+    truth[:, 0] = 0.02 * f - 0.1
+    truth[:, 2] = 4.0
+    truth[:, 4] = 0.3 + 0.02 * f  # turning slowly
+    truth[:, 6 + 14] = -0.6 + 0.05 * f  # an arm moving
+    truth = t.skeleton.double().clamp(truth)
+    r = ModelRenderer(t, cam, truth, normals=False)
+    masks = np.stack([r.view(i).mask() for i in range(N)])
+    return t, cam, truth, masks
+
+
+def _batch(truth: torch.Tensor) -> torch.Tensor:
+    b = truth.clone()
+    b[:, 0] += 0.04
+    b[:, 1] -= 0.03
+    b[:, 6 + 14] += 0.25
+    return b
+
+
+def _joint_error(t: Template, a: torch.Tensor, b: torch.Tensor) -> float:
+    sk = t.skeleton.double()
+    return float((sk(a).joints - sk(b).joints).norm(dim=-1).mean())
+
+
+def _iou(t: Template, cam: Camera, params: torch.Tensor, masks: np.ndarray) -> float:
+    r = ModelRenderer(t, cam, params, normals=False)
+    return float(np.mean([silhouette_iou(r.view(i).mask(), masks[i]) for i in range(len(masks))]))
+
+
+def test_refinement_moves_the_model_onto_the_silhouettes(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    batch = _batch(truth)
+    res = refine_pose(masks, t, cam, batch)
+    assert (res.status == STATUS_REFINED).all()
+    assert _joint_error(t, res.params, truth) < 0.5 * _joint_error(t, batch, truth)
+    assert _iou(t, cam, res.params, masks) > _iou(t, cam, batch, masks) + 0.05
+    assert (res.cost < res.cost_batch).all() and (res.matches > 0).all()
+    torch.testing.assert_close(res.params_batch, batch)
+    torch.testing.assert_close(res.joints3d, t.skeleton.double()(res.params).joints)
+    assert set(res.timings) >= {"contours", "render", "outline", "match", "solve", "total"}
+    assert len(STATUS_NAMES) == 6
+
+
+def test_a_silhouette_result_gives_the_same_answer(scene: tuple) -> None:
+    from torchcap.silhouette.stage import SilhouetteResult
+
+    t, cam, truth, masks = scene
+    packed = SilhouetteResult(np.packbits(masks, axis=-1), masks.shape[2], np.zeros(N),
+                              np.zeros(N), np.zeros(N, np.int8), "torchcap")
+    a = refine_pose(masks, t, cam, _batch(truth), RefineConfig(icp_iterations=1))
+    b = refine_pose(packed, t, cam, _batch(truth), RefineConfig(icp_iterations=1))
+    torch.testing.assert_close(a.params, b.params)
+    c = refine_pose(list(masks), t, cam, _batch(truth), RefineConfig(icp_iterations=1))
+    torch.testing.assert_close(a.params, c.params)
+
+
+def test_frames_without_data_keep_the_batch_pose(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    batch = _batch(truth)
+    masks = masks.copy()
+    masks[3] = False  # empty silhouette
+    valid = np.ones(N, bool)
+    valid[5] = False  # no detection
+    res = refine_pose(masks, t, cam, batch, valid=valid)
+    assert res.status[3] == STATUS_NO_SILHOUETTE
+    assert res.status[5] == STATUS_NO_DETECTION
+    for f in (3, 5):
+        torch.testing.assert_close(res.params[f], batch[f], rtol=0, atol=0)
+        assert res.matches[f] == 0 and res.cost[f] == 0
+    others = [f for f in range(N) if f not in (3, 5)]
+    assert (res.status[others] == STATUS_REFINED).all()
+    assert _joint_error(t, res.params[others], truth[others]) \
+        < 0.5 * _joint_error(t, batch[others], truth[others])
+
+
+def test_a_model_outside_the_image_keeps_the_batch_pose(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    away = _batch(truth)
+    away[:, 0] += 60.0  # the template projects outside the image
+    res = refine_pose(masks, t, cam, away)
+    assert (res.status == STATUS_OUTSIDE).all()
+    torch.testing.assert_close(res.params, away, rtol=0, atol=0)
+
+
+def test_too_few_matches_keep_the_batch_pose(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    res = refine_pose(masks, t, cam, _batch(truth), RefineConfig(min_matches=100000))
+    assert (res.status == STATUS_NAMES.index("few_matches")).all()
+    torch.testing.assert_close(res.params, _batch(truth), rtol=0, atol=0)
+
+
+def test_a_diverging_frame_is_set_back(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    res = refine_pose(masks, t, cam, _batch(truth), RefineConfig(max_shift_m=1e-4))
+    assert (res.status == STATUS_DIVERGED).all()
+    torch.testing.assert_close(res.params, _batch(truth), rtol=0, atol=0)
+    assert np.isfinite(res.cost).all()
+
+
+def test_border_silhouette_does_not_pull_the_model(scene: tuple) -> None:
+    t, cam, truth, whole = scene
+    # from the true pose, exact silhouettes leave about a pixel of error (17 mm here)
+    baseline = _joint_error(t, refine_pose(whole, t, cam, truth).params, truth)
+    cut = truth.clone()
+    cut[:, 0] -= 1.55  # the body is cut by the left image border
+    r = ModelRenderer(t, cam, cut, normals=False)
+    masks = np.stack([r.view(i).mask() for i in range(N)])
+    assert masks[:, :, 0].any()  # the silhouettes touch the border
+    res = refine_pose(masks, t, cam, cut)
+    assert (res.status == STATUS_REFINED).all()
+    assert _joint_error(t, res.params, cut) < baseline + 0.005
+
+
+def test_huber_kernel_resists_an_unmodelled_blob(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    blob = masks.copy()
+    r = ModelRenderer(t, cam, truth, normals=False)
+    for i in range(N):  # a bag at the hip: silhouette the template does not have
+        j = r.view(i).joints2d.numpy()
+        x, y = int(j[0, 0]), int(j[0, 1])
+        blob[i, y - 4 : y + 10, x + 8 : x + 22] = True
+    robust = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=2.0))
+    plain = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6))
+    assert _joint_error(t, robust.params, truth) < _joint_error(t, plain.params, truth)
+
+
+def test_full_config_and_windows(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, pose=dataclasses.replace(cfg.pose, window=6, overlap=2,
+                                                            dct_k=3))
+    res = refine_pose(masks, t, cam, _batch(truth), cfg)  # windows of 6 frames, blended
+    assert (res.status == STATUS_REFINED).all()
+    assert _joint_error(t, res.params, truth) < 0.5 * _joint_error(t, _batch(truth), truth)
+
+
+def test_bad_inputs(scene: tuple) -> None:
+    t, cam, truth, masks = scene
+    with pytest.raises(ShapeError, match="params must have shape"):
+        refine_pose(masks, t, cam, truth[:, :30])
+    bad = truth.clone()
+    bad[2, 4] = float("nan")
+    with pytest.raises(ShapeError, match="frame 2 is not finite"):
+        refine_pose(masks, t, cam, bad)
+    with pytest.raises(ShapeError, match="one silhouette per frame"):
+        refine_pose(masks[:5], t, cam, truth)
+    with pytest.raises(ShapeError, match="the camera is 200x150"):
+        refine_pose(masks[:, :100], t, cam, truth)
+    with pytest.raises(ShapeError, match="frames_masks must have shape"):
+        refine_pose(masks[0], t, cam, truth)
+    with pytest.raises(ShapeError, match="valid must have shape"):
+        refine_pose(masks, t, cam, truth, valid=np.ones(3, bool))
+
+
+def test_a_non_finite_solve_keeps_the_batch_pose(scene: tuple,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import torchcap.refine.refine as module
+
+    real = module.levenberg_marquardt
+
+    def broken(*args: object, **kwargs: object) -> object:
+        out = real(*args, **kwargs)
+        x = out.x.clone()
+        x[0, 40] = float("nan")  # frame 1 of the window
+        return dataclasses.replace(out, x=x)
+
+    monkeypatch.setattr(module, "levenberg_marquardt", broken)
+    t, cam, truth, masks = scene
+    batch = _batch(truth)
+    res = refine_pose(masks, t, cam, batch, RefineConfig(icp_iterations=1))
+    assert res.status[1] == STATUS_DIVERGED
+    assert torch.isfinite(res.params).all() and np.isfinite(res.cost).all()
+    torch.testing.assert_close(res.params[1], batch[1], rtol=0, atol=0)
+    assert (res.status[[0, 2, 3]] == STATUS_REFINED).all()
