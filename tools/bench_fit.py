@@ -16,8 +16,12 @@ Measured, each beside its baseline in the same run:
    batch stage (detection excluded) beside per-frame independent LM and a
    generic solver (scipy ``least_squares``) on one 50-frame window.
 
+4. **Silhouette pose refinement** (``--part refine``, tools/bench_fit_refine.py): the
+   refined pose beside the batch pose on five synthetic sequences, DAVIS and Human3.6M,
+   with ablations and a speed breakdown; its own section of BENCHMARKS.md.
+
 Usage:
-    python tools/bench_fit.py [--frames 150] [--write]
+    python tools/bench_fit.py [--part batch|refine] [--frames 150] [--write]
 """
 
 from __future__ import annotations
@@ -453,7 +457,10 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
     parser.add_argument("--skip", default="",
-                        help="comma list of synthetic,validation,h36m,real,whole to skip")
+                        help="comma list of synthetic,validation,h36m,real,whole to skip "
+                        "(--part refine: synthetic,davis,h36m)")
+    parser.add_argument("--part", choices=("batch", "refine"), default="batch",
+                        help="batch: the batch pose stage; refine: the refine stage")
     args = parser.parse_args()
     from torchcap._alloc import keep_large_blocks
     from torchcap.paths import shared_data_dir
@@ -461,6 +468,17 @@ def main() -> int:
     keep_large_blocks()  # as the torchcap command runs (torchcap/_alloc.py)
     data = shared_data_dir()
     skip = set(filter(None, args.skip.split(",")))
+    if args.part == "refine":
+        from bench_fit_refine import run
+
+        body = run(args.frames, data, skip)
+        print(body)
+        if args.write:
+            path = write_section("bench_fit_refine",
+                                 "## Silhouette pose refinement (`tools/bench_fit.py --part "
+                                 "refine`)", body)
+            print(f"\nupdated {path}")
+        return 0
     syn = synthetic(args.frames, data) if "synthetic" not in skip else []
     val = validation(args.frames, data) if "validation" not in skip else []
     h = h36m(data) if "h36m" not in skip else None

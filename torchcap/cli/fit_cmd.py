@@ -26,7 +26,9 @@ def add_fit_parser(sub: Any) -> None:
         description="Detect one person's joints in every frame (cached in the output folder), "
         "estimate the skeleton motion in the camera frame and write motion.npz, motion.bvh, "
         "overlay.mp4, config.yaml and detections.npz into the output folder (with --stages "
-        "pose,silhouette also silhouettes.npz and silhouettes.mp4). Files in that "
+        "pose,silhouette also silhouettes.npz and silhouettes.mp4; with --stages refine the "
+        "refined pose in motion.npz, the batch pose beside it, and the silhouettes extracted "
+        "again, the first ones in silhouettes_batch.npz). Files in that "
         "folder that torchcap did not write are never modified. Stages: " + stage_help() + ".",
     )
     # Exclusive options are checked by run_fit, so that misuse gets torchcap's one-line error.

@@ -1,0 +1,375 @@
+"""The refine part of ``tools/bench_fit.py``: silhouette pose refinement, batch beside refined.
+
+Run as ``python tools/bench_fit.py --part refine [--frames 150] [--write]``. Measured in one
+run, each figure beside its baseline:
+
+1. **Synthetic sequences** (``torchcap synth``, 854x480): the three of the batch part and
+   two more variants of the CMU walk (a skirt on the default template, a loose shirt on
+   MakeHuman). Each goes through ``torchcap fit --stages refine`` (the real detector, the
+   chain's silhouettes); the rows compare the batch pose with the refined one: MPJPE
+   root-relative and in camera space, acceleration error, the rendered model's IoU
+   against the ground-truth masks, and the IoU of the silhouettes extracted from the batch
+   pose and again from the refined one, and the IoU of the template at the true pose (the
+   ceiling of a pose-only fit, since the cloth is not in the template). Ablations re-run the
+   refinement on the same inputs: without the robust kernel, without the DCT term, E_stab
+   10x weaker and stronger, E_stab discounting depth, without the distance rejection, and
+   the exact brute-force matcher.
+2. **DAVIS dance-twirl** (90 real frames): the IoU against the annotations of the model
+   mask and of the full chain's silhouettes, batch beside refined (re-extracted).
+3. **Human3.6M frames**: each frame alone (detections, per-frame pose with the default
+   template sized from them, silhouettes from the chain without the motion cue, refinement
+   without the DCT term); limb MPJPE before and after.
+4. **Speed** at 854x480 with the 10k-vertex default template (the first sequence): ms per
+   frame of each part (contours, posing, outline, matching, solving), beside baselines in
+   the same run: the outline from the render service's full-resolution rasterisation one
+   frame at a time (``ModelView.boundary``), the brute-force matcher, and autograd
+   Jacobians of the whole E_con residual.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import pickle
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from benchlib import machine
+
+LIMBS = ("left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
+         "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee",
+         "right_ankle")
+
+ABLATIONS = {
+    "no_kernel": ("no robust kernel (refine.huber_px 1e6)", {"huber_px": 1e6}),
+    "no_dct": ("no DCT term (refine.wd 0)", {"wd": 0.0}),
+    "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
+    "strong_stab": ("E_stab 10x stronger (w_stab 1000)", {"w_stab": 1000.0}),
+    "free_depth": ("E_stab weighs a whole-body depth shift less (stab_depth 0.4)",
+                   {"stab_depth": 0.4}),
+    "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",
+                  {"max_distance": 1.0}),
+    "brute": ("exact brute-force matcher", {"matcher": "brute"}),
+}
+"""Refinement variants re-run on each sequence's batch pose and silhouettes."""
+
+
+def _unpack(path: Path) -> np.ndarray:
+    with np.load(path) as z:
+        return np.unpackbits(z["masks"], axis=-1, count=int(z["masks_shape"][2])).astype(bool)
+
+
+def _model_masks(template: Any, camera: Any, params: Any) -> np.ndarray:
+    from torchcap.render.model import ModelRenderer
+
+    r = ModelRenderer(template, camera, torch.as_tensor(params), normals=False)
+    return np.stack([r.view(i).mask() for i in range(len(r))])
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    from torchcap.eval.metrics import silhouette_iou
+
+    return float(np.mean([silhouette_iou(x, y) for x, y in zip(a, b, strict=True)]))
+
+
+def _scores(template: Any, params: Any, truth: torch.Tensor, camera: Any,
+            gt_masks: np.ndarray) -> dict[str, float]:
+    from torchcap.eval import acceleration_error, mpjpe, root_relative_mpjpe
+
+    j = template.skeleton.double()(torch.as_tensor(params)).joints
+    return {"rr": 1000 * float(root_relative_mpjpe(j, truth).mean()),
+            "cam": 1000 * float(mpjpe(j, truth).mean()),
+            "accel": 1000 * float(acceleration_error(j, truth).mean()),
+            "iou": _iou(_model_masks(template, camera, params), gt_masks)}
+
+
+def synthetic_cases(frames: int, data: Path) -> list[tuple[str, Path | None, Any]]:
+    from torchcap.synth import SynthOptions
+
+    bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
+    mh = data / "mesh" / "makehuman_hm08"
+    return [
+        ("CMU walk, default template, loose shirt", None,
+         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
+        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40", mh,
+         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=3, yaw_deg=60.0, fov_deg=40.0)),
+        ("procedural jumping jack, default template, pitch 10", None,
+         SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5,
+                      pitch_deg=10.0)),
+        ("CMU walk, default template, skirt, yaw 30", None,
+         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=7, yaw_deg=30.0)),
+        ("CMU walk, MakeHuman, loose shirt, yaw -40", mh,
+         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=8, yaw_deg=-40.0)),
+    ]
+
+
+def _refine_again(template: Any, camera: Any, batch: np.ndarray, masks: np.ndarray,
+                  valid: np.ndarray, **changes: Any) -> Any:
+    from torchcap.config import load_config
+    from torchcap.refine import refine_pose
+
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, refine=dataclasses.replace(cfg.refine, **changes))
+    return refine_pose(masks, template, camera, torch.from_numpy(batch), cfg, valid=valid)
+
+
+def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
+    from torchcap.camera.camera import Camera
+    from torchcap.fit.pipeline import run_fit
+    from torchcap.refine import STATUS_NAMES
+    from torchcap.rig.template import Template
+    from torchcap.synth import synthesize
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, mesh, opts) in enumerate(synthetic_cases(frames, data)):
+            seq, out = Path(tmp) / f"seq{i}", Path(tmp) / f"fit{i}"
+            synthesize(seq, Template.load(mesh) if mesh is not None else None, opts)
+            t0 = time.perf_counter()
+            summary = run_fit(seq / "video.mp4", template=seq / "template.npz",
+                              intrinsics=seq / "camera.json", out=out, stages="refine",
+                              quiet=True)
+            wall = time.perf_counter() - t0
+            template = Template.load(seq / "template.npz")
+            camera = Camera.from_file(seq / "camera.json")
+            with np.load(seq / "gt.npz") as gt:
+                truth = torch.from_numpy(gt["joints3d"])
+                gt_params = gt["params"].astype(np.float64)
+            gt_masks = _unpack(seq / "gt.npz")
+            with np.load(out / "motion.npz") as z:
+                params, batch = z["params"], z["params_batch"]
+                status, valid = z["refine_status"], z["valid"]
+            sil_batch = _unpack(out / "silhouettes_batch.npz")
+            row: dict[str, Any] = {
+                "name": name, "frames": int(truth.shape[0]),
+                "batch": _scores(template, batch, truth, camera, gt_masks),
+                "refined": _scores(template, params, truth, camera, gt_masks),
+                "sil_batch": _iou(sil_batch, gt_masks),
+                "ceiling": _iou(_model_masks(template, camera, gt_params), gt_masks),
+                "sil_refined": _iou(_unpack(out / "silhouettes.npz"), gt_masks),
+                "status": {STATUS_NAMES[k]: int(c) for k, c in
+                           enumerate(np.bincount(status, minlength=len(STATUS_NAMES))) if c},
+                "wall_ms": 1000 * wall / truth.shape[0],
+                "timings": {k: 1000 * v / truth.shape[0] for k, v in summary.timings.items()},
+            }
+            for key, (_, changes) in ABLATIONS.items():
+                res = _refine_again(template, camera, batch, sil_batch, valid, **changes)
+                row[key] = _scores(template, res.params, truth, camera, gt_masks)
+            if i == 0:
+                row["speed"] = speed(template, camera, batch, sil_batch, valid)
+            rows.append(row)
+            print(name, {k: row[k] for k in ("batch", "refined", "sil_batch", "sil_refined",
+                                             "status")}, flush=True)
+    return rows
+
+
+def speed(template: Any, camera: Any, batch: np.ndarray, masks: np.ndarray,
+          valid: np.ndarray) -> dict[str, float]:
+    """Per-frame ms of the refinement's parts and of the baselines (module doc, 4)."""
+    import torchcap.refine.refine as module
+    from torchcap.refine import outline_mesh
+    from torchcap.render.model import ModelRenderer
+
+    n = len(batch)
+    _refine_again(template, camera, batch[:20], masks[:20], valid[:20])  # warm up
+    t0 = time.perf_counter()
+    res = _refine_again(template, camera, batch, masks, valid)
+    out = {f"{k}_ms": 1000 * v / n for k, v in res.timings.items()}
+    out["wall_ms"] = 1000 * (time.perf_counter() - t0) / n
+    brute = _refine_again(template, camera, batch, masks, valid, matcher="brute")
+    out["brute_match_ms"] = 1000 * brute.timings["match"] / n
+    real = module.con_jacobian
+    module.con_jacobian = lambda *a, **k: None  # type: ignore[assignment]
+    try:
+        auto = _refine_again(template, camera, batch, masks, valid)
+    finally:
+        module.con_jacobian = real
+    out["autograd_solve_ms"] = 1000 * auto.timings["solve"] / n
+    # the outline from the render service: full-resolution rasterisation, one frame at a time
+    renderer = ModelRenderer(template, camera, torch.from_numpy(batch), normals=False)
+    t0 = time.perf_counter()
+    for i in range(n):
+        renderer.view(i).boundary()
+    out["service_outline_ms"] = 1000 * (time.perf_counter() - t0) / n
+    verts = template.pose(torch.from_numpy(batch).to(template.vertices.dtype))
+    from torchcap.refine import model_outline
+
+    mesh = outline_mesh(template.vertices, template.faces)
+    t0 = time.perf_counter()
+    model_outline(verts, mesh, camera, scale=0.35, max_vertices=300)
+    out["outline_once_ms"] = 1000 * (time.perf_counter() - t0) / n
+    out["vertices"] = int(template.num_vertices)
+    out["size"] = f"{camera.width}x{camera.height}"
+    from torchcap.config import load_config
+
+    out["icp"] = int(load_config().refine.icp_iterations)
+    return out
+
+
+def davis(data: Path) -> dict[str, Any] | None:
+    from torchcap.fit.pipeline import run_fit
+    from torchcap.rig.template import Template
+
+    root = data / "davis" / "dance-twirl"
+    if not root.is_dir():
+        return None
+    names = sorted((root / "JPEGImages").glob("*.jpg"))
+    truth = np.stack([cv2.imread(str(root / "Annotations" / (f.stem + ".png")),
+                                 cv2.IMREAD_GRAYSCALE) > 127 for f in names])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "fit"
+        run_fit(images=root / "JPEGImages", out=out, stages="refine", quiet=True,
+                overrides=["refine.resegment=true"])
+        with np.load(out / "motion.npz") as z:
+            params, batch, k = z["params"], z["params_batch"], z["K"]
+            status = z["refine_status"]
+        from torchcap.camera.camera import Camera
+
+        camera = Camera(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                        truth.shape[2], truth.shape[1])
+        # the default template sized from the detections, as fit used it
+        from torchcap.detect.result import DetectionResult
+        from torchcap.pose import default_template_for
+
+        template: Template = default_template_for(DetectionResult.load(out / "detections.npz"))
+        return {"frames": len(names),
+                "model_batch": _iou(_model_masks(template, camera, batch), truth),
+                "model_refined": _iou(_model_masks(template, camera, params), truth),
+                "sil_batch": _iou(_unpack(out / "silhouettes_batch.npz"), truth),
+                "sil_refined": _iou(_unpack(out / "silhouettes.npz"), truth),
+                "refined": int((status == 0).sum())}
+
+
+def h36m(data: Path) -> dict[str, Any] | None:
+    from torchcap.camera.camera import Camera
+    from torchcap.config import PoseConfig, load_config
+    from torchcap.detect.h36m import H36M_INDEX
+    from torchcap.detect.pipeline import JointDetector
+    from torchcap.detect.result import ResultBuilder
+    from torchcap.pose import default_template_for, estimate_motion
+    from torchcap.refine import refine_pose
+    from torchcap.rig.joints import JOINT_INDEX
+    from torchcap.silhouette.stage import extract_silhouettes, model_masks
+
+    root = data / "h36m"
+    if not root.is_dir():
+        return None
+    with np.load(root / "test_h36m_body3d.npz") as z:
+        names, s3d = z["imgname"], z["S"]
+    with open(root / "cameras.pkl", "rb") as fh:
+        cams = pickle.load(fh)  # noqa: S301 - the benchmark's own shared data
+    det = JointDetector.from_spec(None, segmentation=True)
+    ours = [JOINT_INDEX[n] for n in LIMBS]
+    theirs = [H36M_INDEX[n] for n in LIMBS]
+    cfg = load_config(overrides=["refine.wd=0", "silhouette.motion_weight=0"])
+    before, after, refined = [], [], 0
+    for i, name in enumerate(names):
+        subject, rest = str(name).split("/")[0], str(name).split("/")[1]
+        c = cams[(subject, rest.split(".")[1])]
+        img = cv2.imread(str(root / str(name)))
+        camera = Camera(float(c["f"][0, 0]), float(c["f"][1, 0]), float(c["c"][0, 0]),
+                        float(c["c"][1, 0]), img.shape[1], img.shape[0])
+        b = ResultBuilder(det.mapping, img.shape[1], img.shape[0], 1.0, segmentation=True)
+        b.add(det.detect_image(img))
+        r = b.build()
+        template = default_template_for(r)
+        est = estimate_motion(r, template.skeleton, camera, PoseConfig(), per_frame=True)
+        sil = extract_silhouettes([img], model_masks(template, est.params, camera,
+                                                     cfg.silhouette),
+                                  cfg.silhouette, prob=r.segmentation)
+        res = refine_pose(sil, template, camera, est.params, cfg)
+        refined += int((res.status == 0).sum())
+        g = s3d[i, theirs, :3]
+        for p, acc in ((est.joints3d[0, ours].numpy(), before),
+                       (res.joints3d[0, ours].numpy(), after)):
+            acc.append(float(np.linalg.norm(p - g, axis=-1).mean()))
+    return {"frames": len(names), "before": 1000 * float(np.mean(before)),
+            "after": 1000 * float(np.mean(after)), "refined": refined}
+
+
+def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, Any] | None,
+           frames: int) -> str:
+    lines = [
+        f"Machine: {machine(f'torch {torch.__version__}, {torch.get_num_threads()} threads')}.  ",
+        f"Command: `python tools/bench_fit.py --part refine --frames {frames}`, "
+        f"{datetime.date.today()} (allocator as the `torchcap` command sets it). Default "
+        "refine config (configs/default.yaml).",
+        "",
+        "Synthetic sequences (`torchcap synth`, 854x480; `torchcap fit --stages refine`: real "
+        "BlazePose detections, batch pose, the chain's silhouettes, refinement, silhouettes "
+        "extracted again). Errors in mm, acceleration error in mm/frame^2; model IoU: the "
+        "rendered template against the ground-truth masks (which include the cloth the "
+        "template lacks). Targets: root-relative <= 45 mm, camera space <= 100 mm, model "
+        "IoU >= 0.93, acceleration error at most 10 % above the batch stage's.",
+        "",
+        "| sequence | pose | root-relative | camera space | accel | model IoU |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in syn:
+        for key, label in (("batch", "batch stage (baseline)"),
+                           ("refined", "**refined (ours)**"),
+                           *((k, v[0]) for k, v in ABLATIONS.items())):
+            s = row[key]
+            lines.append(f"| {row['name']} ({row['frames']} frames) | {label} | {s['rr']:.1f} | "
+                         f"{s['cam']:.1f} | {s['accel']:.2f} | {s['iou']:.3f} |")
+    if syn:
+        lines += ["", "Silhouettes against the ground-truth masks (mean IoU), extracted from "
+                  "the batch pose and again from the refined pose (`refine.resegment`), and "
+                  "the frames' refinement status:", "",
+                  "| sequence | from the batch pose | from the refined pose | status | "
+                  "template at the true pose (ceiling of model IoU) |",
+                  "|---|---|---|---|---|"]
+        for row in syn:
+            st = ", ".join(f"{k} {v}" for k, v in row["status"].items())
+            lines.append(f"| {row['name']} | {row['sil_batch']:.3f} | {row['sil_refined']:.3f} "
+                         f"| {st} | {row['ceiling']:.3f} |")
+    if dv is not None:
+        lines += ["", f"DAVIS dance-twirl ({dv['frames']} real frames, 854x480, default template "
+                  "sized from the detections), mean IoU against `Annotations/`; "
+                  f"{dv['refined']} frames refined. Target: silhouettes after re-extraction "
+                  ">= 0.88.", "",
+                  "| | batch pose | refined pose |", "|---|---|---|",
+                  f"| the model's mask | {dv['model_batch']:.3f} | {dv['model_refined']:.3f} |",
+                  f"| the full chain's silhouettes | {dv['sil_batch']:.3f} | "
+                  f"{dv['sil_refined']:.3f} |"]
+    if h is not None:
+        lines += ["", f"Human3.6M, {h['frames']} frames each alone (per-frame pose, silhouettes "
+                  "from the chain without the motion cue, refinement without the DCT term; "
+                  f"{h['refined']} refined), 12 limb joints, camera-space MPJPE: batch "
+                  f"{h['before']:.1f} mm, refined {h['after']:.1f} mm."]
+    sp = syn[0].get("speed") if syn else None
+    if sp:
+        lines += ["", f"Speed, ms per frame ({syn[0]['name']}, {sp['size']}, default template "
+                  f"{sp['vertices']} vertices, {sp['icp']} ICP rounds; target <= 50):", "",
+                  "| part | torchcap | baseline in the same run |", "|---|---|---|",
+                  f"| contours of the silhouettes | {sp['contours_ms']:.1f} | |",
+                  f"| posing the template (LBS) | {sp['render_ms']:.1f} | |",
+                  f"| outline (batched z-buffer, {sp['icp']} rounds) | {sp['outline_ms']:.1f} | "
+                  f"render service, full resolution, per frame: "
+                  f"{sp['service_outline_ms'] * sp['icp']:.1f} |",
+                  f"| matching (KD-tree) | {sp['match_ms']:.1f} | brute force: "
+                  f"{sp['brute_match_ms']:.1f} |",
+                  f"| solving (LM, chain-rule Jacobian) | {sp['solve_ms']:.1f} | autograd "
+                  f"Jacobian of E_con: {sp['autograd_solve_ms']:.1f} |",
+                  f"| **refinement in all** | **{sp['total_ms']:.1f}** | |"]
+        t = syn[0]["timings"]
+        lines += ["", f"The whole `torchcap fit --stages refine` of that sequence: "
+                  f"{syn[0]['wall_ms']:.0f} ms per frame (detection {t.get('detect', 0):.0f}, "
+                  f"pose {t.get('pose', 0):.0f}, refinement {t.get('refine', 0):.0f}, the two "
+                  f"silhouette passes {t.get('silhouette', 0):.0f}, overlay "
+                  f"{t.get('overlay', 0):.0f})."]
+    return "\n".join(lines)
+
+
+def run(frames: int, data: Path, skip: set[str]) -> str:
+    syn = synthetic(frames, data) if "synthetic" not in skip else []
+    dv = davis(data) if "davis" not in skip else None
+    print("davis", dv, flush=True)
+    h = h36m(data) if "h36m" not in skip else None
+    print("h36m", h, flush=True)
+    return report(syn, dv, h, frames)
