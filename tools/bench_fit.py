@@ -33,6 +33,7 @@ import pickle
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -133,15 +134,13 @@ def rendered(out: Path, template: Any, opts: Any) -> tuple[Any, Any, Any, torch.
     return det, Camera.from_file(out / "camera.json"), Template.load(out / "template.npz"), truth
 
 
-def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
-    from torchcap.config import PoseConfig
-    from torchcap.pose import estimate_motion
-    from torchcap.rig.template import Template
+def synthetic_cases(frames: int, data: Path) -> list[tuple[str, Path | None, Any]]:
+    """The three synthetic sequences: name, template (a mesh folder, or the default) and options."""
     from torchcap.synth import SynthOptions
 
     bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
     mh = data / "mesh" / "makehuman_hm08"
-    cases = [
+    return [
         ("CMU walk, default template, loose shirt", None,
          SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
         ("CMU walk, MakeHuman, skirt, yaw 60, fov 40", mh,
@@ -150,6 +149,14 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
          SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5,
                       pitch_deg=10.0)),
     ]
+
+
+def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
+    from torchcap.config import PoseConfig
+    from torchcap.pose import estimate_motion
+    from torchcap.rig.template import Template
+
+    cases = synthetic_cases(frames, data)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, tpl_path, opts) in enumerate(cases):
@@ -213,7 +220,14 @@ def validation(frames: int, data: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def h36m(data: Path) -> dict[str, Any] | None:
+def h36m_frames(data: Path, segmentation: bool = False) -> Iterator[dict[str, Any]]:
+    """The Human3.6M frames of ../shared/data/h36m, each detected and fitted alone.
+
+    Yields, per frame: ``image``, ``camera``, ``detections`` (one-frame result, with
+    person-probability maps when ``segmentation``), ``template`` (the default one sized
+    from them), ``motion`` (E2d + E3d, no Ed) and ``truth`` (the 12 :data:`LIMBS`, metres,
+    camera frame), with ``limbs`` the indices of those joints in torchcap's order.
+    """
     import cv2
 
     from torchcap.camera.camera import Camera
@@ -221,41 +235,47 @@ def h36m(data: Path) -> dict[str, Any] | None:
     from torchcap.detect.h36m import H36M_INDEX
     from torchcap.detect.pipeline import JointDetector
     from torchcap.detect.result import ResultBuilder
-    from torchcap.eval import pa_mpjpe
     from torchcap.pose import default_template_for, estimate_motion
     from torchcap.rig.joints import JOINT_INDEX
 
     root = data / "h36m"
-    if not root.is_dir():
-        return None
     with np.load(root / "test_h36m_body3d.npz") as z:
         names, s3d = z["imgname"], z["S"]
     with open(root / "cameras.pkl", "rb") as fh:
         cams = pickle.load(fh)  # noqa: S301 - the benchmark's own shared data
-    det = JointDetector.from_spec(None)
+    det = JointDetector.from_spec(None, segmentation=segmentation)
     ours = [JOINT_INDEX[n] for n in LIMBS]
     theirs = [H36M_INDEX[n] for n in LIMBS]
-    cam_err, rr_err, pa_err = [], [], []
     for i, name in enumerate(names):
         subject, rest = str(name).split("/")[0], str(name).split("/")[1]
-        cam_id = rest.split(".")[1]
-        c = cams[(subject, cam_id)]
+        c = cams[(subject, rest.split(".")[1])]
         img = cv2.imread(str(root / str(name)))
         camera = Camera(float(c["f"][0, 0]), float(c["f"][1, 0]), float(c["c"][0, 0]),
                         float(c["c"][1, 0]), img.shape[1], img.shape[0])
-        b = ResultBuilder(det.mapping, img.shape[1], img.shape[0], 1.0)
+        b = ResultBuilder(det.mapping, img.shape[1], img.shape[0], 1.0, segmentation=segmentation)
         b.add(det.detect_image(img))
         r = b.build()
         template = default_template_for(r)
         est = estimate_motion(r, template.skeleton, camera, PoseConfig(), per_frame=True)
-        p = est.joints3d[0, ours].numpy()
-        g = s3d[i, theirs, :3]
+        yield {"image": img, "camera": camera, "detections": r, "template": template,
+               "motion": est, "truth": s3d[i, theirs, :3], "limbs": ours}
+
+
+def h36m(data: Path) -> dict[str, Any] | None:
+    from torchcap.eval import pa_mpjpe
+
+    if not (data / "h36m").is_dir():
+        return None
+    cam_err, rr_err, pa_err = [], [], []
+    for f in h36m_frames(data):
+        p = f["motion"].joints3d[0, f["limbs"]].numpy()
+        g = f["truth"]
         cam_err.append(np.linalg.norm(p - g, axis=-1).mean())
         hip_p = 0.5 * (p[LIMBS.index("left_hip")] + p[LIMBS.index("right_hip")])
         hip_g = 0.5 * (g[LIMBS.index("left_hip")] + g[LIMBS.index("right_hip")])
         rr_err.append(np.linalg.norm((p - hip_p) - (g - hip_g), axis=-1).mean())
         pa_err.append(float(pa_mpjpe(torch.from_numpy(p), torch.from_numpy(g))))
-    return {"frames": len(names), "cam": 1000 * float(np.mean(cam_err)),
+    return {"frames": len(cam_err), "cam": 1000 * float(np.mean(cam_err)),
             "rr": 1000 * float(np.mean(rr_err)), "pa": 1000 * float(np.mean(pa_err))}
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import pickle
 import tempfile
 import time
 from pathlib import Path
@@ -40,10 +39,6 @@ import cv2
 import numpy as np
 import torch
 from benchlib import machine
-
-LIMBS = ("left_shoulder", "left_elbow", "left_wrist", "right_shoulder", "right_elbow",
-         "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip", "right_knee",
-         "right_ankle")
 
 ABLATIONS = {
     "no_kernel": ("no robust kernel (refine.huber_px 1e6)", {"huber_px": 1e6}),
@@ -89,23 +84,17 @@ def _scores(template: Any, params: Any, truth: torch.Tensor, camera: Any,
 
 
 def synthetic_cases(frames: int, data: Path) -> list[tuple[str, Path | None, Any]]:
+    """The batch part's three sequences, and two more variants of the CMU walk."""
+    from bench_fit import synthetic_cases as batch_cases
+
     from torchcap.synth import SynthOptions
 
     bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
-    mh = data / "mesh" / "makehuman_hm08"
-    return [
-        ("CMU walk, default template, loose shirt", None,
-         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=0)),
-        ("CMU walk, MakeHuman, skirt, yaw 60, fov 40", mh,
-         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=3, yaw_deg=60.0, fov_deg=40.0)),
-        ("procedural jumping jack, default template, pitch 10", None,
-         SynthOptions(motion="jumping_jack", frames=frames, cloth="loose", seed=5,
-                      pitch_deg=10.0)),
-        ("CMU walk, default template, skirt, yaw 30", None,
-         SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=7, yaw_deg=30.0)),
-        ("CMU walk, MakeHuman, loose shirt, yaw -40", mh,
-         SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=8, yaw_deg=-40.0)),
-    ]
+    return [*batch_cases(frames, data),
+            ("CMU walk, default template, skirt, yaw 30", None,
+             SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=7, yaw_deg=30.0)),
+            ("CMU walk, MakeHuman, loose shirt, yaw -40", data / "mesh" / "makehuman_hm08",
+             SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=8, yaw_deg=-40.0))]
 
 
 def _refine_again(template: Any, camera: Any, batch: np.ndarray, masks: np.ndarray,
@@ -246,49 +235,27 @@ def davis(data: Path) -> dict[str, Any] | None:
 
 
 def h36m(data: Path) -> dict[str, Any] | None:
-    from torchcap.camera.camera import Camera
-    from torchcap.config import PoseConfig, load_config
-    from torchcap.detect.h36m import H36M_INDEX
-    from torchcap.detect.pipeline import JointDetector
-    from torchcap.detect.result import ResultBuilder
-    from torchcap.pose import default_template_for, estimate_motion
+    from bench_fit import h36m_frames
+
+    from torchcap.config import load_config
     from torchcap.refine import refine_pose
-    from torchcap.rig.joints import JOINT_INDEX
     from torchcap.silhouette.stage import extract_silhouettes, model_masks
 
-    root = data / "h36m"
-    if not root.is_dir():
+    if not (data / "h36m").is_dir():
         return None
-    with np.load(root / "test_h36m_body3d.npz") as z:
-        names, s3d = z["imgname"], z["S"]
-    with open(root / "cameras.pkl", "rb") as fh:
-        cams = pickle.load(fh)  # noqa: S301 - the benchmark's own shared data
-    det = JointDetector.from_spec(None, segmentation=True)
-    ours = [JOINT_INDEX[n] for n in LIMBS]
-    theirs = [H36M_INDEX[n] for n in LIMBS]
     cfg = load_config(overrides=["refine.wd=0", "silhouette.motion_weight=0"])
     before, after, refined = [], [], 0
-    for i, name in enumerate(names):
-        subject, rest = str(name).split("/")[0], str(name).split("/")[1]
-        c = cams[(subject, rest.split(".")[1])]
-        img = cv2.imread(str(root / str(name)))
-        camera = Camera(float(c["f"][0, 0]), float(c["f"][1, 0]), float(c["c"][0, 0]),
-                        float(c["c"][1, 0]), img.shape[1], img.shape[0])
-        b = ResultBuilder(det.mapping, img.shape[1], img.shape[0], 1.0, segmentation=True)
-        b.add(det.detect_image(img))
-        r = b.build()
-        template = default_template_for(r)
-        est = estimate_motion(r, template.skeleton, camera, PoseConfig(), per_frame=True)
-        sil = extract_silhouettes([img], model_masks(template, est.params, camera,
-                                                     cfg.silhouette),
-                                  cfg.silhouette, prob=r.segmentation)
+    for f in h36m_frames(data, segmentation=True):
+        template, camera, est = f["template"], f["camera"], f["motion"]
+        sil = extract_silhouettes([f["image"]], model_masks(template, est.params, camera,
+                                                            cfg.silhouette),
+                                  cfg.silhouette, prob=f["detections"].segmentation)
         res = refine_pose(sil, template, camera, est.params, cfg)
         refined += int((res.status == 0).sum())
-        g = s3d[i, theirs, :3]
-        for p, acc in ((est.joints3d[0, ours].numpy(), before),
-                       (res.joints3d[0, ours].numpy(), after)):
-            acc.append(float(np.linalg.norm(p - g, axis=-1).mean()))
-    return {"frames": len(names), "before": 1000 * float(np.mean(before)),
+        for p, acc in ((est.joints3d[0, f["limbs"]].numpy(), before),
+                       (res.joints3d[0, f["limbs"]].numpy(), after)):
+            acc.append(float(np.linalg.norm(p - f["truth"], axis=-1).mean()))
+    return {"frames": len(before), "before": 1000 * float(np.mean(before)),
             "after": 1000 * float(np.mean(after)), "refined": refined}
 
 

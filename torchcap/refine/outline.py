@@ -37,6 +37,7 @@ from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 from torchcap.geometry.mesh import face_normals
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
+from torchcap.render.silhouette import projection_normals
 
 DEFAULT_SCALE = 0.5
 """Resolution of the coverage used to pick the outline, relative to the camera's."""
@@ -168,18 +169,6 @@ def scaled_camera(camera: Camera, scale: float) -> Camera:
                   (float(k[1, 2]) + 0.5) * sy - 0.5, w, h)
 
 
-def projection_normals(points: torch.Tensor, normals: torch.Tensor, camera: Camera
-                       ) -> torch.Tensor:
-    """Unit image direction ``(..., 2)`` of a small step along 3D ``normals`` at ``points``."""
-    k = camera.K.to(points)
-    x, y, z = points.unbind(-1)
-    nx, ny, nz = normals.unbind(-1)
-    du = k[0, 0] * (nx / z - x * nz / (z * z))
-    dv = k[1, 1] * (ny / z - y * nz / (z * z))
-    d = torch.stack([du, dv], -1)
-    return d / d.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(d.dtype).tiny)
-
-
 def _vertex_normals(fn: torch.Tensor, vertex_faces: torch.Tensor, idx: torch.Tensor
                     ) -> torch.Tensor:
     """Area-weighted unit normals ``(B, M, 3)`` of vertices ``idx (B, M)``; ``fn (B, F, 3)``."""
@@ -285,4 +274,4 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
 
 
 __all__ = ["COVERAGE_FACES", "Outline", "OutlineMesh", "model_outline", "outline_mesh",
-           "projection_normals", "scaled_camera"]
+           "scaled_camera"]

@@ -114,21 +114,7 @@ def rasterize(
         >>> int(frags.mask.sum()), float(frags.depth[4, 4])
         (32, 1.0)
     """
-    if not isinstance(camera, Camera):
-        raise ShapeError(f"camera must be a torchcap Camera, got {type(camera).__name__}")
-    if not isinstance(vertices_cam, torch.Tensor):
-        raise ShapeError(f"vertices_cam must be a torch.Tensor, got {type(vertices_cam).__name__}")
-    if vertices_cam.dim() not in (2, 3) or vertices_cam.shape[-1] != 3:
-        raise ShapeError(
-            f"vertices_cam must have shape (V, 3) or (B, V, 3), got {tuple(vertices_cam.shape)}"
-        )
-    check_floating(vertices_cam, "vertices_cam")
-    check_finite(vertices_cam, "vertices_cam")
-    faces = _checked_faces(faces, vertices_cam.shape[-2], vertices_cam.device)
-    if not (isinstance(near, (int, float)) and near > 0):
-        raise ShapeError(f"near must be a positive number of metres, got {near!r}")
-    if not (isinstance(max_candidates, int) and max_candidates > 0):
-        raise ShapeError(f"max_candidates must be a positive int, got {max_candidates!r}")
+    faces = _checked_inputs(vertices_cam, faces, camera, near, max_candidates, (2, 3))
     if vertices_cam.dim() == 2:
         return _rasterize_one(vertices_cam, faces, camera, float(near), cull_backfaces,
                               max_candidates)
@@ -176,15 +162,7 @@ def coverage_depth(
     Raises:
         ShapeError: If a shape, dtype or value is invalid.
     """
-    if not isinstance(vertices_cam, torch.Tensor) or vertices_cam.dim() != 3 \
-            or vertices_cam.shape[-1] != 3:
-        got = tuple(vertices_cam.shape) if isinstance(vertices_cam, torch.Tensor) else "?"
-        raise ShapeError(f"vertices_cam must have shape (B, V, 3), got {got}")
-    check_floating(vertices_cam, "vertices_cam")
-    check_finite(vertices_cam, "vertices_cam")
-    faces = _checked_faces(faces, vertices_cam.shape[-2], vertices_cam.device)
-    if not (isinstance(near, (int, float)) and near > 0):
-        raise ShapeError(f"near must be a positive number of metres, got {near!r}")
+    faces = _checked_inputs(vertices_cam, faces, camera, near, max_candidates, (3,))
     b, h, w = vertices_cam.shape[0], camera.height, camera.width
     dev = vertices_cam.device
     depth = torch.full((b * h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
@@ -205,6 +183,26 @@ def coverage_depth(
         depth.scatter_reduce_(0, image * (h * w) + pix, frag_z, reduce="amin")
     depth = depth.view(b, h, w)
     return torch.isfinite(depth), depth.to(vertices_cam.dtype)
+
+
+def _checked_inputs(vertices_cam: torch.Tensor, faces: torch.Tensor, camera: Camera, near: float,
+                    max_candidates: int, dims: tuple[int, ...]) -> torch.Tensor:
+    """Check the arguments of :func:`rasterize` / :func:`coverage_depth`; the faces, as long."""
+    if not isinstance(camera, Camera):
+        raise ShapeError(f"camera must be a torchcap Camera, got {type(camera).__name__}")
+    if not isinstance(vertices_cam, torch.Tensor):
+        raise ShapeError(f"vertices_cam must be a torch.Tensor, got {type(vertices_cam).__name__}")
+    if vertices_cam.dim() not in dims or vertices_cam.shape[-1] != 3:
+        want = " or ".join({2: "(V, 3)", 3: "(B, V, 3)"}[d] for d in dims)
+        raise ShapeError(f"vertices_cam must have shape {want}, got {tuple(vertices_cam.shape)}")
+    check_floating(vertices_cam, "vertices_cam")
+    check_finite(vertices_cam, "vertices_cam")
+    checked = _checked_faces(faces, vertices_cam.shape[-2], vertices_cam.device)
+    if not (isinstance(near, (int, float)) and near > 0):
+        raise ShapeError(f"near must be a positive number of metres, got {near!r}")
+    if not (isinstance(max_candidates, int) and max_candidates > 0):
+        raise ShapeError(f"max_candidates must be a positive int, got {max_candidates!r}")
+    return checked
 
 
 def _checked_faces(faces: torch.Tensor, num_vertices: int, device: torch.device) -> torch.Tensor:

@@ -77,10 +77,13 @@ def contour_generator(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tens
     return out
 
 
-def _projection_normals(
+def projection_normals(
     points: torch.Tensor, normals: torch.Tensor, camera: Camera
 ) -> torch.Tensor:
-    """Image direction of a small step along each 3D normal: ``J_proj @ n``, normalised."""
+    """Unit image direction ``(..., 2)`` of a small step along ``normals`` at ``points (..., 3)``.
+
+    ``J_proj @ n`` (pinhole), normalised: the 2D outward normal of a silhouette vertex.
+    """
     k = camera.K.to(points)
     x, y, z = points.unbind(-1)
     nx, ny, nz = normals.unbind(-1)
@@ -137,7 +140,7 @@ def boundary_vertices(
     keep = visible & near_edge
     idx = cand[keep]
     normals3d = vertex_normals(vertices, faces)[idx]
-    normals2d = _projection_normals(vertices[idx], normals3d, camera)
+    normals2d = projection_normals(vertices[idx], normals3d, camera)
     return BoundaryVertices(indices=idx, pixels=pix[keep], normals=normals2d)
 
 
