@@ -45,9 +45,10 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   matcher: kdtree          # correspondence search: kdtree (scipy, per frame) or brute (exact, batched)
   max_distance: 0.06       # reject matches farther than this fraction of the person's height in pixels
   w_stab: 100.0            # weight of E_stab (metres^2, joints to the batch pose) against E_con (pixels^2)
-  stab_depth: 1.0          # E_stab weight of a depth shift of the whole body (1 = the paper; 0.1 measured worse)
+  stab_depth: 0.4          # E_stab weight of a whole-body depth shift (1 = the paper's E_stab)
   wd: 100.0                # weight of the DCT null-space penalty, refined inside the pose windows
   huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
+  inside_weight: 0.5       # E_con weight where the silhouette reaches beyond the model (clothing)
   min_matches: 30          # a frame with fewer matches keeps its batch pose (status few_matches)
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices

@@ -78,6 +78,7 @@ def test_bad_values(tmp_path):
                          ("refine.max_distance=0", "refine.max_distance must be positive"),
                          ("refine.stab_depth=2", "refine.stab_depth must be in"),
                          ("refine.huber_px=0", "refine.huber_px must be positive"),
+                         ("refine.inside_weight=0", "refine.inside_weight must be in"),
                          ("refine.min_matches=0", "refine.min_matches must be at least 1"),
                          ("refine.border_px=-1", "refine.border_px must be >= 0"),
                          ("refine.render_scale=0", "refine.render_scale must be in"),

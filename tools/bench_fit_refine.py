@@ -11,9 +11,10 @@ run, each figure beside its baseline:
    against the ground-truth masks, and the IoU of the silhouettes extracted from the batch
    pose and again from the refined one, and the IoU of the template at the true pose (the
    ceiling of a pose-only fit, since the cloth is not in the template). Ablations re-run the
-   refinement on the same inputs: without the robust kernel, without the DCT term, E_stab
-   10x weaker and stronger, E_stab discounting depth, without the distance rejection, and
-   the exact brute-force matcher.
+   refinement on the same inputs: the paper's E_ref (E_stab on the joints as they are, both
+   sides of the silhouette alike), each of those two changes alone, without the robust
+   kernel, without the DCT term, E_stab 10x weaker and stronger, without the distance
+   rejection, and the exact brute-force matcher.
 2. **DAVIS dance-twirl** (90 real frames): the IoU against the annotations of the model
    mask and of the full chain's silhouettes, batch beside refined (re-extracted).
 3. **Human3.6M frames**: each frame alone (detections, per-frame pose with the default
@@ -41,12 +42,14 @@ import torch
 from benchlib import machine
 
 ABLATIONS = {
-    "no_kernel": ("no robust kernel (refine.huber_px 1e6)", {"huber_px": 1e6}),
-    "no_dct": ("no DCT term (refine.wd 0)", {"wd": 0.0}),
+    "paper": ("the paper's E_ref: stab_depth 1, inside_weight 1", {"stab_depth": 1.0,
+                                                                   "inside_weight": 1.0}),
+    "both_sides": ("both sides of the silhouette alike (inside_weight 1)", {"inside_weight": 1.0}),
+    "held_depth": ("E_stab holds the depth as the rest (stab_depth 1)", {"stab_depth": 1.0}),
+    "no_kernel": ("no robust kernel (huber_px 1e6)", {"huber_px": 1e6}),
+    "no_dct": ("no DCT term (wd 0)", {"wd": 0.0}),
     "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
     "strong_stab": ("E_stab 10x stronger (w_stab 1000)", {"w_stab": 1000.0}),
-    "free_depth": ("E_stab weighs a whole-body depth shift less (stab_depth 0.4)",
-                   {"stab_depth": 0.4}),
     "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",
                   {"max_distance": 1.0}),
     "brute": ("exact brute-force matcher", {"matcher": "brute"}),

@@ -87,9 +87,10 @@ class RefineConfig:
     matcher: str = "kdtree"
     max_distance: float = 0.06
     w_stab: float = 100.0
-    stab_depth: float = 1.0
+    stab_depth: float = 0.4
     wd: float = 100.0
     huber_px: float = 3.0
+    inside_weight: float = 0.5
     min_matches: int = 30
     border_px: int = 2
     render_scale: float = 0.35
@@ -156,6 +157,7 @@ class Config:
                  "the person's height in pixels)")
         _require(0.0 <= r.stab_depth <= 1.0, "refine.stab_depth must be in [0, 1]")
         _require(r.huber_px > 0.0, "refine.huber_px must be positive")
+        _require(0.0 < r.inside_weight <= 1.0, "refine.inside_weight must be in (0, 1]")
         _require(r.min_matches >= 1, "refine.min_matches must be at least 1")
         _require(r.border_px >= 0, "refine.border_px must be >= 0")
         _require(0.0 < r.render_scale <= 1.0, "refine.render_scale must be in (0, 1]")

@@ -50,7 +50,8 @@ CHANGED: dict[str, Any] = {
     "silhouette.max_crop_px": 100,  # below the clip's crop height, so the reduced path runs
     "runtime.frame_cache_mb": 64.0,
     "refine.matcher": "brute",
-    "refine.stab_depth": 0.5,  # in [0, 1]
+    "refine.stab_depth": 0.6,  # in [0, 1]
+    "refine.inside_weight": 0.7,  # in (0, 1]
     "refine.min_matches": 5,  # the 320x240 clip's outlines are short
 }
 """Changed values where ``x * 1.25`` or ``x + 1`` would not exercise the key."""

@@ -92,3 +92,17 @@ def test_stab_jacobian_and_depth_discount() -> None:
     assert float(fn0(moved, *here).abs().max()) < 1e-12
     assert float(fn1(moved, *here).abs().max()) > 0.4
     assert gradcheck(lambda z: fn0(z, *args), (y[:1, :1].clone().requires_grad_(),))
+
+
+def test_inside_weight_scales_the_distances_inside_the_silhouette() -> None:
+    t, sk, cam, y, args, inv = _setup()
+    inv_rest = t.skinning.inv_rest_transforms
+    plain = con_residual(sk, inv_rest, cam, inv)(y, *args)
+    fn = con_residual(sk, inv_rest, cam, inv, inside=0.3)
+    r = fn(y, *args)
+    assert bool((plain < 0).any()) and bool((plain > 0).any())
+    torch.testing.assert_close(r, torch.where(plain < 0, 0.3 * plain, plain))
+    jac = con_jacobian(sk, inv_rest, cam, inv, inside=0.3)
+    assert jac is not None
+    _, auto = block_jacobian(lambda z: fn(z, *args), y, "forward")
+    torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)

@@ -152,9 +152,14 @@ def test_huber_kernel_resists_an_unmodelled_blob(scene: tuple) -> None:
         j = r.view(i).joints2d.numpy()
         x, y = int(j[0, 0]), int(j[0, 1])
         blob[i, y - 4 : y + 10, x + 8 : x + 22] = True
-    robust = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=2.0))
-    plain = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6))
+    both = {"inside_weight": 1.0, "stab_depth": 1.0}  # the kernel alone against the blob
+    robust = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=2.0, **both))
+    plain = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6, **both))
     assert _joint_error(t, robust.params, truth) < _joint_error(t, plain.params, truth)
+    # the silhouette beyond the model (the blob) also weighs less with inside_weight
+    inside = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6, inside_weight=0.3,
+                                                           stab_depth=1.0))
+    assert _joint_error(t, inside.params, truth) < _joint_error(t, plain.params, truth)
 
 
 def test_full_config_and_windows(scene: tuple) -> None:

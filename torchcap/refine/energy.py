@@ -55,13 +55,17 @@ def skinning_table(transforms: torch.Tensor, inv_rest: torch.Tensor) -> torch.Te
 
 
 def con_residual(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
-                 inv_scale: torch.Tensor) -> Callable[..., torch.Tensor]:
+                 inv_scale: torch.Tensor, inside: float = 1.0) -> Callable[..., torch.Tensor]:
     """The ``E_con`` rows ``(B, R, M)``: weighted point-to-line distances of each frame.
 
     The returned function takes ``y (B, R, 33)`` and the solver's ``args``:
     ``bags (B, R, M, 64)``, ``targets (B, R, M, 2)``, ``normals (B, R, M, 2)``,
     ``weight (B, R, M)`` (square-root weights, 0 where unmatched) and the
     ``E_stab`` reference joints (unused here).
+
+    ``inside`` scales the distances of vertices that lie inside the silhouette
+    (``n . (Pi(v) - s) < 0``: the silhouette reaches beyond the model there, as
+    clothing the template lacks does); those outside it keep weight 1.
     """
 
     def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
@@ -70,13 +74,15 @@ def con_residual(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
         transforms = skeleton.forward_kinematics(s, check=False).transforms
         verts = bags @ skinning_table(transforms, inv_rest)  # (B, R, M, 3)
         pix = camera.project(verts)
-        return ((pix - targets) * normals).sum(-1) * weight
+        e = ((pix - targets) * normals).sum(-1) * weight
+        return e if inside == 1.0 else torch.where(e < 0, inside * e, e)
 
     return fn
 
 
 def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
-                 inv_scale: torch.Tensor) -> Callable[..., torch.Tensor] | None:
+                 inv_scale: torch.Tensor, inside: float = 1.0
+                 ) -> Callable[..., torch.Tensor] | None:
     """The Jacobian ``(B, R, M, 33)`` of :func:`con_residual`, by the chain rule through LBS.
 
     Autograd (forward mode) differentiates the ``(64, 3)`` skinning table of each
@@ -90,7 +96,7 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
     if camera.has_distortion:
         return None
     k = camera.K.double()
-    fx, fy = float(k[0, 0]), float(k[1, 1])
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
 
     def table(s: torch.Tensor) -> torch.Tensor:
         transforms = skeleton.forward_kinematics(s, check=False).transforms
@@ -105,6 +111,10 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
         x, yy, z = verts.unbind(-1)
         # d e / d v = (fx n_u / z, fy n_v / z, -(fx n_u x + fy n_v y) / z^2), times the weight
         iz = weight / z
+        if inside != 1.0:  # the residual's side of the silhouette scales it (con_residual)
+            e = (fx * x / z + cx - targets[..., 0]) * normals[..., 0] \
+                + (fy * yy / z + cy - targets[..., 1]) * normals[..., 1]
+            iz = torch.where(e * weight < 0, inside * iz, iz)
         au = fx * normals[..., 0] * iz
         av = fy * normals[..., 1] * iz
         a = torch.stack([au, av, -(au * x + av * yy) / z], -1)  # (B, R, M, 3)

@@ -302,8 +302,9 @@ class _Solver:
         lower0 = (sk.lower * lam).repeat(r)
         upper0 = (sk.upper * lam).repeat(r)
         inv = 1.0 / lam
-        con = con_residual(sk, self.inv_rest, self.camera, inv)
-        con_jac = con_jacobian(sk, self.inv_rest, self.camera, inv)
+        con = con_residual(sk, self.inv_rest, self.camera, inv, cfg.inside_weight)
+        con_jac = con_jacobian(sk, self.inv_rest, self.camera, inv, cfg.inside_weight)
+        plain = con_residual(sk, self.inv_rest, self.camera, inv)  # the reported distances
         stab_w = math.sqrt(cfg.w_stab / NUM_JOINTS / r)
         stab, stab_jac = stab_residual(sk, inv, stab_w, depth=cfg.stab_depth)
         rows = torch.arange(r * NUM_PARAMS).reshape(r, NUM_PARAMS)
@@ -333,7 +334,7 @@ class _Solver:
                     matches.targets.reshape(g, r, m, 2), matches.normals.reshape(g, r, m, 2),
                     sw.reshape(g, r, m), ref)
             if round_ == 0:
-                cost_batch = _mean_sq(con, batch * lam, args, use, r)
+                cost_batch = _mean_sq(plain, batch * lam, args, use, r)
             blocks = [
                 ResidualBlock(con, rows, kernel="huber",
                               kernel_scale=cfg.huber_px / math.sqrt(max(m_ref, 1.0) * r),
@@ -360,7 +361,7 @@ class _Solver:
             timer.lap("solve")
             status_round = s
         assert matches is not None
-        cost = _mean_sq(con, x * lam, args, matches.matched, r)
+        cost = _mean_sq(plain, x * lam, args, matches.matched, r)
         timer.lap("solve")
         out = {"status": status_round.reshape(g, r).numpy().astype(np.int64),
                "cost": cost.reshape(g, r).numpy(), "cost_batch": cost_batch.reshape(g, r).numpy(),
