@@ -48,7 +48,7 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   stab_depth: 0.4          # E_stab weight of a whole-body depth shift (1 = the paper's E_stab)
   wd: 100.0                # weight of the DCT null-space penalty, refined inside the pose windows
   huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
-  inside_weight: 0.5       # E_con weight where the silhouette reaches beyond the model (clothing)
+  inside_weight: 1.0       # E_con weight where the silhouette reaches beyond the model (< 1: clothing)
   min_matches: 30          # a frame with fewer matches keeps its batch pose (status few_matches)
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices

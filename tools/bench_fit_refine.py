@@ -11,10 +11,12 @@ run, each figure beside its baseline:
    against the ground-truth masks, and the IoU of the silhouettes extracted from the batch
    pose and again from the refined one, and the IoU of the template at the true pose (the
    ceiling of a pose-only fit, since the cloth is not in the template). Ablations re-run the
-   refinement on the same inputs: the paper's E_ref (E_stab on the joints as they are, both
-   sides of the silhouette alike), each of those two changes alone, without the robust
-   kernel, without the DCT term, E_stab 10x weaker and stronger, without the distance
-   rejection, and the exact brute-force matcher.
+   refinement on the same inputs: the paper's E_stab (on the joints as they are, depth
+   included), the silhouette beyond the model at half weight, without the robust kernel,
+   without the DCT term, E_stab 10x weaker and stronger, without the distance rejection, and
+   the exact brute-force matcher. Two oracles start the refinement from the true pose
+   (E_stab then holds the true joints), with the default w_stab and with w_stab 1, to show
+   where the silhouette energy itself leads.
 2. **DAVIS dance-twirl** (90 real frames): the IoU against the annotations of the model
    mask and of the full chain's silhouettes, batch beside refined (re-extracted).
 3. **Human3.6M frames**: each frame alone (detections, per-frame pose with the default
@@ -42,10 +44,9 @@ import torch
 from benchlib import machine
 
 ABLATIONS = {
-    "paper": ("the paper's E_ref: stab_depth 1, inside_weight 1", {"stab_depth": 1.0,
-                                                                   "inside_weight": 1.0}),
-    "both_sides": ("both sides of the silhouette alike (inside_weight 1)", {"inside_weight": 1.0}),
-    "held_depth": ("E_stab holds the depth as the rest (stab_depth 1)", {"stab_depth": 1.0}),
+    "paper": ("the paper's E_stab (stab_depth 1)", {"stab_depth": 1.0}),
+    "inside": ("silhouette beyond the model at half weight (inside_weight 0.5)",
+               {"inside_weight": 0.5}),
     "no_kernel": ("no robust kernel (huber_px 1e6)", {"huber_px": 1e6}),
     "no_dct": ("no DCT term (wd 0)", {"wd": 0.0}),
     "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
@@ -151,6 +152,11 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
             }
             for key, (_, changes) in ABLATIONS.items():
                 res = _refine_again(template, camera, batch, sil_batch, valid, **changes)
+                row[key] = _scores(template, res.params, truth, camera, gt_masks)
+            for key, start in (("oracle_true", gt_params), ("oracle_free", gt_params)):
+                # from the true pose: where the energy itself leads (E_stab to the true joints)
+                changes = {"w_stab": 1.0} if key == "oracle_free" else {}
+                res = _refine_again(template, camera, start, sil_batch, valid, **changes)
                 row[key] = _scores(template, res.params, truth, camera, gt_masks)
             if i == 0:
                 row["speed"] = speed(template, camera, batch, sil_batch, valid)
@@ -283,7 +289,9 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
     for row in syn:
         for key, label in (("batch", "batch stage (baseline)"),
                            ("refined", "**refined (ours)**"),
-                           *((k, v[0]) for k, v in ABLATIONS.items())):
+                           *((k, v[0]) for k, v in ABLATIONS.items()),
+                           ("oracle_true", "oracle: refined from the true pose"),
+                           ("oracle_free", "oracle: from the true pose, w_stab 1")):
             s = row[key]
             lines.append(f"| {row['name']} ({row['frames']} frames) | {label} | {s['rr']:.1f} | "
                          f"{s['cam']:.1f} | {s['accel']:.2f} | {s['iou']:.3f} |")

@@ -90,7 +90,7 @@ class RefineConfig:
     stab_depth: float = 0.4
     wd: float = 100.0
     huber_px: float = 3.0
-    inside_weight: float = 0.5
+    inside_weight: float = 1.0
     min_matches: int = 30
     border_px: int = 2
     render_scale: float = 0.35

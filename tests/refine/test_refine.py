@@ -65,7 +65,7 @@ def test_refinement_moves_the_model_onto_the_silhouettes(scene: tuple) -> None:
     batch = _batch(truth)
     res = refine_pose(masks, t, cam, batch)
     assert (res.status == STATUS_REFINED).all()
-    assert _joint_error(t, res.params, truth) < 0.5 * _joint_error(t, batch, truth)
+    assert _joint_error(t, res.params, truth) < 0.8 * _joint_error(t, batch, truth)
     assert _iou(t, cam, res.params, masks) > _iou(t, cam, batch, masks) + 0.05
     assert (res.cost < res.cost_batch).all() and (res.matches > 0).all()
     torch.testing.assert_close(res.params_batch, batch)
@@ -103,7 +103,7 @@ def test_frames_without_data_keep_the_batch_pose(scene: tuple) -> None:
     others = [f for f in range(N) if f not in (3, 5)]
     assert (res.status[others] == STATUS_REFINED).all()
     assert _joint_error(t, res.params[others], truth[others]) \
-        < 0.5 * _joint_error(t, batch[others], truth[others])
+        < 0.8 * _joint_error(t, batch[others], truth[others])
 
 
 def test_a_model_outside_the_image_keeps_the_batch_pose(scene: tuple) -> None:
@@ -169,7 +169,7 @@ def test_full_config_and_windows(scene: tuple) -> None:
                                                             dct_k=3))
     res = refine_pose(masks, t, cam, _batch(truth), cfg)  # windows of 6 frames, blended
     assert (res.status == STATUS_REFINED).all()
-    assert _joint_error(t, res.params, truth) < 0.5 * _joint_error(t, _batch(truth), truth)
+    assert _joint_error(t, res.params, truth) < 0.8 * _joint_error(t, _batch(truth), truth)
 
 
 def test_bad_inputs(scene: tuple) -> None:

@@ -9,9 +9,11 @@
   (one number, so that one kernel threshold in pixels holds for all of them).
   ``v_k`` is the template's vertex skinned by ``S_f`` with the rig's own
   linear-blend skinning, evaluated for the matched vertices only
-  (:func:`vertex_bags`), and differentiated by autograd.
+  (:func:`vertex_bags`), and differentiated by autograd. Distances of vertices
+  inside the silhouette can weigh less (``inside``, :func:`con_residual`).
 * ``E_stab = (1 / 16) sum_i |J_i(S_f) - J_i(S_f^*)|^2`` (metres^2): the joints
-  stay near the batch pose ``S_f^*``.
+  stay near the batch pose ``S_f^*``; a common depth shift can weigh less
+  (``depth``, :func:`stab_residual`).
 
 Rows are frames: the residual functions map ``y (B, R, 33)`` (scaled
 parameters ``y = Lambda s`` as in the batch stage) to ``(B, R, m)``.
