@@ -126,3 +126,44 @@ def test_refine_on_real_davis_frames(tmp_path: Path, capsys: pytest.CaptureFixtu
     before = np.mean([silhouette_iou(a, b)
                       for a, b in zip(_masks(out / "silhouettes_batch.npz"), truth, strict=True)])
     assert after > 0.8 and after > before - 0.01, (after, before)
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_an_interrupted_refinement_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import torchcap.refine.refine as module
+
+    require_default_models()
+    syn, fit = tmp_path / "S", tmp_path / "F"
+    assert main(["synth", "--out", str(syn), "--frames", "14", "--size", "320x240",
+                 "--motion", "walk", "--seed", "4", "--quiet"]) == 0
+    argv = ["fit", "--video", str(syn / "video.mp4"), "--intrinsics", str(syn / "camera.json"),
+            "--template", str(syn / "template.npz"), "--out", str(fit), "--stages", "refine",
+            "--set", "pose.window=6", "--set", "pose.overlap=2", "--set", "pose.dct_k=3",
+            "--set", "refine.resegment=false"]
+    monkeypatch.setattr(module, "GROUP_FRAMES", 6)  # one window per group
+    real_solve = module._Solver.solve
+    calls = []
+
+    def interrupted(self: object, *args: object) -> object:
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real_solve(self, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(module._Solver, "solve", interrupted)
+    assert main([*argv, "--quiet"]) == 130  # "torchcap: interrupted"
+    parts = sorted(p.name for p in (fit / "refine.parts").iterdir())
+    assert parts == ["0000000.npz", "0000004.npz"]
+    monkeypatch.setattr(module._Solver, "solve", real_solve)
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "refine: resumed 12 window frames checkpointed" in capsys.readouterr().err
+    assert not (fit / "refine.parts").exists()  # dropped once motion.npz holds the result
+    with np.load(fit / "motion.npz") as z:
+        resumed = z["params"]
+    again = tmp_path / "G"
+    assert main([*argv[:8], str(again), *argv[9:], "--quiet"]) == 0
+    with np.load(again / "motion.npz") as z:
+        np.testing.assert_allclose(resumed, z["params"], rtol=0, atol=1e-12)

@@ -210,3 +210,47 @@ def test_a_non_finite_solve_keeps_the_batch_pose(scene: tuple,
     assert torch.isfinite(res.params).all() and np.isfinite(res.cost).all()
     torch.testing.assert_close(res.params[1], batch[1], rtol=0, atol=0)
     assert (res.status[[0, 2, 3]] == STATUS_REFINED).all()
+
+
+class _Memory:
+    """An in-memory Checkpoint."""
+
+    def __init__(self) -> None:
+        self.parts: dict[int, object] = {}
+
+    def load(self, first: int, shape: tuple[int, int]) -> object:
+        return self.parts.get(first)
+
+    def save(self, first: int, result: object) -> None:
+        self.parts[first] = result
+
+
+def test_a_checkpointed_run_resumes_with_the_same_result(scene: tuple,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import torchcap.refine.refine as module
+
+    t, cam, truth, masks = scene
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, pose=dataclasses.replace(cfg.pose, window=6, overlap=2,
+                                                            dct_k=3))
+    monkeypatch.setattr(module, "GROUP_FRAMES", 6)  # one window per group: three groups
+    memory = _Memory()
+    real_solve = module._Solver.solve
+    calls = []
+
+    def interrupted(self: object, *args: object) -> object:
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(1)
+        return real_solve(self, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(module._Solver, "solve", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        refine_pose(masks, t, cam, _batch(truth), cfg, checkpoint=memory)
+    assert sorted(memory.parts) == [0, 4]  # two groups finished before the interruption
+    monkeypatch.setattr(module._Solver, "solve", real_solve)
+    resumed = refine_pose(masks, t, cam, _batch(truth), cfg, checkpoint=memory)
+    assert sorted(memory.parts) == [0, 4, 8]
+    whole = refine_pose(masks, t, cam, _batch(truth), cfg)
+    torch.testing.assert_close(resumed.params, whole.params, rtol=0, atol=0)
+    np.testing.assert_array_equal(resumed.status, whole.status)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
+import json
 import shutil
 import time
 from collections.abc import Sequence
@@ -21,6 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchcap._version import __version__
+from torchcap.fit.outdir import OutputDir
 from torchcap.fit.pose_stage import motion_arrays
 from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
 from torchcap.fit.state import (
@@ -37,6 +41,87 @@ from torchcap.progress import Progress
 
 SILHOUETTES_BATCH_NAME = "silhouettes_batch.npz"
 """The silhouettes of the batch pose, kept when the refined pose re-extracts them."""
+
+REFINE_PARTS_DIR = "refine.parts"
+"""Folder of the refine stage's checkpoints (one file per group of windows)."""
+
+FIGURES = ("status", "cost", "cost_batch", "matches")
+
+
+def refine_key(state: FitState) -> str:
+    """A hash of everything the refinement depends on (its checkpoint key).
+
+    The batch poses, the valid frames, the silhouettes, the template, the camera,
+    the ``refine``, ``pose`` and ``solver`` config sections and torchcap's version.
+    """
+    assert state.params is not None and state.silhouettes is not None
+    h = hashlib.sha256()
+    cfg = state.config
+    h.update(json.dumps({"torchcap": __version__, "refine": dataclasses.asdict(cfg.refine),
+                         "pose": dataclasses.asdict(cfg.pose),
+                         "solver": dataclasses.asdict(cfg.solver),
+                         "size": [state.camera.width, state.camera.height]},
+                        sort_keys=True, default=str).encode())
+    for array in (state.params.detach().cpu().numpy(), state.camera.K.detach().cpu().numpy(),
+                  None if state.valid is None else np.asarray(state.valid),
+                  state.silhouettes.packed):
+        h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
+    if state.template is not None:
+        for name, value in sorted(state.template.state_dict().items()):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
+    return h.hexdigest()
+
+
+class RefineParts:
+    """The refine stage's checkpoints: ``refine.parts/<first frame>.npz`` per group of windows.
+
+    Implements :class:`~torchcap.refine.refine.Checkpoint`. A part carries the
+    key; parts with another key, or unreadable ones, are ignored.
+    """
+
+    def __init__(self, out: OutputDir, key: str) -> None:
+        self.out, self.key = out, key
+        self.loaded = 0
+
+    def _name(self, first: int) -> str:
+        return f"{REFINE_PARTS_DIR}/{first:07d}.npz"
+
+    def load(self, first: int, shape: tuple[int, int]) -> Any:
+        """The group's poses and figures, if a part with this key and shape exists."""
+        name = self._name(first)
+        if name not in self.out.owned or not self.out.file(name).is_file():
+            return None
+        try:
+            with np.load(self.out.file(name)) as z:
+                if str(z["key"]) != self.key or z["params"].shape != (*shape, 33):
+                    return None
+                x = torch.from_numpy(z["params"].astype(np.float64))
+                figures = {k: z[k].copy() for k in FIGURES}
+        except (OSError, ValueError, KeyError):
+            return None
+        if not bool(torch.isfinite(x).all()):
+            return None
+        self.loaded += int(np.prod(shape))
+        return x, figures
+
+    def save(self, first: int, result: Any) -> None:
+        """Write the group's part atomically."""
+        x, figures = result
+        arrays: dict[str, Any] = {k: np.asarray(figures[k]) for k in FIGURES}
+        arrays["params"] = x.detach().cpu().numpy()
+        arrays["key"] = np.asarray(self.key)
+        with self.out.atomic(self._name(first)) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    def drop(self) -> None:
+        """Delete the parts (only files torchcap wrote)."""
+        for name in sorted(n for n in self.out.owned if n.startswith(REFINE_PARTS_DIR + "/")):
+            self.out.file(name).unlink(missing_ok=True)
+        folder = self.out.file(REFINE_PARTS_DIR)
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+        self.out.prune()
 
 
 def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:
@@ -86,6 +171,10 @@ class RefineStage(Stage):
     files = (MOTION_NAME, BVH_NAME, SILHOUETTES_BATCH_NAME, SILHOUETTES_NAME,
              SILHOUETTE_VIDEO_NAME)
 
+    def key(self, state: FitState) -> str | None:
+        """:func:`refine_key`: the checkpoints of an interrupted run with this key are reused."""
+        return refine_key(state)
+
     def __init__(self, resegment: bool = True) -> None:
         self.resegment = bool(resegment)
         self.frame_pass = self.resegment  # type: ignore[misc]
@@ -102,11 +191,16 @@ class RefineStage(Stage):
             bar.update(done - bar.done)
 
         t0 = time.perf_counter()
+        parts = RefineParts(state.out, refine_key(state))
         try:
             result = refine_pose(state.silhouettes, state.template, state.camera, state.params,
-                                 state.config, valid=state.valid, progress=step)
+                                 state.config, valid=state.valid, progress=step,
+                                 checkpoint=parts)
         finally:
             bar.close()
+        if parts.loaded:
+            state.say(f"refine: resumed {parts.loaded} window frames checkpointed in "
+                      f"{state.out.file(REFINE_PARTS_DIR)}")
         arrays = refined_motion_arrays(state, result)
         t1 = time.perf_counter()
         with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
@@ -119,6 +213,7 @@ class RefineStage(Stage):
         for name in (MOTION_NAME, BVH_NAME):
             if state.out.file(name) not in state.files:
                 state.files.append(state.out.file(name))
+        parts.drop()  # motion.npz holds the refinement now
         state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t1
         for part, seconds in result.timings.items():
             if part != "total":
@@ -141,4 +236,5 @@ class RefineStage(Stage):
         frame_pass(state, [SilhouetteConsumer(state, key), *extra], "resegment")
 
 
-__all__ = ["SILHOUETTES_BATCH_NAME", "RefineStage", "refined_motion_arrays"]
+__all__ = ["REFINE_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts", "RefineStage",
+           "refine_key", "refined_motion_arrays"]

@@ -31,7 +31,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -92,6 +92,24 @@ class RefineResult:
     def refined(self) -> np.ndarray:
         """``(N,)`` bool: frames whose pose was refined."""
         return self.status == STATUS_REFINED
+
+
+GroupResult = tuple[torch.Tensor, dict[str, np.ndarray]]
+"""One group of windows: poses ``(G, R, 33)`` and per-frame figures ``(G, R)`` by name."""
+
+
+class Checkpoint(Protocol):
+    """Where :func:`refine_pose` keeps finished groups of windows, so an interrupted run resumes.
+
+    A group is named by its first frame; its figures are ``status``, ``cost``,
+    ``cost_batch`` and ``matches`` (``(G, R)`` arrays).
+    """
+
+    def load(self, first: int, shape: tuple[int, int]) -> GroupResult | None:
+        """The saved result of the group starting at ``first`` (``None`` if none fits ``shape``)."""
+
+    def save(self, first: int, result: GroupResult) -> None:
+        """Keep the result of the group starting at ``first``."""
 
 
 class _Masks:
@@ -163,6 +181,7 @@ def refine_pose(
     *,
     valid: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
+    checkpoint: Checkpoint | None = None,
 ) -> RefineResult:
     """Refine the batch poses of a clip against its silhouettes (module doc).
 
@@ -177,6 +196,9 @@ def refine_pose(
             (with the default ``pose`` windows); defaults when ``None``.
         valid: ``(N,)`` bool, frames with a detected person (all when ``None``).
         progress: Called as ``progress(frames_done, N)``.
+        checkpoint: Keeps each finished group of windows and gives back the
+            ones a previous run with the same inputs finished (:class:`Checkpoint`);
+            a resumed run returns the same result.
 
     Returns:
         The :class:`RefineResult`.
@@ -206,10 +228,18 @@ def refine_pose(
     done = 0
     for group in _groups(spans):
         frames = np.stack([np.arange(*spans[i]) for i in group])  # (G, R)
+        first = int(frames[0, 0])
+        saved = None if checkpoint is None else checkpoint.load(first, frames.shape)
         timer.lap("other")
-        contours = silhouette_contours(masks.take(frames.reshape(-1)), border_px=rcfg.border_px)
-        timer.lap("contours")
-        x, st = solver.solve(batch[torch.from_numpy(frames)], contours, ok[frames], timer)
+        if saved is not None:
+            x, st = saved
+        else:
+            contours = silhouette_contours(masks.take(frames.reshape(-1)),
+                                           border_px=rcfg.border_px)
+            timer.lap("contours")
+            x, st = solver.solve(batch[torch.from_numpy(frames)], contours, ok[frames], timer)
+            if checkpoint is not None:
+                checkpoint.save(first, (x, st))
         for g, i in enumerate(group):
             solutions[i] = x[g]
             stats[i] = {k: v[g] for k, v in st.items()}
@@ -381,4 +411,5 @@ def _mean_sq(con: Callable[..., torch.Tensor], y: torch.Tensor, args: tuple[torc
                        torch.zeros_like(num))
 
 
-__all__ = ["GROUP_FRAMES", "STATUS_NAMES", "RefineResult", "refine_pose"]
+__all__ = ["GROUP_FRAMES", "STATUS_NAMES", "Checkpoint", "GroupResult", "RefineResult",
+           "refine_pose"]
