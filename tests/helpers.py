@@ -110,3 +110,24 @@ def detect_video(path: Path) -> object:
         return JointDetector.from_spec(None).run(frames)
     finally:
         frames.close()
+
+
+def interrupt_refinement(monkeypatch: pytest.MonkeyPatch, after: int) -> None:
+    """Make torchcap's refinement raise KeyboardInterrupt once ``after`` groups are solved.
+
+    ``torchcap.refine.refine.GROUP_FRAMES`` is set to one 6-frame window per group; undo with
+    ``monkeypatch.undo()``.
+    """
+    import torchcap.refine.refine as module
+
+    monkeypatch.setattr(module, "GROUP_FRAMES", 6)
+    real = module._Solver.solve
+    solved = []
+
+    def solve(self: object, *args: object) -> object:
+        if len(solved) == after:
+            raise KeyboardInterrupt
+        solved.append(1)
+        return real(self, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(module._Solver, "solve", solve)

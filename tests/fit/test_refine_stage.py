@@ -8,7 +8,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpers import read_video_frames, require_default_models, require_shared
+from helpers import (
+    interrupt_refinement,
+    read_video_frames,
+    require_default_models,
+    require_shared,
+)
 
 from torchcap.cli.main import main
 from torchcap.eval.metrics import silhouette_iou
@@ -142,21 +147,12 @@ def test_an_interrupted_refinement_resumes(tmp_path: Path, monkeypatch: pytest.M
             "--template", str(syn / "template.npz"), "--out", str(fit), "--stages", "refine",
             "--set", "pose.window=6", "--set", "pose.overlap=2", "--set", "pose.dct_k=3",
             "--set", "refine.resegment=false"]
-    monkeypatch.setattr(module, "GROUP_FRAMES", 6)  # one window per group
-    real_solve = module._Solver.solve
-    calls = []
-
-    def interrupted(self: object, *args: object) -> object:
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(1)
-        return real_solve(self, *args)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(module._Solver, "solve", interrupted)
+    interrupt_refinement(monkeypatch, after=2)  # one window per group: three groups
     assert main([*argv, "--quiet"]) == 130  # "torchcap: interrupted"
     parts = sorted(p.name for p in (fit / "refine.parts").iterdir())
     assert parts == ["0000000.npz", "0000004.npz"]
-    monkeypatch.setattr(module._Solver, "solve", real_solve)
+    monkeypatch.undo()
+    monkeypatch.setattr(module, "GROUP_FRAMES", 6)
     capsys.readouterr()
     assert main(argv) == 0
     assert "refine: resumed 12 window frames checkpointed" in capsys.readouterr().err

@@ -227,28 +227,21 @@ class _Memory:
 
 def test_a_checkpointed_run_resumes_with_the_same_result(scene: tuple,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    import torchcap.refine.refine as module
+    from helpers import interrupt_refinement
 
     t, cam, truth, masks = scene
     cfg = Config()
     cfg = dataclasses.replace(cfg, pose=dataclasses.replace(cfg.pose, window=6, overlap=2,
                                                             dct_k=3))
-    monkeypatch.setattr(module, "GROUP_FRAMES", 6)  # one window per group: three groups
     memory = _Memory()
-    real_solve = module._Solver.solve
-    calls = []
-
-    def interrupted(self: object, *args: object) -> object:
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(1)
-        return real_solve(self, *args)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(module._Solver, "solve", interrupted)
+    interrupt_refinement(monkeypatch, after=2)  # one window per group: three groups
     with pytest.raises(KeyboardInterrupt):
         refine_pose(masks, t, cam, _batch(truth), cfg, checkpoint=memory)
     assert sorted(memory.parts) == [0, 4]  # two groups finished before the interruption
-    monkeypatch.setattr(module._Solver, "solve", real_solve)
+    monkeypatch.undo()
+    import torchcap.refine.refine as module
+
+    monkeypatch.setattr(module, "GROUP_FRAMES", 6)
     resumed = refine_pose(masks, t, cam, _batch(truth), cfg, checkpoint=memory)
     assert sorted(memory.parts) == [0, 4, 8]
     whole = refine_pose(masks, t, cam, _batch(truth), cfg)
