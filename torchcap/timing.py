@@ -1,4 +1,4 @@
-"""Per-stage wall-clock accounting (decode, crop, model, decode-output, detector).
+"""Wall-clock accounting: per named stage (:class:`StageTimer`) and by laps (:class:`LapClock`).
 
 Example:
     >>> t = StageTimer()
@@ -47,3 +47,27 @@ class StageTimer:
     def ms_per(self, name: str, frames: int) -> float:
         """Milliseconds spent in ``name`` per frame over ``frames`` frames."""
         return 1000.0 * self.seconds.get(name, 0.0) / max(frames, 1)
+
+
+class LapClock:
+    """Adds the seconds since the previous lap to ``timings[name]`` (a no-op without a dict).
+
+    Example:
+        >>> spent: dict[str, float] = {}
+        >>> clock = LapClock(spent)
+        >>> clock.lap("work")
+        >>> list(spent)
+        ['work']
+    """
+
+    def __init__(self, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        """Charge the time since the previous lap (or since the clock started) to ``name``."""
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - self.last
+        self.last = now

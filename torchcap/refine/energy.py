@@ -9,7 +9,7 @@
   (one number, so that one kernel threshold in pixels holds for all of them).
   ``v_k`` is the template's vertex skinned by ``S_f`` with the rig's own
   linear-blend skinning, evaluated for the matched vertices only
-  (:func:`vertex_bags`), and differentiated by autograd. Distances of vertices
+  (the rows of :func:`dense_bags`), and differentiated by autograd. Distances of vertices
   inside the silhouette can weigh less (``inside``, :func:`con_residual`).
 * ``E_stab = (1 / 16) sum_i |J_i(S_f) - J_i(S_f^*)|^2`` (metres^2): the joints
   stay near the batch pose ``S_f^*``; a common depth shift can weigh less
@@ -43,11 +43,6 @@ def dense_bags(template: Template, dtype: torch.dtype = torch.float64) -> torch.
     sk = template.skinning
     out = torch.zeros(template.num_vertices, 4 * NUM_JOINTS, dtype=dtype)
     return out.scatter_add_(1, sk.bag_indices, sk.bag_weights.to(dtype))
-
-
-def vertex_bags(bags: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
-    """The rows of :func:`dense_bags` for ``indices (...)``: ``(..., 64)``."""
-    return bags[indices]
 
 
 def skinning_table(transforms: torch.Tensor, inv_rest: torch.Tensor) -> torch.Tensor:
@@ -164,5 +159,4 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     return fn, jac
 
 
-__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table", "stab_residual",
-           "vertex_bags"]
+__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table", "stab_residual"]

@@ -50,6 +50,7 @@ from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
 from torchcap.solve import Problem, ResidualBlock, SubspaceResidual, levenberg_marquardt, lm_config
+from torchcap.timing import LapClock
 
 STATUS_NAMES = ("refined", "no_detection", "no_silhouette", "outside", "few_matches", "diverged")
 """``RefineResult.status`` codes, by value: refined; kept the batch pose because the
@@ -161,17 +162,6 @@ def _groups(spans: list[tuple[int, int]]) -> list[list[int]]:
     return out
 
 
-class _Timer:
-    def __init__(self) -> None:
-        self.spent: dict[str, float] = {}
-        self.t = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.spent[name] = self.spent.get(name, 0.0) + now - self.t
-        self.t = now
-
-
 def refine_pose(
     frames_masks: Any,
     template: Template,
@@ -220,7 +210,8 @@ def refine_pose(
     ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
     if ok.shape != (n,):
         raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
-    timer = _Timer()
+    spent: dict[str, float] = {}
+    timer = LapClock(spent)
     solver = _Solver(template, camera, rcfg, pcfg, scfg)
     spans = window_spans(n, pcfg.window, pcfg.overlap)
     solutions: list[torch.Tensor] = [batch[a:b] for a, b in spans]
@@ -272,7 +263,7 @@ def refine_pose(
     for k in ("cost", "matches"):
         out[k][kept] = 0
     timer.lap("other")
-    timings = dict(timer.spent)
+    timings = dict(spent)
     timings["total"] = time.perf_counter() - t_start
     return RefineResult(params=refined, params_batch=batch, joints3d=j_ref.detach(),
                         cost=out["cost"].astype(np.float64),
@@ -295,7 +286,7 @@ class _Solver:
         self.lm = lm_config(scfg, linear_solver="block", max_iterations=rcfg.max_iterations,
                             ftol=rcfg.ftol)
 
-    def _outline(self, x: torch.Tensor, timer: _Timer) -> Outline:
+    def _outline(self, x: torch.Tensor, timer: LapClock) -> Outline:
         t = self.template
         with torch.no_grad():
             verts = t.pose(x.reshape(-1, NUM_PARAMS).to(t.vertices.dtype))
@@ -305,7 +296,7 @@ class _Solver:
         timer.lap("outline")
         return out
 
-    def _match(self, outline: Outline, contours: Contours, timer: _Timer) -> Matches:
+    def _match(self, outline: Outline, contours: Contours, timer: LapClock) -> Matches:
         v = outline.pixels[..., 1]
         big = torch.where(outline.valid, v, torch.full_like(v, -math.inf)).amax(-1)
         small = torch.where(outline.valid, v, torch.full_like(v, math.inf)).amin(-1)
@@ -316,7 +307,7 @@ class _Solver:
         timer.lap("match")
         return m
 
-    def solve(self, batch: torch.Tensor, contours: Contours, valid: np.ndarray, timer: _Timer
+    def solve(self, batch: torch.Tensor, contours: Contours, valid: np.ndarray, timer: LapClock
               ) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
         """Refine ``batch (G, R, 33)``; returns the poses and per-frame figures ``(G, R)``."""
         g, r = batch.shape[:2]

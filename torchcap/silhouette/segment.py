@@ -35,7 +35,6 @@ colour term can reach), not a segmentation mode.
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -47,6 +46,7 @@ from torchcap.config import SilhouetteConfig
 from torchcap.errors import ConfigError, ShapeError
 from torchcap.silhouette.grabcut import DEFAULT_MARGIN_PX, MIN_SAMPLES, postprocess
 from torchcap.silhouette.trimap import BG, FG, PROB_BG, PROB_FG, check_trimap, crop_box
+from torchcap.timing import LapClock
 
 NEIGHBOUR_OFFSETS: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (1, 1), (1, -1))
 """``(dy, dx)`` of the four edge directions of an 8-neighbourhood (each edge once)."""
@@ -430,7 +430,7 @@ def segment_frame(
     uncertain = (sub == PROB_FG) | (sub == PROB_BG)
     unc = uncertain.ravel()
 
-    clock = _Clock(timings)
+    clock = LapClock(timings)
     static = None
     if prev_image is not None and config.motion_weight > 0:
         grad = temporal_gradient(crop, np.ascontiguousarray(prev[y0:y1, x0:x1]))
@@ -519,27 +519,12 @@ def _segment_reduced(
         config=replace(config, max_crop_px=0), seed=seed, margin_px=0, timings=timings,
         colour_labels=None if labels_crop is None
         else small(labels_crop.astype(np.uint8), nearest=True, cropped=True) > 0)
-    clock = _Clock(timings)
+    clock = LapClock(timings)
     up = cv2.resize(reduced.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
     up = (up | (sub == FG)) & (sub != BG)
     out = postprocess(up, sub)
     clock.lap("post")
     return out
-
-
-class _Clock:
-    """Adds the seconds since the previous lap to ``timings[name]`` (a no-op without a dict)."""
-
-    def __init__(self, timings: dict[str, float] | None) -> None:
-        self.timings = timings
-        self.last = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        if self.timings is None:
-            return
-        now = time.perf_counter()
-        self.timings[name] = self.timings.get(name, 0.0) + now - self.last
-        self.last = now
 
 
 def _band_graph(
