@@ -20,6 +20,7 @@ import math
 import torch
 
 from torchcap.errors import ConfigError
+from torchcap.solve import SubspaceResidual
 
 
 def dct_basis(num_frames: int, k: int, dtype: torch.dtype = torch.float64) -> torch.Tensor:
@@ -53,3 +54,20 @@ def dct_null_space(num_frames: int, k: int, dtype: torch.dtype = torch.float64) 
     k = min(k, num_frames)
     full = dct_basis(num_frames, num_frames, dtype)
     return full[:, k:]
+
+
+def dct_penalty(num_frames: int, k: int, weight: float, block: int) -> list[SubspaceResidual]:
+    """``E_d`` of a window as the solver's linear term: ``[]`` when it is off or empty.
+
+    The variables are frame-major, ``block`` per frame (``Lambda s``); the term is
+    ``(weight / n) |(I - V V^T) x|^2`` with ``V`` the :func:`dct_basis` of each variable's
+    trajectory. It is off for ``weight <= 0`` and has nothing to penalise for ``k >= n``.
+
+    Example:
+        >>> [t.name for t in dct_penalty(10, 3, 100.0, 33)], dct_penalty(3, 8, 100.0, 33)
+        (['dct'], [])
+    """
+    if weight <= 0 or k >= num_frames:
+        return []
+    v = torch.kron(dct_basis(num_frames, k), torch.eye(block, dtype=torch.float64))
+    return [SubspaceResidual(v, sqrt_weight=math.sqrt(weight / num_frames), name="dct")]

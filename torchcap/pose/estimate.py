@@ -48,7 +48,7 @@ from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
 from torchcap.pose.alignment import align_joints, e3d_operator
 from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
-from torchcap.pose.dct import dct_basis
+from torchcap.pose.dct import dct_basis, dct_penalty
 from torchcap.pose.sides import SIDE_GROUPS, consistent_sides, swap_sides
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
@@ -57,7 +57,6 @@ from torchcap.solve import (
     LMConfig,
     Problem,
     ResidualBlock,
-    SubspaceResidual,
     levenberg_marquardt,
     lm_config,
 )
@@ -259,12 +258,8 @@ def _pose_block(num: int, config: PoseConfig, fn: Callable[..., torch.Tensor],
 
 def _window_problem(num: int, k: int, config: PoseConfig, fn: Callable[..., torch.Tensor],
                     jacobian: Callable[..., torch.Tensor] | None = None) -> Problem:
-    basis = dct_basis(num, k)
-    v = torch.kron(basis, torch.eye(NUM_PARAMS, dtype=torch.float64))  # frame-major
     blocks = [_pose_block(num, config, fn, jacobian)]
-    linear = []
-    if config.wd > 0 and k < num:
-        linear.append(SubspaceResidual(v, sqrt_weight=math.sqrt(config.wd / num), name="dct"))
+    linear = dct_penalty(num, k, config.wd, NUM_PARAMS)  # frame-major variables
     return Problem(num * NUM_PARAMS, blocks=blocks, linear=linear, block_size=NUM_PARAMS)
 
 

@@ -39,7 +39,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
 from torchcap.errors import ShapeError
-from torchcap.pose.dct import dct_basis
+from torchcap.pose.dct import dct_penalty
 from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.refine.contour import Contours, silhouette_contours
@@ -49,7 +49,7 @@ from torchcap.refine.outline import Outline, model_outline, outline_mesh
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
-from torchcap.solve import Problem, ResidualBlock, SubspaceResidual, levenberg_marquardt, lm_config
+from torchcap.solve import Problem, ResidualBlock, levenberg_marquardt, lm_config
 from torchcap.timing import LapClock
 
 STATUS_NAMES = ("refined", "no_detection", "no_silhouette", "outside", "few_matches", "diverged")
@@ -329,11 +329,7 @@ class _Solver:
         stab_w = math.sqrt(cfg.w_stab / NUM_JOINTS / r)
         stab, stab_jac = stab_residual(sk, inv, stab_w, depth=cfg.stab_depth)
         rows = torch.arange(r * NUM_PARAMS).reshape(r, NUM_PARAMS)
-        linear = []
-        if cfg.wd > 0 and self.pcfg.dct_k < r:
-            basis = torch.kron(dct_basis(r, self.pcfg.dct_k), torch.eye(NUM_PARAMS,
-                                                                       dtype=torch.float64))
-            linear.append(SubspaceResidual(basis, sqrt_weight=math.sqrt(cfg.wd / r), name="dct"))
+        linear = dct_penalty(r, self.pcfg.dct_k, cfg.wd, NUM_PARAMS)
         cost_batch = torch.zeros(g * r, dtype=torch.float64)
         counts = torch.zeros(g * r, dtype=torch.int64)
         args: tuple[torch.Tensor, ...] = ()
