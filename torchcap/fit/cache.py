@@ -30,6 +30,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
 import yaml
 
 from torchcap._version import __version__
@@ -54,6 +56,33 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
+    return h.hexdigest()
+
+
+def inputs_digest(meta: dict[str, Any], *parts: Any) -> str:
+    """The SHA-256 (hex) of a stage's inputs: a checkpoint key.
+
+    ``meta`` (settings, names, versions) is hashed as sorted JSON, then each part
+    in order: ``None`` as ``-``, a tensor or array by its bytes, a module (the
+    template) by its sorted ``state_dict``.
+
+    Example:
+        >>> len(inputs_digest({"a": 1}, None, np.zeros(3)))
+        64
+    """
+    h = hashlib.sha256()
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    for part in parts:
+        if part is None:
+            h.update(b"-")
+        elif isinstance(part, torch.nn.Module):
+            for name, value in sorted(part.state_dict().items()):
+                h.update(name.encode())
+                h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
+        else:
+            if isinstance(part, torch.Tensor):
+                part = part.detach().cpu().numpy()
+            h.update(np.ascontiguousarray(part).tobytes())
     return h.hexdigest()
 
 

@@ -111,6 +111,27 @@ def estimate_pose(detections: DetectionResult, template: Template, camera: Camer
         bar.close()
 
 
+def write_motion(state: FitState, arrays: dict[str, Any]) -> torch.Tensor:
+    """Write ``motion.npz`` (atomically) and ``motion.bvh`` of ``arrays``; their ``params``.
+
+    The files are listed in ``state.files`` once; the time goes to ``timings["write"]``.
+    """
+    assert state.template is not None
+    t0 = time.perf_counter()
+    with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    from torchcap.io.bvh import write_bvh
+
+    params = torch.as_tensor(arrays["params"])
+    write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
+              params, state.fps)
+    for name in (MOTION_NAME, BVH_NAME):
+        if state.out.file(name) not in state.files:
+            state.files.append(state.out.file(name))
+    state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
+    return params
+
+
 class PoseStage(Stage):
     """The batch pose estimation over 50-frame windows; writes ``motion.npz`` and the BVH."""
 
@@ -132,15 +153,5 @@ class PoseStage(Stage):
             state.say(f"fit: no --template; using the default template ({state.template.name})")
         est = estimate_pose(det, state.template, state.camera, state.config, quiet=state.quiet)
         arrays = motion_arrays(est, state.template.skeleton, state.camera, state.fps)
-        t0 = time.perf_counter()
-        with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        state.files.append(state.out.file(MOTION_NAME))
-        from torchcap.io.bvh import write_bvh
-
-        params = torch.as_tensor(arrays["params"])
-        write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
-                  params, state.fps)
-        state.files.append(state.out.file(BVH_NAME))
-        state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
+        params = write_motion(state, arrays)
         state.motion, state.params, state.valid = est, params, arrays["valid"]

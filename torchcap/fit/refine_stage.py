@@ -11,10 +11,7 @@ video joins that pass, so it shows the refined pose.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import hashlib
-import json
 import shutil
 import time
 from collections.abc import Sequence
@@ -24,9 +21,10 @@ import numpy as np
 import torch
 
 from torchcap._version import __version__
+from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
-from torchcap.fit.pose_stage import motion_arrays
-from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
+from torchcap.fit.pose_stage import check_finite_frames, motion_arrays, write_motion
+from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage, drop_parts
 from torchcap.fit.state import (
     BVH_NAME,
     MOTION_NAME,
@@ -37,15 +35,16 @@ from torchcap.fit.state import (
     Stage,
     frame_pass,
 )
+from torchcap.pose.estimate import model_joints
 from torchcap.progress import Progress
+from torchcap.refine import STATUS_NAMES, refine_pose
+from torchcap.refine.refine import FIGURES
 
 SILHOUETTES_BATCH_NAME = "silhouettes_batch.npz"
 """The silhouettes of the batch pose, kept when the refined pose re-extracts them."""
 
 REFINE_PARTS_DIR = "refine.parts"
 """Folder of the refine stage's checkpoints (one file per group of windows)."""
-
-FIGURES = ("status", "cost", "cost_batch", "matches")
 
 
 def refine_key(state: FitState) -> str:
@@ -55,22 +54,14 @@ def refine_key(state: FitState) -> str:
     the ``refine``, ``pose`` and ``solver`` config sections and torchcap's version.
     """
     assert state.params is not None and state.silhouettes is not None
-    h = hashlib.sha256()
     cfg = state.config
-    h.update(json.dumps({"torchcap": __version__, "refine": dataclasses.asdict(cfg.refine),
-                         "pose": dataclasses.asdict(cfg.pose),
-                         "solver": dataclasses.asdict(cfg.solver),
-                         "size": [state.camera.width, state.camera.height]},
-                        sort_keys=True, default=str).encode())
-    for array in (state.params.detach().cpu().numpy(), state.camera.K.detach().cpu().numpy(),
-                  None if state.valid is None else np.asarray(state.valid),
-                  state.silhouettes.packed):
-        h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
-    if state.template is not None:
-        for name, value in sorted(state.template.state_dict().items()):
-            h.update(name.encode())
-            h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
-    return h.hexdigest()
+    meta = {"torchcap": __version__, "refine": dataclasses.asdict(cfg.refine),
+            "pose": dataclasses.asdict(cfg.pose), "solver": dataclasses.asdict(cfg.solver),
+            "size": [state.camera.width, state.camera.height]}
+    shape = [] if state.template is None else [state.template]
+    return inputs_digest(meta, state.params, state.camera.K,
+                         None if state.valid is None else np.asarray(state.valid),
+                         state.silhouettes.packed, *shape)
 
 
 class RefineParts:
@@ -116,12 +107,7 @@ class RefineParts:
 
     def drop(self) -> None:
         """Delete the parts (only files torchcap wrote)."""
-        for name in sorted(n for n in self.out.owned if n.startswith(REFINE_PARTS_DIR + "/")):
-            self.out.file(name).unlink(missing_ok=True)
-        folder = self.out.file(REFINE_PARTS_DIR)
-        if folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-        self.out.prune()
+        drop_parts(self.out, REFINE_PARTS_DIR)
 
 
 def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:
@@ -133,9 +119,6 @@ def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:
     ``refine_status`` (with ``refine_status_names``) are per frame. The
     energies ``e2d``, ``e3d`` and ``ed`` stay the batch stage's.
     """
-    from torchcap.pose.estimate import model_joints
-    from torchcap.refine import STATUS_NAMES
-
     est = state.motion
     assert est is not None and state.template is not None
     params = result.params
@@ -152,8 +135,6 @@ def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:
     arrays["refine_matches"] = np.asarray(result.matches, dtype=np.int64)
     arrays["refine_status"] = np.asarray(result.status, dtype=np.int8)
     arrays["refine_status_names"] = np.asarray(STATUS_NAMES)
-    from torchcap.fit.pose_stage import check_finite_frames
-
     for key in ("params_batch", "refine_cost", "refine_cost_batch"):
         check_finite_frames(key, arrays[key])
     return arrays
@@ -171,7 +152,7 @@ class RefineStage(Stage):
     files = (MOTION_NAME, BVH_NAME, SILHOUETTES_BATCH_NAME, SILHOUETTES_NAME,
              SILHOUETTE_VIDEO_NAME)
 
-    def key(self, state: FitState) -> str | None:
+    def key(self, state: FitState) -> str:
         """:func:`refine_key`: the checkpoints of an interrupted run with this key are reused."""
         return refine_key(state)
 
@@ -181,8 +162,6 @@ class RefineStage(Stage):
 
     def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
         """Refine, write the motion, then (``resegment``) segment again with ``extra``."""
-        from torchcap.refine import STATUS_NAMES, refine_pose
-
         assert state.template is not None and state.params is not None
         bar = Progress(state.num_frames, "refine", enabled=not state.quiet)
 
@@ -191,7 +170,7 @@ class RefineStage(Stage):
             bar.update(done - bar.done)
 
         t0 = time.perf_counter()
-        parts = RefineParts(state.out, refine_key(state))
+        parts = RefineParts(state.out, self.key(state))
         try:
             result = refine_pose(state.silhouettes, state.template, state.camera, state.params,
                                  state.config, valid=state.valid, progress=step,
@@ -203,18 +182,8 @@ class RefineStage(Stage):
                       f"{state.out.file(REFINE_PARTS_DIR)}")
         arrays = refined_motion_arrays(state, result)
         t1 = time.perf_counter()
-        with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        from torchcap.io.bvh import write_bvh
-
-        params = torch.as_tensor(arrays["params"])
-        write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
-                  params, state.fps)
-        for name in (MOTION_NAME, BVH_NAME):
-            if state.out.file(name) not in state.files:
-                state.files.append(state.out.file(name))
+        params = write_motion(state, arrays)
         parts.drop()  # motion.npz holds the refinement now
-        state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t1
         for part, seconds in result.timings.items():
             if part != "total":
                 state.timings[f"refine_{part}"] = state.timings.get(f"refine_{part}", 0.0) \

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
-import json
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -25,6 +23,7 @@ from torchcap._version import __version__
 from torchcap.camera.camera import Camera
 from torchcap.config import Config
 from torchcap.errors import ShapeError, TorchcapError
+from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.state import (
     PARTS_DIR,
@@ -69,20 +68,11 @@ def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: 
     Returns:
         A hex SHA-256 digest.
     """
-    h = hashlib.sha256()
-    h.update(json.dumps({"source": source, "segmenter": segmenter, "torchcap": __version__,
-                         "silhouette": dataclasses.asdict(cfg.silhouette)},
-                        sort_keys=True, default=str).encode())
-    for array in (params, None if camera is None else camera.K):
-        h.update(b"-" if array is None else
-                 np.ascontiguousarray(array.detach().cpu().numpy()).tobytes())
-    if template is not None:
-        for name, value in sorted(template.state_dict().items()):
-            h.update(name.encode())
-            h.update(np.ascontiguousarray(value.detach().cpu().numpy()).tobytes())
-    for extra in (prob, model_masks):
-        h.update(b"-" if extra is None else np.ascontiguousarray(extra).tobytes())
-    return h.hexdigest()
+    meta = {"source": source, "segmenter": segmenter, "torchcap": __version__,
+            "silhouette": dataclasses.asdict(cfg.silhouette)}
+    shape = [] if template is None else [template]  # the mesh, rig and skinning shape M
+    return inputs_digest(meta, params, None if camera is None else camera.K, *shape, prob,
+                         model_masks)
 
 
 class SilhouetteStage(Stage):
@@ -227,18 +217,21 @@ def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResul
     return concat_results(parts) if parts else None
 
 
-def _part_names(out_dir: OutputDir) -> list[str]:
-    """The checkpoint files torchcap wrote in ``out_dir`` (relative names), in frame order."""
-    return sorted(n for n in out_dir.owned if n.startswith(PARTS_DIR + "/"))
+def _part_names(out_dir: OutputDir, folder: str = PARTS_DIR) -> list[str]:
+    """The checkpoint files torchcap wrote in ``out_dir/folder`` (relative names), sorted."""
+    return sorted(n for n in out_dir.owned if n.startswith(folder + "/"))
 
 
-def drop_parts(out_dir: OutputDir) -> None:
-    """Delete the checkpoints of :class:`SilhouetteConsumer` (only files torchcap wrote)."""
-    for name in _part_names(out_dir):
+def drop_parts(out_dir: OutputDir, folder: str = PARTS_DIR) -> None:
+    """Delete a stage's checkpoints in ``folder`` (only files torchcap wrote), then the folder.
+
+    ``folder`` defaults to :class:`SilhouetteConsumer`'s; the refine stage keeps its own.
+    """
+    for name in _part_names(out_dir, folder):
         out_dir.file(name).unlink(missing_ok=True)
-    folder = out_dir.file(PARTS_DIR)
-    if folder.is_dir() and not any(folder.iterdir()):
-        folder.rmdir()
+    path = out_dir.file(folder)
+    if path.is_dir() and not any(path.iterdir()):
+        path.rmdir()
     out_dir.prune()
 
 

@@ -95,15 +95,17 @@ class RefineResult:
         return self.status == STATUS_REFINED
 
 
+FIGURES = ("status", "cost", "cost_batch", "matches")
+"""The per-frame figures of a group of windows (:data:`GroupResult`)."""
+
 GroupResult = tuple[torch.Tensor, dict[str, np.ndarray]]
-"""One group of windows: poses ``(G, R, 33)`` and per-frame figures ``(G, R)`` by name."""
+"""One group of windows: poses ``(G, R, 33)`` and its :data:`FIGURES`, ``(G, R)`` each."""
 
 
 class Checkpoint(Protocol):
     """Where :func:`refine_pose` keeps finished groups of windows, so an interrupted run resumes.
 
-    A group is named by its first frame; its figures are ``status``, ``cost``,
-    ``cost_batch`` and ``matches`` (``(G, R)`` arrays).
+    A group is named by its first frame (:data:`GroupResult`).
     """
 
     def load(self, first: int, shape: tuple[int, int]) -> GroupResult | None:
@@ -398,5 +400,5 @@ def _mean_sq(con: Callable[..., torch.Tensor], y: torch.Tensor, args: tuple[torc
                        torch.zeros_like(num))
 
 
-__all__ = ["GROUP_FRAMES", "STATUS_NAMES", "Checkpoint", "GroupResult", "RefineResult",
+__all__ = ["FIGURES", "GROUP_FRAMES", "STATUS_NAMES", "Checkpoint", "GroupResult", "RefineResult",
            "refine_pose"]
