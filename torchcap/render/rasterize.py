@@ -167,17 +167,8 @@ def coverage_depth(
     dev = vertices_cam.device
     depth = torch.full((b * h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
     if b and faces.shape[0]:
-        k = camera.K.detach().to(device=dev, dtype=_INTERNAL_DTYPE)
         tri = vertices_cam.detach().to(_INTERNAL_DTYPE)[:, faces].reshape(-1, 3, 3)
-        ids = torch.arange(tri.shape[0], device=dev)
-        if cull_backfaces:
-            normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            front = (normal * tri[:, 0]).sum(-1) < 0
-            tri, ids = tri[front], ids[front]
-        tri, ids, _ = _clip_near(tri, ids, float(near))
-        z = tri[..., 2]
-        u = k[0, 0] * tri[..., 0] / z + k[0, 2]
-        v = k[1, 1] * tri[..., 1] / z + k[1, 2]
+        u, v, z, ids, _ = _projected(tri, camera, float(near), cull_backfaces)
         pix, frag_z, frag_tri, _ = _scan(u, v, z, h, w, max_candidates)
         image = torch.div(ids.index_select(0, frag_tri), faces.shape[0], rounding_mode="floor")
         depth.scatter_reduce_(0, image * (h * w) + pix, frag_z, reduce="amin")
@@ -231,17 +222,8 @@ def _rasterize_one(
     fx, fy, cx, cy = (float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
 
     tri = verts.detach().to(_INTERNAL_DTYPE)[faces]  # (F, 3, 3)
-    ids = torch.arange(faces.shape[0], device=dev)
-    if cull_backfaces and tri.shape[0]:
-        normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        front = (normal * tri[:, 0]).sum(-1) < 0  # normal points back towards the origin
-        tri, ids = tri[front], ids[front]
-    tri, ids, num_whole = _clip_near(tri, ids, near)
+    u, v, z, ids, num_whole = _projected(tri, camera, near, cull_backfaces)
     whole = torch.arange(ids.shape[0], device=dev) < num_whole  # not a clipped piece
-
-    z = tri[..., 2]
-    u = fx * tri[..., 0] / z + cx
-    v = fy * tri[..., 1] / z + cy
     pix, frag_z, frag_tri, frag_bary = _scan(u, v, z, h, w, max_candidates)
 
     # Z-buffer in one pass: the key packs the depth (float32 bits, monotonic for
@@ -287,6 +269,26 @@ def _rasterize_one(
             depth.index_put_((px,), t.to(verts.dtype))  # rays have unit z: t is the depth
             bary.index_put_((px,), b.to(verts.dtype))
     return Fragments(face_index.view(h, w), depth.view(h, w), bary.view(h, w, 3), mask.view(h, w))
+
+
+def _projected(tri: torch.Tensor, camera: Camera, near: float, cull_backfaces: bool
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Cull (optionally) and near-clip triangles ``(T, 3, 3)``, then project them (pinhole).
+
+    Returns ``u, v, z`` ``(T', 3)``, the index of each remaining triangle into ``tri``
+    ``(T',)`` and the number ``W`` of unclipped ones, first (:func:`_clip_near`).
+    """
+    ids = torch.arange(tri.shape[0], device=tri.device)
+    if cull_backfaces and tri.shape[0]:
+        normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        front = (normal * tri[:, 0]).sum(-1) < 0  # normal points back towards the origin
+        tri, ids = tri[front], ids[front]
+    tri, ids, num_whole = _clip_near(tri, ids, near)
+    k = camera.K.detach().to(device=tri.device, dtype=_INTERNAL_DTYPE)
+    z = tri[..., 2]
+    u = float(k[0, 0]) * tri[..., 0] / z + float(k[0, 2])
+    v = float(k[1, 1]) * tri[..., 1] / z + float(k[1, 2])
+    return u, v, z, ids, num_whole
 
 
 def _clip_near(
