@@ -37,7 +37,7 @@ from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 from torchcap.geometry.mesh import face_normals
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
-from torchcap.render.silhouette import projection_normals
+from torchcap.render.silhouette import contour_generator, edge_face_pairs, projection_normals
 
 DEFAULT_SCALE = 0.5
 """Resolution of the coverage used to pick the outline, relative to the camera's."""
@@ -58,7 +58,8 @@ class OutlineMesh(NamedTuple):
 
     Attributes:
         faces: ``(F, 3)`` the triangles.
-        edges: ``(E, 2)`` the edges shared by exactly two faces.
+        edges: ``(E, 2)`` the mesh edges, once per pair of faces meeting there
+            (:func:`~torchcap.render.silhouette.edge_face_pairs`).
         edge_faces: ``(E, 2)`` those two faces.
         vertex_faces: ``(V, D)`` the faces around each vertex, padded with ``F``.
         coverage_faces: ``(F', 3)`` triangles over the same vertices whose
@@ -72,19 +73,6 @@ class OutlineMesh(NamedTuple):
     edge_faces: torch.Tensor
     vertex_faces: torch.Tensor
     coverage_faces: torch.Tensor
-
-
-def _edges(f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values
-    owner = torch.arange(f.shape[0]).repeat(3)
-    key = e[:, 0] * (int(f.max()) + 1) + e[:, 1]
-    key, order = key.sort(stable=True)
-    e, owner = e[order], owner[order]
-    first = torch.ones_like(key, dtype=torch.bool)
-    first[1:] = key[1:] != key[:-1]
-    count = torch.bincount(torch.cumsum(first, 0) - 1)
-    s = torch.nonzero(first).flatten()[count == 2]
-    return e[s], torch.stack([owner[s], owner[s + 1]], -1)
 
 
 def _vertex_faces(f: torch.Tensor, num_vertices: int) -> torch.Tensor:
@@ -131,7 +119,7 @@ def outline_mesh(vertices: torch.Tensor, faces: torch.Tensor, *,
     if v.dim() != 2 or v.shape[1] != 3 or int(f.max()) >= v.shape[0] or int(f.min()) < 0:
         raise ShapeError(f"vertices must have shape (V, 3) and cover the faces' indices, got "
                          f"{tuple(v.shape)}")
-    edges, owners = _edges(f)
+    edges, owners = edge_face_pairs(f)
     return OutlineMesh(f, edges, owners, _vertex_faces(f, v.shape[0]),
                        _coverage_faces(v, f, int(coverage_faces)))
 
@@ -214,13 +202,8 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     v = vertices.detach()
     b, nv = v.shape[:2]
     faces = mesh.faces
-    fn = face_normals(v, faces)
-    front = (fn * v[:, faces[:, 0]]).sum(-1) < 0  # (B, F): any point of the face's plane
-    flip = front[:, mesh.edge_faces[:, 0]] != front[:, mesh.edge_faces[:, 1]]  # (B, E)
-    gen = torch.zeros(b, nv, dtype=torch.bool)
-    rows = torch.arange(b)[:, None].expand_as(flip)
-    for side in (0, 1):
-        gen[rows[flip], mesh.edges[:, side].expand_as(flip)[flip]] = True
+    fn = face_normals(v, faces)  # (B, F, 3), for the outline's normals too
+    gen = contour_generator(v, faces, pairs=(mesh.edges, mesh.edge_faces), normals=fn)
 
     small = scaled_camera(camera, float(scale))
     # the front faces of a closed mesh cover its whole projection, and are the visible ones

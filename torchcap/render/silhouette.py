@@ -47,34 +47,64 @@ class BoundaryVertices(NamedTuple):
     normals: torch.Tensor
 
 
-def contour_generator(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """Vertices on mesh edges between a front-facing and a back-facing face.
-
-    Facing is seen from the camera centre (the origin of the camera frame).
+def edge_face_pairs(faces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The faces that meet at each mesh edge, paired: what :func:`contour_generator` compares.
 
     Args:
-        vertices: Camera-frame vertices, shape ``(V, 3)``.
-        faces: Triangles, shape ``(F, 3)``, counter-clockwise from outside.
+        faces: Triangles, shape ``(F, 3)``.
 
     Returns:
-        Boolean mask over vertices, shape ``(V,)``.
+        ``edges (E, 2)`` (vertex indices, sorted) and ``faces (E, 2)``: two faces
+        sharing that edge. An edge of ``k`` faces gives ``k - 1`` pairs, of faces
+        adjacent in index order; a border edge gives none.
+
+    Example:
+        >>> e, f = edge_face_pairs(torch.tensor([[0, 1, 2], [2, 1, 3]]))
+        >>> e.tolist(), f.tolist()
+        ([[1, 2]], [[1, 0]])
+    """
+    f = torch.as_tensor(faces).long()
+    if f.dim() != 2 or f.shape[1] != 3:
+        raise ShapeError(f"faces must have shape (F, 3), got {tuple(f.shape)}")
+    edges = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values  # (3F, 2)
+    owner = torch.arange(f.shape[0], device=f.device).repeat(3)
+    key = edges[:, 0] * (int(f.max()) + 1 if f.numel() else 1) + edges[:, 1]
+    order = torch.argsort(key, stable=True)
+    key, edges, owner = key[order], edges[order], owner[order]
+    same = key[1:] == key[:-1]
+    return edges[1:][same], torch.stack([owner[:-1][same], owner[1:][same]], -1)
+
+
+def contour_generator(vertices: torch.Tensor, faces: torch.Tensor, *,
+                      pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
+                      normals: torch.Tensor | None = None) -> torch.Tensor:
+    """Vertices on mesh edges between a front-facing and a back-facing face.
+
+    Facing is seen from the camera centre (the origin of the camera frame): a
+    face is front-facing when its normal points back at the origin.
+
+    Args:
+        vertices: Camera-frame vertices, shape ``(..., V, 3)``.
+        faces: Triangles, shape ``(F, 3)``, counter-clockwise from outside.
+        pairs: :func:`edge_face_pairs` of ``faces``, when computed already.
+        normals: :func:`~torchcap.geometry.mesh.face_normals` of ``vertices``,
+            ``(..., F, 3)``, when computed already.
+
+    Returns:
+        Boolean mask over vertices, shape ``(..., V)``.
     """
     check_last_dims(vertices, (3,), "vertices")
-    fn = face_normals(vertices, faces)
-    centroid = vertices[faces].mean(1)
-    front = (fn * centroid).sum(-1) < 0
-    edges = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # (3F, 2)
-    facing = front.repeat(3)
-    key = torch.sort(edges, dim=1).values
-    key = key[:, 0] * vertices.shape[0] + key[:, 1]
-    order = torch.argsort(key)
-    key, facing, edges = key[order], facing[order], edges[order]
-    same_edge = key[1:] == key[:-1]
-    differs = same_edge & (facing[1:] != facing[:-1])
-    out = torch.zeros(vertices.shape[0], dtype=torch.bool, device=vertices.device)
-    hit = edges[1:][differs]
-    out[hit.reshape(-1)] = True
-    return out
+    edges, owners = pairs if pairs is not None else edge_face_pairs(faces)
+    fn = normals if normals is not None else face_normals(vertices, faces)
+    front = (fn * vertices[..., faces[:, 0], :]).sum(-1) < 0  # any point of the face's plane
+    flip = front[..., owners[:, 0]] != front[..., owners[:, 1]]  # (..., E)
+    lead = flip.shape[:-1]
+    flat = flip.reshape(-1, flip.shape[-1])
+    out = torch.zeros(flat.shape[0], vertices.shape[-2], dtype=torch.bool, device=vertices.device)
+    rows = torch.arange(flat.shape[0], device=flat.device)[:, None].expand_as(flat)
+    for side in (0, 1):
+        out[rows[flat], edges[:, side].expand_as(flat)[flat]] = True
+    return out.reshape(*lead, vertices.shape[-2])
 
 
 def projection_normals(
