@@ -43,6 +43,8 @@ import numpy as np
 import torch
 from benchlib import machine
 
+from torchcap.io.masks import load_masks
+
 ABLATIONS = {
     "paper": ("the paper's E_stab (stab_depth 1)", {"stab_depth": 1.0}),
     "inside": ("silhouette beyond the model at half weight (inside_weight 0.5)",
@@ -58,11 +60,6 @@ ABLATIONS = {
 """Refinement variants re-run on each sequence's batch pose and silhouettes."""
 
 
-def _unpack(path: Path) -> np.ndarray:
-    with np.load(path) as z:
-        return np.unpackbits(z["masks"], axis=-1, count=int(z["masks_shape"][2])).astype(bool)
-
-
 def _model_masks(template: Any, camera: Any, params: Any) -> np.ndarray:
     from torchcap.render.model import ModelRenderer
 
@@ -71,9 +68,10 @@ def _model_masks(template: Any, camera: Any, params: Any) -> np.ndarray:
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean IoU of two mask sequences ``(N, H, W)``."""
     from torchcap.eval.metrics import silhouette_iou
 
-    return float(np.mean([silhouette_iou(x, y) for x, y in zip(a, b, strict=True)]))
+    return float(silhouette_iou(a, b).mean())
 
 
 def _scores(template: Any, params: Any, truth: torch.Tensor, camera: Any,
@@ -133,18 +131,18 @@ def synthetic(frames: int, data: Path) -> list[dict[str, Any]]:
             with np.load(seq / "gt.npz") as gt:
                 truth = torch.from_numpy(gt["joints3d"])
                 gt_params = gt["params"].astype(np.float64)
-            gt_masks = _unpack(seq / "gt.npz")
+            gt_masks = load_masks(seq / "gt.npz")
             with np.load(out / "motion.npz") as z:
                 params, batch = z["params"], z["params_batch"]
                 status, valid = z["refine_status"], z["valid"]
-            sil_batch = _unpack(out / "silhouettes_batch.npz")
+            sil_batch = load_masks(out / "silhouettes_batch.npz")
             row: dict[str, Any] = {
                 "name": name, "frames": int(truth.shape[0]),
                 "batch": _scores(template, batch, truth, camera, gt_masks),
                 "refined": _scores(template, params, truth, camera, gt_masks),
                 "sil_batch": _iou(sil_batch, gt_masks),
                 "ceiling": _iou(_model_masks(template, camera, gt_params), gt_masks),
-                "sil_refined": _iou(_unpack(out / "silhouettes.npz"), gt_masks),
+                "sil_refined": _iou(load_masks(out / "silhouettes.npz"), gt_masks),
                 "status": {STATUS_NAMES[k]: int(c) for k, c in
                            enumerate(np.bincount(status, minlength=len(STATUS_NAMES))) if c},
                 "wall_ms": 1000 * wall / truth.shape[0],
@@ -238,8 +236,8 @@ def davis(data: Path) -> dict[str, Any] | None:
         return {"frames": len(names),
                 "model_batch": _iou(_model_masks(template, camera, batch), truth),
                 "model_refined": _iou(_model_masks(template, camera, params), truth),
-                "sil_batch": _iou(_unpack(out / "silhouettes_batch.npz"), truth),
-                "sil_refined": _iou(_unpack(out / "silhouettes.npz"), truth),
+                "sil_batch": _iou(load_masks(out / "silhouettes_batch.npz"), truth),
+                "sil_refined": _iou(load_masks(out / "silhouettes.npz"), truth),
                 "refined": int((status == 0).sum())}
 
 

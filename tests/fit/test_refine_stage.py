@@ -17,13 +17,9 @@ from helpers import (
 
 from torchcap.cli.main import main
 from torchcap.eval.metrics import silhouette_iou
+from torchcap.io.masks import load_masks
 
 N = 20
-
-
-def _masks(path: Path) -> np.ndarray:
-    with np.load(path) as z:
-        return np.unpackbits(z["masks"], axis=-1, count=int(z["masks_shape"][2])).astype(bool)
 
 
 def _model_masks(folder: Path, params: np.ndarray, template: Path | None) -> np.ndarray:
@@ -85,15 +81,15 @@ def test_refine_on_a_synthetic_clip(tmp_path: Path, capsys: pytest.CaptureFixtur
     points = bvh_points(clip)[:, [clip.names.index(j) for j in JOINT_NAMES]]
     np.testing.assert_allclose(points, joints @ np.diag([1.0, -1.0, -1.0]), atol=1e-3)
     # the refined model covers the true silhouettes better than the batch one
-    gt = _masks(syn / "gt.npz")
+    gt = load_masks(syn / "gt.npz")
     ours = _model_masks(fit, params, syn / "template.npz")
     theirs = _model_masks(fit, batch, syn / "template.npz")
-    iou = np.mean([silhouette_iou(a, b) for a, b in zip(ours, gt, strict=True)])
-    iou_batch = np.mean([silhouette_iou(a, b) for a, b in zip(theirs, gt, strict=True)])
+    iou = float(silhouette_iou(ours, gt).mean())
+    iou_batch = float(silhouette_iou(theirs, gt).mean())
     assert iou > iou_batch + 0.02, (iou, iou_batch)
     # the silhouettes were extracted again from the refined pose
-    assert not np.array_equal(_masks(fit / "silhouettes.npz"),
-                              _masks(fit / "silhouettes_batch.npz"))
+    assert not np.array_equal(load_masks(fit / "silhouettes.npz"),
+                              load_masks(fit / "silhouettes_batch.npz"))
     vc = cv2.VideoCapture(str(fit / "overlay.mp4"))
     assert int(vc.get(cv2.CAP_PROP_FRAME_COUNT)) == N
     vc.release()
@@ -126,10 +122,8 @@ def test_refine_on_real_davis_frames(tmp_path: Path, capsys: pytest.CaptureFixtu
                                  cv2.IMREAD_GRAYSCALE) > 0 for f in names])
     with np.load(out / "motion.npz") as z:
         assert np.isfinite(z["params"]).all() and (z["refine_status"] == 0).mean() > 0.8
-    after = np.mean([silhouette_iou(a, b)
-                     for a, b in zip(_masks(out / "silhouettes.npz"), truth, strict=True)])
-    before = np.mean([silhouette_iou(a, b)
-                      for a, b in zip(_masks(out / "silhouettes_batch.npz"), truth, strict=True)])
+    after = float(silhouette_iou(load_masks(out / "silhouettes.npz"), truth).mean())
+    before = float(silhouette_iou(load_masks(out / "silhouettes_batch.npz"), truth).mean())
     assert after > 0.8 and after > before - 0.01, (after, before)
 
 

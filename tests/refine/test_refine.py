@@ -57,7 +57,8 @@ def _joint_error(t: Template, a: torch.Tensor, b: torch.Tensor) -> float:
 
 def _iou(t: Template, cam: Camera, params: torch.Tensor, masks: np.ndarray) -> float:
     r = ModelRenderer(t, cam, params, normals=False)
-    return float(np.mean([silhouette_iou(r.view(i).mask(), masks[i]) for i in range(len(masks))]))
+    ours = np.stack([r.view(i).mask() for i in range(len(masks))])
+    return float(silhouette_iou(ours, masks).mean())
 
 
 def test_refinement_moves_the_model_onto_the_silhouettes(scene: tuple) -> None:

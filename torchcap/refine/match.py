@@ -7,13 +7,14 @@ Matches farther than ``max_distance_px`` are rejected: they are another body
 part, a part the template does not have (a skirt, a bag) or a segmentation
 error, and pulling the model there would be wrong.
 
-The search is brute force over padded ``(B, M, C)`` distance tables, in
-chunks of frames that bound the table's size: an outline has a few hundred
-vertices and a contour a few thousand points, so a frame costs about a million
-distances, which torch evaluates in about a millisecond. A KD-tree over
-``(u, v, a n_u, a n_v)`` answers the same query but needs a Python loop over
-frames and cannot apply the angle gate exactly; ``tools/bench_fit.py``
-measures both.
+Two searches answer it. ``"brute"`` is exact: padded ``(B, M, C)`` distance
+tables, in chunks of frames that bound the table's size (an outline has a few
+hundred vertices and a contour a few thousand points). ``"kdtree"`` (the
+``refine.matcher`` default) queries scipy's cKDTree over ``(u, v, a n_u, a n_v)``
+frame by frame and applies the angle gate to the :data:`KDTREE_NEIGHBOURS`
+nearest; it misses a match only when all of those fail the gate, and
+``tools/bench_fit.py --part refine`` measures it at about half the brute
+force's time with the same accuracy.
 """
 
 from __future__ import annotations
