@@ -242,7 +242,7 @@ def davis(data: Path) -> dict[str, Any] | None:
 
 
 def h36m(data: Path) -> dict[str, Any] | None:
-    from bench_fit import h36m_frames
+    from bench_fit import LIMBS, h36m_frames
 
     from torchcap.config import load_config
     from torchcap.refine import refine_pose
@@ -252,6 +252,7 @@ def h36m(data: Path) -> dict[str, Any] | None:
         return None
     cfg = load_config(overrides=["refine.wd=0", "silhouette.motion_weight=0"])
     before, after, refined = [], [], 0
+    rr_before, rr_after, hip_before, hip_after = [], [], [], []
     for f in h36m_frames(data, segmentation=True):
         template, camera, est = f["template"], f["camera"], f["motion"]
         sil = extract_silhouettes([f["image"]], model_masks(template, est.params, camera,
@@ -259,11 +260,21 @@ def h36m(data: Path) -> dict[str, Any] | None:
                                   cfg.silhouette, prob=f["detections"].segmentation)
         res = refine_pose(sil, template, camera, est.params, cfg)
         refined += int((res.status == 0).sum())
-        for p, acc in ((est.joints3d[0, f["limbs"]].numpy(), before),
-                       (res.joints3d[0, f["limbs"]].numpy(), after)):
-            acc.append(float(np.linalg.norm(p - f["truth"], axis=-1).mean()))
+        g = f["truth"]
+        g_hip = 0.5 * (g[LIMBS.index("left_hip")] + g[LIMBS.index("right_hip")])
+        for p, acc, acc_rr, acc_hip in (
+                (est.joints3d[0, f["limbs"]].numpy(), before, rr_before, hip_before),
+                (res.joints3d[0, f["limbs"]].numpy(), after, rr_after, hip_after)):
+            acc.append(float(np.linalg.norm(p - g, axis=-1).mean()))
+            hip = 0.5 * (p[LIMBS.index("left_hip")] + p[LIMBS.index("right_hip")])
+            acc_rr.append(float(np.linalg.norm((p - hip) - (g - g_hip), axis=-1).mean()))
+            acc_hip.append(hip - g_hip)
     return {"frames": len(before), "before": 1000 * float(np.mean(before)),
-            "after": 1000 * float(np.mean(after)), "refined": refined}
+            "after": 1000 * float(np.mean(after)), "refined": refined,
+            "rr_before": 1000 * float(np.mean(rr_before)),
+            "rr_after": 1000 * float(np.mean(rr_after)),
+            "hip_z_before": 1000 * float(np.mean([h[2] for h in hip_before])),
+            "hip_z_after": 1000 * float(np.mean([h[2] for h in hip_after]))}
 
 
 def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, Any] | None,
@@ -317,7 +328,11 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
         lines += ["", f"Human3.6M, {h['frames']} frames each alone (per-frame pose, silhouettes "
                   "from the chain without the motion cue, refinement without the DCT term; "
                   f"{h['refined']} refined), 12 limb joints, camera-space MPJPE: batch "
-                  f"{h['before']:.1f} mm, refined {h['after']:.1f} mm."]
+                  f"{h['before']:.1f} mm, refined {h['after']:.1f} mm. Root-relative: batch "
+                  f"{h['rr_before']:.1f} mm, refined {h['rr_after']:.1f} mm. Mean depth error of "
+                  f"the hips (camera z, negative is too near): batch {h['hip_z_before']:.1f} mm, "
+                  f"refined {h['hip_z_after']:.1f} mm: the limbs improve, the whole body is "
+                  "drawn nearer."]
     sp = syn[0].get("speed") if syn else None
     if sp:
         lines += ["", f"Speed, ms per frame ({syn[0]['name']}, {sp['size']}, default template "
