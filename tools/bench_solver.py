@@ -193,6 +193,18 @@ def arap_problem(dtype):
     return problem, torch.zeros(1, 6 * ARAP_NODES, dtype=dtype), bent[None]
 
 
+def with_rotation_retraction(problem):
+    """The same problem with each node's axis-angle updated by ``R <- R exp(delta)``."""
+    import dataclasses
+
+    import torch
+
+    from torchcap.solve import so3_retraction
+
+    rot = (torch.arange(ARAP_NODES)[:, None] * 6 + torch.arange(3)).long()
+    return dataclasses.replace(problem, retractions=[so3_retraction(rot)])
+
+
 # ----------------------------------------------------------------------------- helpers
 def _median_time(fn, repeats: int) -> tuple[float, Any]:
     samples, out = [], None
@@ -571,19 +583,24 @@ def case_arap() -> dict[str, Any]:
     problem, x0, targets = arap_problem(dt)
     out: dict[str, Any] = {"rows": []}
     rss_built = _rss_mib()
-    for pre, tol in (("jacobi", 1e-2), ("block_jacobi", 1e-2), ("block_jacobi", 1e-8)):
+    retracted = with_rotation_retraction(problem)
+    for pre, tol, retract in (("jacobi", 1e-2, False), ("block_jacobi", 1e-2, False),
+                              ("block_jacobi", 1e-8, False), ("block_jacobi", 1e-2, True)):
         cfg = LMConfig(
             max_iterations=ARAP_ITERATIONS, linear_solver="pcg", preconditioner=pre, pcg_tol=tol
         )
 
-        def run(cfg=cfg):
-            return levenberg_marquardt(problem, x0, args=(targets,), config=cfg)
+        def run(cfg=cfg, p=retracted if retract else problem):
+            return levenberg_marquardt(p, x0, args=(targets,), config=cfg)
 
         t0 = time.perf_counter()
         run()
         cold = time.perf_counter() - t0
         seconds, result = _median_time(run, 3)
-        row = _lm_row(f"torchcap LM, pcg, {pre}, pcg_tol={tol:g}", seconds, result)
+        label = f"torchcap LM, pcg, {pre}, pcg_tol={tol:g}"
+        if retract:
+            label += ", rotations by SO(3) retraction (R <- R exp(delta))"
+        row = _lm_row(label, seconds, result)
         row["first_call_seconds"] = cold
         row["reason"] = result.reason[0]
         out["rows"].append(row)

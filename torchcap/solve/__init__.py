@@ -6,7 +6,9 @@ Every stage of torchcap is a non-linear least-squares problem solved here.
   ``residual_fn (B, N) -> (B, M)`` or a structured :class:`Problem`.
 * :class:`Problem`: :class:`ResidualBlock` s over subsets of the variables (with
   square-root weights and robust kernels :class:`Huber`, :class:`Cauchy`) and
-  linear terms (:class:`LinearResidual`, :class:`SubspaceResidual`).
+  linear terms (:class:`LinearResidual`, :class:`SubspaceResidual`,
+  :class:`SparseLinearResidual`), and :class:`Retraction` s for variables on a
+  manifold (:func:`so3_retraction`: rotations updated by ``R <- R exp(delta)``).
 * :class:`LMConfig`: options; linear solvers ``cholesky``, ``block``, ``pcg``.
 * :class:`LMResult`: solution, cost, per-problem :class:`Status` and history.
 * :func:`check_jacobians`: autograd against central finite differences.
@@ -24,10 +26,12 @@ from torchcap.solve.config import LMConfig, lm_config
 from torchcap.solve.jacobians import JacobianCheck, check_jacobians
 from torchcap.solve.kernels import Cauchy, Huber, RobustKernel
 from torchcap.solve.lm import gauss_newton, levenberg_marquardt
+from torchcap.solve.manifold import Retraction, so3_retraction, so3_right_jacobian_inverse
 from torchcap.solve.problem import (
     LinearResidual,
     Problem,
     ResidualBlock,
+    SparseLinearResidual,
     SubspaceResidual,
     dense_problem,
 )
@@ -43,11 +47,15 @@ __all__ = [
     "LinearResidual",
     "Problem",
     "ResidualBlock",
+    "Retraction",
     "RobustKernel",
+    "SparseLinearResidual",
     "Status",
     "SubspaceResidual",
     "check_jacobians",
     "dense_problem",
     "gauss_newton",
     "levenberg_marquardt",
+    "so3_retraction",
+    "so3_right_jacobian_inverse",
 ]

@@ -20,6 +20,7 @@ import torch
 from torch.func import jvp, vjp
 
 from torchcap.errors import ShapeError
+from torchcap.solve.bounds import project
 from torchcap.solve.config import LMConfig
 from torchcap.solve.jacobians import block_jacobian, resolve_mode
 from torchcap.solve.problem import (
@@ -47,6 +48,58 @@ def scatter_rows(values: torch.Tensor, flat_index: torch.Tensor, n: int) -> torc
 
 
 @dataclass
+class TangentPlan:
+    """Where a block's Jacobian columns read one retraction's groups (see :meth:`apply`).
+
+    ``rows``, ``cols``, ``group``, ``comp``: ``(E,)`` each retracted entry of the
+    block's index table (row, column, group, component); ``same (E, d)``: the
+    columns of that row that hold the group's ``d`` components, in order.
+    """
+
+    retraction: int
+    rows: torch.Tensor
+    cols: torch.Tensor
+    group: torch.Tensor
+    comp: torch.Tensor
+    same: torch.Tensor
+
+    @staticmethod
+    def build(indices: torch.Tensor, ret_indices: torch.Tensor, n: int,
+              which: int) -> TangentPlan | None:
+        """The plan of a block with index table ``indices (R, k)``; ``None`` if it reads none."""
+        k_groups, d = ret_indices.shape
+        group = torch.full((n,), -1, dtype=torch.long, device=indices.device)
+        comp = torch.full((n,), -1, dtype=torch.long, device=indices.device)
+        flat = ret_indices.reshape(-1).to(indices.device)
+        group[flat] = torch.arange(k_groups, device=indices.device).repeat_interleave(d)
+        comp[flat] = torch.arange(d, device=indices.device).repeat(k_groups)
+        g, a = group[indices], comp[indices]
+        hit = g >= 0
+        if not bool(hit.any()):
+            return None
+        rows, cols = torch.nonzero(hit, as_tuple=True)
+        g_e, a_e = g[rows, cols], a[rows, cols]
+        order = torch.argsort((rows * k_groups + g_e) * d + a_e)
+        rows, cols, g_e, a_e = rows[order], cols[order], g_e[order], a_e[order]
+        same = cols.reshape(-1, d).repeat_interleave(d, dim=0)  # runs of d, one per (row, group)
+        return TangentPlan(which, rows, cols, g_e, a_e, same)
+
+    def apply(self, jac: torch.Tensor, tangent: torch.Tensor) -> torch.Tensor:
+        """``jac (B, R, m, k)`` in the variables to the tangent coordinates of the groups.
+
+        ``tangent (B, K, d, d)``: ``d x / d delta`` per group. Column ``c`` of a group's
+        component ``a`` becomes ``sum_a' J[..., c(a')] T[a', a]``.
+        """
+        jp = jac.transpose(-1, -2)  # (B, R, k, m)
+        sel = jp[:, self.rows[:, None], self.same]  # (B, E, d, m)
+        t = tangent.transpose(-1, -2)[:, self.group, self.comp]  # (B, E, d): T[g, :, a]
+        new = torch.einsum("bedm,bed->bem", sel, t)
+        out = jp.clone()
+        out[:, self.rows, self.cols] = new
+        return out.transpose(-1, -2)
+
+
+@dataclass
 class PreparedBlock:
     """A residual block on the solver's device, with its scatter tables."""
 
@@ -56,6 +109,7 @@ class PreparedBlock:
     sqrt_weight: float | torch.Tensor
     dense: bool  # one row over all variables in order: no gather or scatter needed
     mode: str = "forward"
+    plans: tuple[TangentPlan, ...] = ()
     _pair_index: dict[int, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict)
     _aligned: dict[int, torch.Tensor | None] = field(default_factory=dict)
 
@@ -122,8 +176,13 @@ class Evaluator:
             dense = idx.shape[0] == 1 and idx.shape[1] == self.n and bool((idx[0] == arange).all())
             idx = idx.to(self.device)
             w = self._prepare_weight(block)
-            self.blocks.append(PreparedBlock(block, idx, idx.flatten(), w, dense))
+            plans = tuple(
+                plan for i, ret in enumerate(problem.retractions)
+                if (plan := TangentPlan.build(idx, ret.indices, self.n, i)) is not None)
+            self.blocks.append(PreparedBlock(block, idx, idx.flatten(), w, dense, plans=plans))
         self.linear: tuple[LinearTerm, ...] = tuple(problem.linear)
+        self.retractions = tuple(problem.retractions)
+        self.retracted = problem.retracted().to(self.device) if self.retractions else None
         self._gram: torch.Tensor | None = None
         self._gram_blocks: dict[int, torch.Tensor | None] = {}
 
@@ -204,8 +263,43 @@ class Evaluator:
         first = bad.to(torch.int8).argmax(dim=1)
         return torch.where(bad.any(dim=1), first, torch.full_like(first, -1))
 
+    def tangents(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """``d x / d delta`` of each retraction's groups at ``x``, ``(B, K, d, d)`` each."""
+        out = []
+        for ret in self.retractions:
+            idx = ret.indices.to(x.device)
+            t = ret.tangent(x[:, idx].detach())
+            if tuple(t.shape) != (x.shape[0], *idx.shape, idx.shape[1]):
+                raise ShapeError(f"{ret.name}.tangent must return shape "
+                                 f"{(x.shape[0], *idx.shape, idx.shape[1])}, got {tuple(t.shape)}")
+            out.append(t.to(x.dtype))
+        return out
+
+    def step(self, x: torch.Tensor, step: torch.Tensor, lower: torch.Tensor | None,
+             upper: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The trial point from ``x`` by ``step`` (both ``(B, N)``) and the step taken.
+
+        Euclidean variables move by ``step``, projected into the box; retracted ones
+        by their retraction (their bounds are infinite). Returns ``(trial, d)``, with
+        ``d`` the step in tangent coordinates (``trial - x`` where Euclidean).
+        """
+        trial = project(x + step, lower, upper)
+        if not self.retractions:
+            return trial, trial - x
+        for ret in self.retractions:
+            idx = ret.indices.to(x.device)
+            moved = ret.retract(x[:, idx], step[:, idx])
+            trial = trial.index_copy(1, idx.reshape(-1), moved.reshape(x.shape[0], -1).to(x))
+        assert self.retracted is not None
+        return trial, torch.where(self.retracted, step, trial - x)
+
     def linearize(self, x: torch.Tensor, args: Args = ()) -> Linearization:
-        """Residuals, Jacobians and gradient at ``x (B, N)``."""
+        """Residuals, Jacobians and gradient at ``x (B, N)``.
+
+        With retractions the Jacobian columns of their groups are in tangent
+        coordinates (the Jacobian in the variables times ``d x / d delta``).
+        """
+        tangents = self.tangents(x) if self.retractions else []
         jacs: list[torch.Tensor] = []
         ress: list[torch.Tensor] = []
         irls: list[torch.Tensor | None] = []
@@ -226,6 +320,8 @@ class Evaluator:
             else:
                 r, jac = block_jacobian(_bind(block.fn, args), xg, pb.mode)
             check_block_output(block, r, xg)
+            for plan in pb.plans:
+                jac = plan.apply(jac, tangents[plan.retraction])
             w = pb.sqrt_weight
             if isinstance(w, torch.Tensor) or w != 1.0:
                 wt = torch.as_tensor(w, dtype=r.dtype, device=r.device)
@@ -242,7 +338,7 @@ class Evaluator:
         lin_res = [term.residual(x) for term in self.linear]
         for r_lin in lin_res:
             total = total + 0.5 * r_lin.square().sum(-1)
-        return Linearization(self, x, args, ress, jacs, irls, lin_res, total)
+        return Linearization(self, x, args, ress, jacs, irls, lin_res, total, tangents)
 
     def resolve_modes(self, x: torch.Tensor, args: Args = ()) -> None:
         """Pick forward or reverse mode per block once ``m`` is known (one evaluation)."""
@@ -278,8 +374,10 @@ class Linearization:
         irls: list[torch.Tensor | None],
         linear_residuals: list[torch.Tensor],
         cost: torch.Tensor,
+        tangents: list[torch.Tensor] | None = None,
     ) -> None:
         self.ev = evaluator
+        self.tangents = tangents or []
         self.x = x
         self.args = args
         self.residuals = residuals
@@ -378,7 +476,18 @@ class Linearization:
             return wt if sw is None else wt * sw
         return sw
 
+    def _groups(self, v: torch.Tensor, transpose: bool) -> torch.Tensor:
+        """``T v`` (tangent to variables) or ``T^T v`` per retraction group, ``(B, N)``."""
+        for ret, t in zip(self.ev.retractions, self.tangents, strict=True):
+            idx = ret.indices.to(v.device)
+            eq = "bkji,bkj->bki" if transpose else "bkij,bkj->bki"
+            moved = torch.einsum(eq, t, v[:, idx])
+            v = v.index_copy(1, idx.reshape(-1), moved.reshape(v.shape[0], -1))
+        return v
+
     def _jv_autograd(self, v: torch.Tensor) -> list[torch.Tensor]:
+        if self.tangents:
+            v = self._groups(v, transpose=False)
         out = []
         for i, pb in enumerate(self.ev.blocks):
             xg = pb.gather(self.x).detach()
@@ -400,7 +509,7 @@ class Linearization:
             w = self._row_weight(i)
             (jtu,) = self._pullbacks[i](ub if w is None else w * ub)
             out = out + (jtu[:, 0] if pb.dense else scatter_rows(jtu, pb.flat, n))
-        return out
+        return self._groups(out, transpose=True) if self.tangents else out
 
     # -- assemblies ---------------------------------------------------------------
     def diagonal(self) -> torch.Tensor:

@@ -85,6 +85,17 @@ def _check_args(args: Sequence[torch.Tensor], x0: torch.Tensor) -> tuple[torch.T
     return out
 
 
+def _check_retracted_bounds(problem: Problem, lo: torch.Tensor | None,
+                            hi: torch.Tensor | None) -> None:
+    if not problem.retractions:
+        return
+    mask = problem.retracted()
+    for bound, name in ((lo, "lower"), (hi, "upper")):
+        if bound is not None and bool(torch.isfinite(bound[..., mask.to(bound.device)]).any()):
+            raise ConfigError(f"{name} bounds must be infinite on retracted variables "
+                              "(a retraction moves them on their manifold)")
+
+
 def levenberg_marquardt(
     residual_fn: ResidualFn | Problem,
     x0: torch.Tensor,
@@ -205,6 +216,7 @@ def _solve(
     args: tuple[torch.Tensor, ...],
 ) -> LMResult:
     lo, hi = resolve_bounds(lower, upper, x0)
+    _check_retracted_bounds(problem, lo, hi)
     x = project(x0.detach().clone(), lo, hi)
     b, n = x.shape
     ev = Evaluator(problem, x, cfg)
@@ -312,8 +324,7 @@ def _solve(
         damping = lam if adaptive else torch.full_like(lam, float(cfg.initial_damping))
         sol = solver.solve(lin, damping, scaled, free)
         step = torch.where(active[:, None], sol.step, torch.zeros_like(sol.step))
-        trial = project(x + step, lo, hi)
-        d = trial - x
+        trial, d = ev.step(x, step, lo, hi)
         trial_cost = ev.cost(trial, args)
         pred = -(g * d).sum(-1) - 0.5 * lin.sq_norm_jv(d)
         actual = cost - trial_cost

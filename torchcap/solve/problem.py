@@ -34,6 +34,7 @@ import torch
 from torchcap._checks import check_finite
 from torchcap.errors import ConfigError, ShapeError
 from torchcap.solve.kernels import RobustKernel, resolve_kernel
+from torchcap.solve.manifold import Retraction
 
 BlockFn = Callable[..., torch.Tensor]
 """``fn(xg (B, R, k), *args) -> (B, R, m)``: the residual rows of a block."""
@@ -419,7 +420,104 @@ class SubspaceResidual(_Term):
         return w2, v, s
 
 
-LinearTerm = LinearResidual | SubspaceResidual
+@dataclass(frozen=True, eq=False)
+class SparseLinearResidual(_Term):
+    """``r = sqrt_weight * (A x - target)`` with a sparse constant ``A (m, N)``.
+
+    For coupling terms with few entries per row over many variables: differences of
+    node parameters between frames, a smoothness Laplacian. Products go through
+    ``torch.sparse.mm``; ``J^T J`` is formed densely only for the dense solvers,
+    and its diagonal blocks (for ``pcg``'s preconditioner) from the sparse ``A^T A``.
+
+    Attributes:
+        matrix: ``A``, a sparse COO or CSR tensor ``(m, N)``, or a dense one
+            (stored sparse).
+        target: ``(m,)`` or ``(B, m)``; zero when ``None``.
+        sqrt_weight: Square-root weight, a number.
+        name: Name used in messages.
+    """
+
+    matrix: torch.Tensor
+    target: torch.Tensor | None = None
+    sqrt_weight: float = 1.0
+    name: str = "sparse_linear"
+    _cache: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = field(
+        default_factory=dict, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        a = self.matrix
+        if not isinstance(a, torch.Tensor) or a.dim() != 2:
+            got = tuple(a.shape) if isinstance(a, torch.Tensor) else type(a).__name__
+            raise ShapeError(f"{self.name}.matrix must have shape (m, N), got {got}")
+        coo = (a if a.layout == torch.sparse_coo else a.to_sparse()).coalesce()
+        check_finite(coo.values(), f"{self.name}.matrix")
+        object.__setattr__(self, "matrix", coo)
+
+    @property
+    def num_variables(self) -> int:
+        """``N``."""
+        return int(self.matrix.shape[1])
+
+    def columns(self) -> torch.Tensor:
+        """The variables with a non-zero entry, ``(n,)``, sorted."""
+        return self.matrix.indices()[1].unique()
+
+    def per_problem(self) -> dict[str, torch.Tensor]:
+        """``{"target": (B, m)}`` when the target is per problem, else ``{}``."""
+        t = _batched(self.target, 2)
+        return {} if t is None else {"target": t}
+
+    def _mats(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        key = (like.dtype, like.device)
+        if key not in self._cache:
+            a = self.matrix.to(dtype=like.dtype, device=like.device)
+            self._cache[key] = (a, a.t().coalesce())
+        return self._cache[key]
+
+    def matvec(self, v: torch.Tensor) -> torch.Tensor:
+        """``J v``: ``(B, N) -> (B, m)``."""
+        a, _ = self._mats(v)
+        return self.sqrt_weight * torch.sparse.mm(a, v.T).T
+
+    def rmatvec(self, u: torch.Tensor) -> torch.Tensor:
+        """``J^T u``: ``(B, m) -> (B, N)``."""
+        _, at = self._mats(u)
+        return self.sqrt_weight * torch.sparse.mm(at, u.T).T
+
+    def residual(self, x: torch.Tensor) -> torch.Tensor:
+        """Weighted residual ``(B, m)`` at ``x (B, N)``."""
+        a, _ = self._mats(x)
+        r = torch.sparse.mm(a, x.T).T
+        if self.target is not None:
+            r = r - self.target.to(x)
+        return self.sqrt_weight * r
+
+    def _gram_coo(self, like: torch.Tensor) -> torch.Tensor:
+        a = self.matrix.to(dtype=like.dtype, device=like.device)
+        return torch.sparse.mm(a.t().coalesce(), a).coalesce()
+
+    def gram(self, like: torch.Tensor) -> torch.Tensor:
+        """``J^T J``, dense ``(N, N)``, in the dtype and device of ``like``."""
+        return (self.sqrt_weight**2) * self._gram_coo(like).to_dense()
+
+    def gram_blocks(self, like: torch.Tensor, block_size: int) -> torch.Tensor:
+        """Diagonal ``(d, d)`` blocks of ``J^T J``, ``(N / d, d, d)``, from the sparse product."""
+        g = self._gram_coo(like)
+        (i, j), v = g.indices(), g.values()
+        d = block_size
+        keep = (i // d) == (j // d)
+        out = like.new_zeros(self.num_variables // d * d * d)
+        flat = (i // d) * d * d + (i % d) * d + (j % d)
+        out.index_add_(0, flat[keep], v[keep])
+        return (self.sqrt_weight**2) * out.reshape(-1, d, d)
+
+    def gram_structure(self, like: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor] | None:
+        """No low-rank form: ``None``."""
+        return None
+
+
+LinearTerm = LinearResidual | SubspaceResidual | SparseLinearResidual
 
 
 @dataclass(frozen=True, eq=False)
@@ -434,12 +532,17 @@ class Problem:
             per graph node). The ``block`` solver needs every row of every
             non-linear block inside one variable block; the ``pcg`` block-Jacobi
             preconditioner uses the ``d x d`` diagonal blocks. ``None``: no blocks.
+        retractions: :class:`~torchcap.solve.manifold.Retraction` s: groups of
+            variables updated on a manifold (rotations). A block row that reads a
+            variable of a group must read the whole group; linear terms must not
+            touch them, and their bounds must be infinite.
     """
 
     num_variables: int
     blocks: Sequence[ResidualBlock] = ()
     linear: Sequence[LinearTerm] = ()
     block_size: int | None = None
+    retractions: Sequence[Retraction] = ()
 
     def __post_init__(self) -> None:
         n = self.num_variables
@@ -458,16 +561,51 @@ class Problem:
                     f"{block.name}.indices must lie in [0, {n}), got values in [{lo}, {hi}]"
                 )
         for term in self.linear:
-            if not isinstance(term, (LinearResidual, SubspaceResidual)):
+            if not isinstance(term, (LinearResidual, SubspaceResidual, SparseLinearResidual)):
                 raise ConfigError(
-                    f"linear terms must be LinearResidual or SubspaceResidual, "
-                    f"got {type(term).__name__}"
+                    f"linear terms must be LinearResidual, SubspaceResidual or "
+                    f"SparseLinearResidual, got {type(term).__name__}"
                 )
             if term.num_variables != n:
                 raise ShapeError(f"{term.name} must act on {n} variables, got {term.num_variables}")
         d = self.block_size
         if d is not None and (isinstance(d, bool) or not isinstance(d, int) or d < 1 or n % d != 0):
             raise ConfigError(f"block_size must be a positive divisor of {n}, got {d!r}")
+        object.__setattr__(self, "retractions", tuple(self.retractions))
+        if self.retractions:
+            self._check_retractions()
+
+    def retracted(self) -> torch.Tensor:
+        """Whether each variable is updated by a retraction, ``(N,)`` bool."""
+        mask = torch.zeros(self.num_variables, dtype=torch.bool)
+        for ret in self.retractions:
+            mask[ret.indices.reshape(-1)] = True
+        return mask
+
+    def _check_retractions(self) -> None:
+        n = self.num_variables
+        owner = torch.full((n,), -1, dtype=torch.long)
+        for k, ret in enumerate(self.retractions):
+            if not isinstance(ret, Retraction):
+                raise ConfigError(f"retractions must be Retractions, got {type(ret).__name__}")
+            idx = ret.indices.reshape(-1)
+            if int(idx.min()) < 0 or int(idx.max()) >= n:
+                raise ShapeError(f"{ret.name}.indices must lie in [0, {n})")
+            if bool((owner[idx] >= 0).any()):
+                raise ShapeError(f"{ret.name}: a variable belongs to two retractions")
+            owner[idx] = k
+        mask = owner >= 0
+        for block in self.blocks:
+            _check_whole_groups(block, self.retractions, n)
+        for term in self.linear:
+            if isinstance(term, SubspaceResidual):
+                raise ConfigError(f"{term.name}: a SubspaceResidual acts on every variable, so "
+                                  "it cannot be combined with retractions")
+            cols = (term.matrix.abs().sum(0) != 0).nonzero().flatten() \
+                if isinstance(term, LinearResidual) else term.columns()
+            if bool(mask[cols].any()):
+                raise ConfigError(f"{term.name} acts on retracted variables; a linear term "
+                                  "must leave them alone (put such terms in a ResidualBlock)")
 
     def per_problem(self) -> dict[str, torch.Tensor]:
         """Every per-problem tensor, keyed ``"blocks[i].field"`` or ``"linear[j].field"``.
@@ -538,6 +676,23 @@ class Problem:
         for term in self.linear:
             total = total + 0.5 * term.residual(x).square().sum(-1)
         return total
+
+
+def _check_whole_groups(block: ResidualBlock, retractions: Sequence[Retraction], n: int) -> None:
+    idx = block.indices
+    for ret in retractions:
+        group = torch.full((n,), -1, dtype=torch.long)
+        group[ret.indices.reshape(-1)] = torch.arange(ret.indices.shape[0]).repeat_interleave(
+            ret.group_size)
+        g = group[idx]  # (R, k)
+        hit = g >= 0
+        if not bool(hit.any()):
+            continue
+        rows = torch.arange(idx.shape[0]).unsqueeze(1).expand_as(idx)
+        _, counts = (rows[hit] * ret.indices.shape[0] + g[hit]).unique(return_counts=True)
+        if bool((counts != ret.group_size).any()):
+            raise ShapeError(f"{block.name}: a row reads part of a {ret.name} group; each row "
+                             f"must read all {ret.group_size} variables of a group or none")
 
 
 def _block_residual(
