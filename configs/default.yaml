@@ -56,6 +56,27 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   max_shift_m: 0.3         # a frame whose joints move more than this (mean, metres) keeps its batch pose
   resegment: true          # extract the silhouettes again from the refined pose (paper)
 
+surface:                   # non-rigid surface refinement (stage 6, --stages ...,surface)
+  num_nodes: 1000          # deformation graph nodes (about; on template vertices)
+  placement: sample        # node placement: sample (evenly, farthest points) or decimate (fast-simplification)
+  max_influences: 4        # graph nodes blended per vertex
+  window: 10               # frames solved together (temporal term inside, warm start across windows)
+  icp_iterations: 3        # ICP rounds: outline of the deformed surface, match, solve
+  max_iterations: 4        # LM iterations per ICP round
+  ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
+  pcg_tol: 1.0e-2          # relative residual of each conjugate-gradient solve (inexact Newton steps)
+  w_arap: 3.0e+4           # weight of E_arap (metres^2 per node) against E_con (pixels^2)
+  w_temporal: 1.0e+4       # weight of node parameter changes between frames (radians^2, metres^2)
+  w_anchor: 100.0          # weight of node translations (metres^2): the template where nothing is seen
+  huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
+  normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
+  max_distance: 0.04       # reject matches farther than this fraction of the person's height in pixels
+  min_matches: 30          # a frame with fewer matches keeps the previous frame's graph
+  border_px: 2             # silhouette points this close to the image border are never matched
+  render_scale: 0.35       # resolution of the coverage that picks the outline vertices
+  max_outline: 600         # outline vertices per frame, thinned evenly (0 = all)
+  max_move_m: 0.3          # a frame whose surface moves a vertex more than this falls back (diverged)
+
 solver:                    # Levenberg-Marquardt defaults of every stage (each sets its own
                            # iteration cap and cost tolerance, e.g. pose.max_iterations, pose.ftol)
   initial_damping: 1.0e-3  # starting damping lambda

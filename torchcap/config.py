@@ -100,6 +100,31 @@ class RefineConfig:
 
 
 @dataclass(frozen=True)
+class SurfaceConfig:
+    """Non-rigid surface refinement (stage 6); see torchcap.surface and docs/conventions.md."""
+
+    num_nodes: int = 1000
+    placement: str = "sample"
+    max_influences: int = 4
+    window: int = 10
+    icp_iterations: int = 3
+    max_iterations: int = 4
+    ftol: float = 1e-3
+    pcg_tol: float = 1e-2
+    w_arap: float = 3e4
+    w_temporal: float = 1e4
+    w_anchor: float = 100.0
+    huber_px: float = 3.0
+    normal_angle_deg: float = 45.0
+    max_distance: float = 0.04
+    min_matches: int = 30
+    border_px: int = 2
+    render_scale: float = 0.35
+    max_outline: int = 600
+    max_move_m: float = 0.3
+
+
+@dataclass(frozen=True)
 class SolverConfig:
     """Levenberg-Marquardt defaults of every stage's solves (:func:`lm_config`).
 
@@ -127,6 +152,7 @@ class Config:
     pose: PoseConfig = field(default_factory=PoseConfig)
     silhouette: SilhouetteConfig = field(default_factory=SilhouetteConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
@@ -163,6 +189,26 @@ class Config:
         _require(0.0 < r.render_scale <= 1.0, "refine.render_scale must be in (0, 1]")
         _require(r.max_outline >= 0, "refine.max_outline must be >= 0 (0 = every outline vertex)")
         _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")
+        sf = self.surface
+        _require(sf.num_nodes >= 1, "surface.num_nodes must be at least 1")
+        _require(sf.placement in ("sample", "decimate"),
+                 "surface.placement must be sample or decimate")
+        _require(sf.max_influences >= 1, "surface.max_influences must be at least 1")
+        _require(sf.window >= 1, "surface.window must be at least 1")
+        _require(sf.icp_iterations >= 1, "surface.icp_iterations must be at least 1")
+        _require(sf.max_iterations >= 1, "surface.max_iterations must be at least 1")
+        _require(sf.pcg_tol > 0.0, "surface.pcg_tol must be positive")
+        _require(sf.huber_px > 0.0, "surface.huber_px must be positive")
+        _require(0.0 <= sf.normal_angle_deg <= 180.0,
+                 "surface.normal_angle_deg must be in [0, 180]")
+        _require(sf.max_distance > 0.0, "surface.max_distance must be positive (a fraction of "
+                 "the person's height in pixels)")
+        _require(sf.min_matches >= 1, "surface.min_matches must be at least 1")
+        _require(sf.border_px >= 0, "surface.border_px must be >= 0")
+        _require(0.0 < sf.render_scale <= 1.0, "surface.render_scale must be in (0, 1]")
+        _require(sf.max_outline >= 0, "surface.max_outline must be >= 0 (0 = every outline "
+                 "vertex)")
+        _require(sf.max_move_m > 0.0, "surface.max_move_m must be positive")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.runtime.frame_cache_mb >= 0.0,
                  "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")

@@ -20,6 +20,8 @@ def _check_weights(g, num_vertices: int, k: int) -> None:
     np.testing.assert_allclose(g.weights.sum(1), 1.0, atol=1e-12)
     assert (g.weights[:, 0] > 0).all()  # every vertex has a node
     assert g.neighbours.min() >= 0 and g.neighbours.max() < g.node_vertex.size
+    srt = np.sort(g.neighbours, axis=1)
+    assert (srt[:, 1:] != srt[:, :-1]).all()  # no node twice in a row
 
 
 def _hairpin(n: int = 60, gap: float = 0.01):

@@ -10,7 +10,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from torchcap.errors import ConfigError, ShapeError
-from torchcap.geometry.rotations import axis_angle_to_matrix
+from torchcap.geometry.rotations import axis_angle_to_matrix, skew
 from torchcap.solve import (
     LinearResidual,
     Problem,
@@ -38,6 +38,20 @@ def test_tangent_is_the_derivative_of_the_retraction(angle: float) -> None:
     want = (Rotation.from_rotvec(x[0, 0].numpy()) * Rotation.from_rotvec(delta[0, 0].numpy()))
     got = axis_angle_to_matrix(ret.retract(x, delta))[0, 0].numpy()
     np.testing.assert_allclose(got, want.as_matrix(), atol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-4, 0.8, 2.5])
+def test_right_jacobian_is_the_derivative_of_rotating_a_vector(angle: float) -> None:
+    from torchcap.solve.manifold import so3_right_jacobian
+
+    axis = torch.tensor([-0.2, 0.9, 0.4], dtype=F64)
+    x = angle * axis / axis.norm()
+    v = torch.tensor([0.3, -1.0, 2.0], dtype=F64)
+    jac = torch.autograd.functional.jacobian(lambda z: axis_angle_to_matrix(z) @ v, x)
+    want = -axis_angle_to_matrix(x) @ skew(v) @ so3_right_jacobian(x)
+    torch.testing.assert_close(jac, want, atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(so3_right_jacobian(x) @ so3_right_jacobian_inverse(x),
+                               torch.eye(3, dtype=F64), atol=1e-9, rtol=0)
 
 
 def test_right_jacobian_inverse_gradcheck_and_zero() -> None:

@@ -54,7 +54,8 @@ class GraphData(NamedTuple):
         nodes: ``(M, 3)`` their positions (metres).
         edges: ``(E, 2)`` directed edges ``(i, j)``; each undirected edge appears twice.
         radius: ``(M,)`` geodesic radius of influence of each node (metres).
-        neighbours: ``(V, K)`` the nodes influencing each vertex.
+        neighbours: ``(V, K)`` the nodes influencing each vertex, distinct within a row
+            (zero-weight slots name other nodes).
         weights: ``(V, K)`` their weights: non-negative, rows summing to 1 (unused slots 0).
     """
 
@@ -169,6 +170,19 @@ def _sampled_nodes(v: np.ndarray, f: np.ndarray, used: np.ndarray, graph: object
     keep = (a != b) & (a >= 0) & (b >= 0)
     pairs = np.sort(np.stack([a[keep], b[keep]], axis=1), axis=1)
     return nodes, np.unique(pairs, axis=0) if pairs.size else np.zeros((0, 2), np.int64)
+
+
+def _distinct_slots(idx: np.ndarray, used: np.ndarray, m: int) -> None:
+    """Give the unused (zero-weight) slots of each row distinct nodes not used by the row.
+
+    A row then never names a node twice, which solvers that read each node's
+    parameters once per row rely on.
+    """
+    for row in np.flatnonzero(~used.all(1)):
+        taken = set(idx[row, used[row]].tolist())
+        spare = (c for c in range(m) if c not in taken)
+        for slot in np.flatnonzero(~used[row]):
+            idx[row, slot] = next(spare)
 
 
 PLACEMENTS = ("sample", "decimate")
@@ -289,7 +303,7 @@ def build_graph(vertices: object, faces: object, num_nodes: int = 1000,
     best_idx = np.take_along_axis(best_idx, order, 1)
     w = np.exp(best_logw - best_logw[:, :1])
     w /= w.sum(1, keepdims=True)
-    best_idx = np.where(w > 0, best_idx, best_idx[:, :1])
+    _distinct_slots(best_idx, w > 0, m)
     edges = np.concatenate([und, und[:, ::-1]]) if und.size else np.zeros((0, 2), np.int64)
     return GraphData(node_vertex=nodes.astype(np.int64), nodes=v[nodes].copy(),
                      edges=np.ascontiguousarray(edges, dtype=np.int64), radius=radius,

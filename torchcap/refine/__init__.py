@@ -8,18 +8,20 @@
 * :mod:`torchcap.refine.energy`: ``E_con`` and ``E_stab`` as LM residual rows.
 """
 
-from torchcap.refine.contour import Contours, silhouette_contours
-from torchcap.refine.match import Matches, match_outline
+from torchcap.refine.contour import Contours, MaskSource, silhouette_contours
+from torchcap.refine.match import Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, OutlineMesh, model_outline, outline_mesh
 from torchcap.refine.refine import STATUS_NAMES, RefineResult, refine_pose
 
 __all__ = [
     "STATUS_NAMES",
     "Contours",
+    "MaskSource",
     "Matches",
     "Outline",
     "OutlineMesh",
     "RefineResult",
+    "height_limit",
     "match_outline",
     "model_outline",
     "outline_mesh",

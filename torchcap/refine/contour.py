@@ -17,13 +17,53 @@ model to it would pull the model towards the border.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 import torch
 
+from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
+
+
+class MaskSource:
+    """A clip's silhouettes: an ``(N, H, W)`` array, a sequence of masks or a SilhouetteResult.
+
+    Args:
+        masks: The silhouettes.
+        n: The clip's frame count, which they must match.
+        camera: The camera, whose size they must have.
+
+    Raises:
+        ShapeError: On a wrong count or size.
+    """
+
+    def __init__(self, masks: Any, n: int, camera: Camera) -> None:
+        self.source = masks
+        if hasattr(masks, "mask") and hasattr(masks, "num_frames"):
+            count = int(masks.num_frames)
+            shape = (int(masks.height), int(masks.width))
+        else:
+            if not isinstance(masks, np.ndarray):
+                masks = np.stack([np.asarray(m) for m in masks]) if len(masks) else np.zeros(0)
+            if masks.ndim != 3:
+                raise ShapeError(f"frames_masks must have shape (N, H, W), got {masks.shape}")
+            self.source = masks
+            count, shape = masks.shape[0], masks.shape[1:]
+        if count != n:
+            raise ShapeError(f"frames_masks has {count} frames but params has {n}; give one "
+                             "silhouette per frame")
+        if tuple(shape) != (camera.height, camera.width):
+            raise ShapeError(f"the silhouettes are {shape[1]}x{shape[0]} but the camera is "
+                             f"{camera.width}x{camera.height}; use the camera of the video")
+
+    def take(self, frames: Sequence[int] | np.ndarray) -> np.ndarray:
+        """The masks of ``frames``, ``(F, H, W)`` bool."""
+        if isinstance(self.source, np.ndarray):
+            return self.source[list(frames)].astype(bool)
+        return np.stack([np.asarray(self.source.mask(int(f)), dtype=bool) for f in frames])
 
 DEFAULT_BORDER_PX = 2
 """Contour points this close to the image border (pixels) are dropped."""
@@ -123,4 +163,4 @@ def silhouette_contours(masks: np.ndarray, *, border_px: int = DEFAULT_BORDER_PX
     return Contours(torch.from_numpy(points), torch.from_numpy(normals), torch.from_numpy(valid))
 
 
-__all__ = ["DEFAULT_BORDER_PX", "Contours", "silhouette_contours"]
+__all__ = ["DEFAULT_BORDER_PX", "Contours", "MaskSource", "silhouette_contours"]

@@ -66,6 +66,15 @@ class Matches(NamedTuple):
         return self.matched.sum(-1)
 
 
+def height_limit(outline: Outline, fraction: float) -> torch.Tensor:
+    """Per-frame match distance ``(B,)``: ``fraction`` of the outline's height in pixels (>= 1)."""
+    v = outline.pixels[..., 1]
+    big = torch.where(outline.valid, v, torch.full_like(v, -math.inf)).amax(-1)
+    small = torch.where(outline.valid, v, torch.full_like(v, math.inf)).amin(-1)
+    height = torch.where(outline.counts > 0, big - small, torch.zeros_like(big))
+    return (fraction * height).clamp_min(1.0)
+
+
 def match_outline(outline: Outline, contours: Contours, *,
                   normal_angle_deg: float = DEFAULT_NORMAL_ANGLE_DEG,
                   max_distance_px: float | torch.Tensor = DEFAULT_MAX_DISTANCE_PX,
@@ -182,4 +191,4 @@ def _kdtree(outline: Outline, contours: Contours, cos_gate: float
 
 
 __all__ = ["DEFAULT_MAX_DISTANCE_PX", "DEFAULT_NORMAL_ANGLE_DEG", "METHODS", "Matches",
-           "match_outline"]
+           "height_limit", "match_outline"]

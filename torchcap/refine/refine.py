@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -42,9 +42,9 @@ from torchcap.errors import ShapeError
 from torchcap.pose.dct import dct_penalty
 from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
-from torchcap.refine.contour import Contours, silhouette_contours
+from torchcap.refine.contour import Contours, MaskSource, silhouette_contours
 from torchcap.refine.energy import con_jacobian, con_residual, dense_bags, stab_residual
-from torchcap.refine.match import Matches, match_outline
+from torchcap.refine.match import Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, model_outline, outline_mesh
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
@@ -115,34 +115,6 @@ class Checkpoint(Protocol):
         """Keep the result of the group starting at ``first``."""
 
 
-class _Masks:
-    """Silhouettes from an ``(N, H, W)`` array, a sequence of masks or a SilhouetteResult."""
-
-    def __init__(self, masks: Any, n: int, camera: Camera) -> None:
-        self.source = masks
-        if hasattr(masks, "mask") and hasattr(masks, "num_frames"):
-            count = int(masks.num_frames)
-            shape = (int(masks.height), int(masks.width))
-        else:
-            if not isinstance(masks, np.ndarray):
-                masks = np.stack([np.asarray(m) for m in masks]) if len(masks) else np.zeros(0)
-            if masks.ndim != 3:
-                raise ShapeError(f"frames_masks must have shape (N, H, W), got {masks.shape}")
-            self.source = masks
-            count, shape = masks.shape[0], masks.shape[1:]
-        if count != n:
-            raise ShapeError(f"frames_masks has {count} frames but params has {n}; give one "
-                             "silhouette per frame")
-        if tuple(shape) != (camera.height, camera.width):
-            raise ShapeError(f"the silhouettes are {shape[1]}x{shape[0]} but the camera is "
-                             f"{camera.width}x{camera.height}; use the camera of the video")
-
-    def take(self, frames: Sequence[int] | np.ndarray) -> np.ndarray:
-        if isinstance(self.source, np.ndarray):
-            return self.source[list(frames)].astype(bool)
-        return np.stack([np.asarray(self.source.mask(int(f)), dtype=bool) for f in frames])
-
-
 def _configs(config: Config | RefineConfig | None
              ) -> tuple[RefineConfig, PoseConfig, SolverConfig | None]:
     if isinstance(config, Config):
@@ -208,7 +180,7 @@ def refine_pose(
         frame = int(torch.nonzero(~torch.isfinite(batch).all(1))[0, 0])
         raise ShapeError(f"the batch pose of frame {frame} is not finite; fix the motion first")
     n = batch.shape[0]
-    masks = _Masks(frames_masks, n, camera)
+    masks = MaskSource(frames_masks, n, camera)
     ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
     if ok.shape != (n,):
         raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
@@ -299,13 +271,9 @@ class _Solver:
         return out
 
     def _match(self, outline: Outline, contours: Contours, timer: LapClock) -> Matches:
-        v = outline.pixels[..., 1]
-        big = torch.where(outline.valid, v, torch.full_like(v, -math.inf)).amax(-1)
-        small = torch.where(outline.valid, v, torch.full_like(v, math.inf)).amin(-1)
-        height = torch.where(outline.counts > 0, big - small, torch.zeros_like(big))
-        limit = (self.cfg.max_distance * height).clamp_min(1.0)
         m = match_outline(outline, contours, normal_angle_deg=self.cfg.normal_angle_deg,
-                          max_distance_px=limit, method=self.cfg.matcher)
+                          max_distance_px=height_limit(outline, self.cfg.max_distance),
+                          method=self.cfg.matcher)
         timer.lap("match")
         return m
 

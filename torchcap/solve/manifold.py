@@ -82,6 +82,23 @@ def so3_right_jacobian_inverse(axis_angle: torch.Tensor) -> torch.Tensor:
     return eye + 0.5 * k + coef[..., None, None] * (k @ k)
 
 
+def so3_right_jacobian(axis_angle: torch.Tensor) -> torch.Tensor:
+    """``J_r(x) = I - (1 - cos t)/t^2 [x] + (t - sin t)/t^3 [x]^2``, ``(..., 3, 3)``.
+
+    ``d (R(x) v) / d x = -R(x) [v] J_r(x)``: with it an analytic Jacobian in
+    axis-angle is one product away from the rotation's local derivative.
+    """
+    t2 = axis_angle.square().sum(-1)
+    small = t2 < _SMALL_ANGLE_SQ
+    safe = torch.where(small, torch.ones_like(t2), t2)
+    t = safe.sqrt()
+    a = torch.where(small, 0.5 - t2 / 24.0, (1.0 - torch.cos(t)) / safe)
+    b = torch.where(small, 1.0 / 6.0 - t2 / 120.0, (t - torch.sin(t)) / (safe * t))
+    k = skew(axis_angle)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
+    return eye - a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
 def _so3_retract(x: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     return matrix_to_axis_angle(axis_angle_to_matrix(x) @ axis_angle_to_matrix(delta))
 
@@ -103,4 +120,4 @@ def so3_retraction(indices: torch.Tensor | Sequence[Sequence[int]],
     return Retraction(idx, _so3_retract, so3_right_jacobian_inverse, name=name)
 
 
-__all__ = ["Retraction", "so3_retraction", "so3_right_jacobian_inverse"]
+__all__ = ["Retraction", "so3_retraction", "so3_right_jacobian", "so3_right_jacobian_inverse"]
