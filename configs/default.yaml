@@ -65,6 +65,7 @@ surface:                   # non-rigid surface refinement (stage 6, --stages ...
   max_iterations: 4        # LM iterations per ICP round
   ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
   pcg_tol: 1.0e-2          # relative residual of each conjugate-gradient solve (inexact Newton steps)
+  pcg_iterations: 10       # cap on conjugate-gradient iterations per LM step
   w_arap: 3.0e+4           # weight of E_arap (metres^2 per node) against E_con (pixels^2)
   w_temporal: 1.0e+4       # weight of node parameter changes between frames (radians^2, metres^2)
   w_anchor: 100.0          # weight of node translations (metres^2): the template where nothing is seen

@@ -42,8 +42,8 @@ def test_unknown_keys_list_valid_ones(tmp_path):
         load_config(overrides=["pose.windw=3"])
     with pytest.raises(
         ConfigError,
-        match=r"unknown config key .posx.; valid keys: camera, pose, silhouette, refine, solver, "
-              r"runtime",
+        match=r"unknown config key .posx.; valid keys: camera, pose, silhouette, refine, surface, "
+              r"solver, runtime",
     ):
         load_config(overrides=["posx.window=3"])
     f = tmp_path / "c.yaml"
@@ -85,7 +85,24 @@ def test_bad_values(tmp_path):
                          ("refine.max_outline=-1", "refine.max_outline must be >= 0"),
                          ("refine.max_shift_m=0", "refine.max_shift_m must be positive"),
                          ("refine.w_stab=-1", "refine.w_stab must be non-negative"),
-                         ("refine.resegment=3", "refine.resegment must be")):
+                         ("refine.resegment=3", "refine.resegment must be"),
+                         ("surface.num_nodes=0", "surface.num_nodes must be at least 1"),
+                         ("surface.placement=grid", "surface.placement must be sample or"),
+                         ("surface.max_influences=0", "surface.max_influences must be at"),
+                         ("surface.window=0", "surface.window must be at least 1"),
+                         ("surface.icp_iterations=0", "surface.icp_iterations must be at"),
+                         ("surface.max_iterations=0", "surface.max_iterations must be at"),
+                         ("surface.pcg_tol=0", "surface.pcg_tol must be positive"),
+                         ("surface.pcg_iterations=0", "surface.pcg_iterations must be at"),
+                         ("surface.huber_px=0", "surface.huber_px must be positive"),
+                         ("surface.normal_angle_deg=200", "surface.normal_angle_deg must be"),
+                         ("surface.max_distance=0", "surface.max_distance must be positive"),
+                         ("surface.min_matches=0", "surface.min_matches must be at least"),
+                         ("surface.border_px=-1", "surface.border_px must be >= 0"),
+                         ("surface.render_scale=2", "surface.render_scale must be in"),
+                         ("surface.max_outline=-1", "surface.max_outline must be >= 0"),
+                         ("surface.max_move_m=0", "surface.max_move_m must be positive"),
+                         ("surface.w_arap=-1", "surface.w_arap must be non-negative")):
         with pytest.raises(ConfigError, match=message):
             load_config(overrides=[bad])
     with pytest.raises(ConfigError, match="pose.swap_cost must be non-negative"):

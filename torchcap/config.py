@@ -111,6 +111,7 @@ class SurfaceConfig:
     max_iterations: int = 4
     ftol: float = 1e-3
     pcg_tol: float = 1e-2
+    pcg_iterations: int = 10
     w_arap: float = 3e4
     w_temporal: float = 1e4
     w_anchor: float = 100.0
@@ -198,6 +199,7 @@ class Config:
         _require(sf.icp_iterations >= 1, "surface.icp_iterations must be at least 1")
         _require(sf.max_iterations >= 1, "surface.max_iterations must be at least 1")
         _require(sf.pcg_tol > 0.0, "surface.pcg_tol must be positive")
+        _require(sf.pcg_iterations >= 1, "surface.pcg_iterations must be at least 1")
         _require(sf.huber_px > 0.0, "surface.huber_px must be positive")
         _require(0.0 <= sf.normal_angle_deg <= 180.0,
                  "surface.normal_angle_deg must be in [0, 180]")

@@ -81,12 +81,9 @@ def test_fov_and_intrinsics_together(tmp_path: Path, clip: Path,
 
 
 def test_unknown_stage(clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    err = _error(capsys, ["--video", str(clip), "--stages", "refine,surface"])
-    assert "stage 'surface' (non-rigid surface refinement (stage 6)) is not implemented yet; " \
-        "implemented stages: detect, pose, silhouette, refine" in err
     err = _error(capsys, ["--video", str(clip), "--stages", "pose,dance"])
     assert "unknown stage 'dance' in --stages; valid stages: detect, pose, silhouette, " \
-        "refine" in err
+        "refine, surface" in err
     err = _error(capsys, ["--video", str(clip), "--stages"])
     assert "--stages needs a comma list of stages: detect:" in err and "surface:" in err
     assert "--stages needs a comma list" in _error(capsys, ["--video", str(clip), "--stages", ","])
@@ -246,7 +243,6 @@ def test_fit_images_nobody_visible(tmp_path: Path, real_models: Path,
 
 
 def test_default_out_dir_and_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from torchcap.errors import ConfigError
     from torchcap.fit.inputs import default_out_dir
     from torchcap.fit.stages import parse_stages
 
@@ -259,10 +255,8 @@ def test_default_out_dir_and_stages(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert parse_stages("silhouette") == ("detect", "pose", "silhouette")
     assert parse_stages("detect") == ("detect",)
     assert parse_stages("refine") == ("detect", "pose", "silhouette", "refine")
-    with pytest.raises(ConfigError, match="implemented stages: detect, pose, silhouette, refine"):
-        parse_stages("surface")
-    with pytest.raises(ConfigError, match="'surface' .* is not implemented yet"):
-        parse_stages("pose,surface")
+    assert parse_stages("surface") == ("detect", "pose", "silhouette", "refine", "surface")
+    assert parse_stages("pose,surface") == parse_stages("surface")
 
 
 def test_non_finite_motion_is_refused_naming_the_frame() -> None:

@@ -81,7 +81,8 @@ def _fit(args: argparse.Namespace) -> int:
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []
-    for k in ("detect", "pose", "read", "render", "silhouette", "refine", "overlay", "write"):
+    for k in ("detect", "pose", "read", "render", "silhouette", "refine", "surface", "overlay",
+              "write"):
         if k not in t:
             continue
         if k == "detect" and s.cache_used:

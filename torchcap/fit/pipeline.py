@@ -17,7 +17,8 @@ file                what
                     with ``refine`` the refined pose, the batch pose beside it
                     (``params_batch``) and ``refine_*`` per frame
 ``motion.bvh``      :func:`~torchcap.io.bvh.write_bvh` (y-up)
-``overlay.mp4``     the final pose's template and skeleton over the frames
+``overlay.mp4``     the final pose's template (with ``surface``, the deformed
+                    surface) and skeleton over the frames
                     (:mod:`torchcap.fit.overlay`)
 ``silhouettes.npz`` with ``--stages pose,silhouette``: docs/formats.md
                     ``silhouettes.npz`` (:mod:`torchcap.fit.silhouette_stage`)
@@ -26,6 +27,8 @@ file                what
 ``silhouettes_batch.npz`` with ``refine`` (``refine.resegment``): the batch
                     pose's silhouettes; ``silhouettes.npz`` is then the
                     refined pose's (:mod:`torchcap.fit.refine_stage`)
+``surface.npz``     with ``surface``: docs/formats.md ``surface.npz``, the
+                    deformed surface per frame (:mod:`torchcap.fit.surface_stage`)
 ``config.yaml``     the resolved configuration (every section)
 ==================  =========================================================
 """
@@ -67,9 +70,10 @@ from torchcap.fit.state import (
     SILHOUETTES_NAME,
     FitState,
 )
+from torchcap.fit.surface_stage import SURFACE_NAME
 
 OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, BVH_NAME, OVERLAY_NAME, SILHOUETTES_NAME,
-                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, CONFIG_NAME, KEY_NAME)
+                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME, CONFIG_NAME, KEY_NAME)
 """Every file ``torchcap fit`` writes into its output folder (besides the manifest)."""
 
 

@@ -27,10 +27,11 @@ silhouette pose         silhouettes                      silhouettes.npz, silhou
 refine     silhouette   params, refinement, silhouettes  motion.npz, motion.bvh,
                                                          silhouettes_batch.npz, silhouettes.npz,
                                                          silhouettes.mp4
+surface    refine       surface                          surface.npz
 ========== ============ ================================ =====================================
 
-``surface`` is planned (:data:`PLANNED`): named in
-``--stages`` they are refused with a one-line error until they land. A new
+Stages in :data:`PLANNED` (none now) are refused with a one-line error until they
+land. A new
 stage is a ``Stage`` subclass in a module of its own, added to
 :data:`STAGE_TYPES` in pipeline order (docs/architecture.md).
 """
@@ -48,14 +49,14 @@ from torchcap.fit.pose_stage import PoseStage
 from torchcap.fit.refine_stage import RefineStage
 from torchcap.fit.silhouette_stage import SilhouetteStage
 from torchcap.fit.state import FitState, FrameConsumer, Stage, frame_pass
+from torchcap.fit.surface_stage import SurfaceStage
 
-PLANNED: dict[str, str] = {
-    "surface": "non-rigid surface refinement (stage 6)",
-}
+PLANNED: dict[str, str] = {}
 """Stages ``--stages`` knows but that are not implemented yet, with what they will do."""
 
 
-STAGE_TYPES: tuple[type[Stage], ...] = (DetectStage, PoseStage, SilhouetteStage, RefineStage)
+STAGE_TYPES: tuple[type[Stage], ...] = (DetectStage, PoseStage, SilhouetteStage, RefineStage,
+                                        SurfaceStage)
 """The implemented stages, in pipeline order."""
 
 STAGES: tuple[str, ...] = tuple(s.name for s in STAGE_TYPES)
@@ -138,14 +139,16 @@ def run_stages(state: FitState, stages: Sequence[Stage], *, overlay: bool = True
     """Run ``stages`` in order on ``state``, timing each; draw the overlay of the final pose.
 
     The overlay (``overlay=True`` and a pose at the end) joins the first frame
-    pass from the last stage that produces ``params`` on (that stage's own pass
-    renders its new pose), or walks the frames alone after the stages.
+    pass from the last stage that produces ``params`` or ``surface`` on (that
+    stage's own pass renders its new pose), or walks the frames alone after the
+    stages (after ``surface``, to draw the deformed surface).
 
     Raises:
         TorchcapError: From the stages; ShapeError if a stage's declared reads
             are not set before it runs, or its products after.
     """
-    last_pose = max((k for k, s in enumerate(stages) if "params" in s.produces), default=-1)
+    last_pose = max((k for k, s in enumerate(stages)
+                     if "params" in s.produces or "surface" in s.produces), default=-1)
     host = next((k for k, s in enumerate(stages) if s.frame_pass and k >= last_pose), None)
     trailing = overlay and host is None  # the overlay walks the frames after the stages
     drawn = False

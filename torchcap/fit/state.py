@@ -38,6 +38,7 @@ from torchcap.silhouette.stage import SilhouetteResult
 
 if TYPE_CHECKING:
     from torchcap.refine.refine import RefineResult
+    from torchcap.surface.surface import SurfaceResult
 
 MOTION_NAME = "motion.npz"
 BVH_NAME = "motion.bvh"
@@ -76,6 +77,8 @@ class FitState:
             template's ``M`` (``torchcap segment --model-masks``).
         silhouettes: The silhouettes (the refined pose's once ``refine`` re-extracts them).
         refinement: The refine stage's result (refined and batch poses, figures).
+        surface: The surface stage's result (deformed vertices per frame); the
+            overlay draws it.
         files: Files written, in order.
         timings: Seconds per stage and per part of a frame pass.
         cache_used: Whether the detections came from the cache.
@@ -101,6 +104,7 @@ class FitState:
     model_masks: np.ndarray | None = None
     silhouettes: SilhouetteResult | None = None
     refinement: RefineResult | None = None
+    surface: SurfaceResult | None = None
     files: list[Path] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     cache_used: bool = False
@@ -179,7 +183,9 @@ def frame_pass(state: FitState, consumers: Sequence[FrameConsumer], label: str) 
     renderer = None
     if state.params is not None and state.template is not None:
         renderer = ModelRenderer(state.template, state.camera, state.params,
-                                 normals=any(c.needs_normals for c in consumers))
+                                 normals=any(c.needs_normals for c in consumers),
+                                 vertices=None if state.surface is None
+                                 else state.surface.vertices)
     bar = Progress(n, label, enabled=not state.quiet)
     spent = dict.fromkeys([c.label for c in consumers] + ["read", "render"], 0.0)
     count = 0

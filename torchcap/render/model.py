@@ -31,6 +31,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
+from torchcap.geometry.mesh import vertex_normals
 from torchcap.render.rasterize import DEFAULT_NEAR, Fragments, projected_box, rasterize
 from torchcap.render.silhouette import BoundaryVertices, boundary_vertices
 from torchcap.rig.joints import NUM_PARAMS
@@ -133,13 +134,18 @@ class ModelRenderer:
         params: Pose parameters ``(N, 33)``, camera frame.
         normals: Skin the vertex normals too (for shading; masks, depth and
             outlines do not need them, and skinning them costs ~25x the vertices).
+        vertices: Optional ``(N, V, 3)`` camera-frame vertices that replace the
+            skinned template (the surface stage's deformed surface); the joints
+            still come from ``params``, and the normals from the mesh.
 
     Raises:
-        ShapeError: If ``params`` is not ``(N, 33)`` or not finite.
+        ShapeError: If ``params`` is not ``(N, 33)`` or not finite, or ``vertices``
+            does not match.
     """
 
     def __init__(self, template: Template, camera: Camera,
-                 params: torch.Tensor | np.ndarray, *, normals: bool = True) -> None:
+                 params: torch.Tensor | np.ndarray, *, normals: bool = True,
+                 vertices: torch.Tensor | np.ndarray | None = None) -> None:
         p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
         if p.dim() != 2 or p.shape[1] != NUM_PARAMS:
             raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
@@ -147,6 +153,13 @@ class ModelRenderer:
             frame = int(torch.nonzero(~torch.isfinite(p).all(1))[0, 0])
             raise ShapeError(f"params of frame {frame} are not finite (NaN or inf); fix the motion")
         self.template, self.camera, self.params = template, camera, p.detach()
+        self.surface = None
+        if vertices is not None:
+            v = torch.as_tensor(np.asarray(vertices))
+            if v.shape != (p.shape[0], template.num_vertices, 3):
+                raise ShapeError(f"vertices must have shape ({p.shape[0]}, "
+                                 f"{template.num_vertices}, 3), got {tuple(v.shape)}")
+            self.surface = v
         self.normals = normals
         self.rasterised = 0
         """Rasterisations so far (one per frame and pose when consumers share the views)."""
@@ -178,7 +191,10 @@ class ModelRenderer:
         t = self.template
         chunk = self.params[start : start + POSE_CHUNK].to(t.vertices.dtype)
         with torch.no_grad():
-            if self.normals:
+            if self.surface is not None:
+                verts = self.surface[start : start + POSE_CHUNK].to(t.vertices.dtype)
+                normals = vertex_normals(verts, t.faces) if self.normals else None
+            elif self.normals:
                 verts, normals = t.pose_with_normals(chunk)
             else:
                 verts, normals = t.pose(chunk), None

@@ -441,7 +441,8 @@ class SparseLinearResidual(_Term):
     target: torch.Tensor | None = None
     sqrt_weight: float = 1.0
     name: str = "sparse_linear"
-    _cache: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = field(
+    _cache: dict[tuple[torch.dtype, torch.device],
+                 tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = field(
         default_factory=dict, repr=False, compare=False
     )
 
@@ -468,49 +469,62 @@ class SparseLinearResidual(_Term):
         t = _batched(self.target, 2)
         return {} if t is None else {"target": t}
 
-    def _mats(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _entries(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(rows, cols, values)`` of ``A`` in the dtype and device of ``like``, cached."""
         key = (like.dtype, like.device)
         if key not in self._cache:
-            a = self.matrix.to(dtype=like.dtype, device=like.device)
-            self._cache[key] = (a, a.t().coalesce())
+            a = self.matrix
+            (row, col), val = a.indices(), a.values()
+            self._cache[key] = (row.to(like.device), col.to(like.device),
+                                val.to(dtype=like.dtype, device=like.device))
         return self._cache[key]
+
+    def _product(self, v: torch.Tensor) -> torch.Tensor:
+        # A v by gather and index_add over the entries: faster than torch.sparse.mm for
+        # the one or few columns of a batch, and the same in every layout.
+        row, col, val = self._entries(v)
+        out = v.new_zeros(v.shape[0], int(self.matrix.shape[0]))
+        return out.index_add_(1, row, v[:, col] * val)
 
     def matvec(self, v: torch.Tensor) -> torch.Tensor:
         """``J v``: ``(B, N) -> (B, m)``."""
-        a, _ = self._mats(v)
-        return self.sqrt_weight * torch.sparse.mm(a, v.T).T
+        return self.sqrt_weight * self._product(v)
 
     def rmatvec(self, u: torch.Tensor) -> torch.Tensor:
         """``J^T u``: ``(B, m) -> (B, N)``."""
-        _, at = self._mats(u)
-        return self.sqrt_weight * torch.sparse.mm(at, u.T).T
+        row, col, val = self._entries(u)
+        out = u.new_zeros(u.shape[0], self.num_variables)
+        return self.sqrt_weight * out.index_add_(1, col, u[:, row] * val)
 
     def residual(self, x: torch.Tensor) -> torch.Tensor:
         """Weighted residual ``(B, m)`` at ``x (B, N)``."""
-        a, _ = self._mats(x)
-        r = torch.sparse.mm(a, x.T).T
+        r = self._product(x)
         if self.target is not None:
             r = r - self.target.to(x)
         return self.sqrt_weight * r
 
-    def _gram_coo(self, like: torch.Tensor) -> torch.Tensor:
-        a = self.matrix.to(dtype=like.dtype, device=like.device)
-        return torch.sparse.mm(a.t().coalesce(), a).coalesce()
-
     def gram(self, like: torch.Tensor) -> torch.Tensor:
         """``J^T J``, dense ``(N, N)``, in the dtype and device of ``like``."""
-        return (self.sqrt_weight**2) * self._gram_coo(like).to_dense()
+        a = self.matrix.to(dtype=like.dtype, device=like.device)
+        at = a.t().coalesce()
+        return (self.sqrt_weight**2) * torch.sparse.mm(at, a.to_dense())
 
     def gram_blocks(self, like: torch.Tensor, block_size: int) -> torch.Tensor:
-        """Diagonal ``(d, d)`` blocks of ``J^T J``, ``(N / d, d, d)``, from the sparse product."""
-        g = self._gram_coo(like)
-        (i, j), v = g.indices(), g.values()
+        """Diagonal ``(d, d)`` blocks of ``J^T J``, ``(N / d, d, d)``, without forming it.
+
+        Each row's entries that fall in one variable block form a ``d``-vector ``a``;
+        its block gains ``a a^T``.
+        """
         d = block_size
-        keep = (i // d) == (j // d)
-        out = like.new_zeros(self.num_variables // d * d * d)
-        flat = (i // d) * d * d + (i % d) * d + (j % d)
-        out.index_add_(0, flat[keep], v[keep])
-        return (self.sqrt_weight**2) * out.reshape(-1, d, d)
+        a = self.matrix.to(dtype=like.dtype, device=like.device)
+        (row, col), val = a.indices(), a.values()
+        part = col // d
+        key, inverse = torch.unique(row * (self.num_variables // d) + part, return_inverse=True)
+        pieces = like.new_zeros(key.numel(), d)
+        pieces.index_put_((inverse, col % d), val, accumulate=True)
+        out = like.new_zeros(self.num_variables // d, d, d)
+        out.index_add_(0, key % (self.num_variables // d), pieces[:, :, None] * pieces[:, None, :])
+        return (self.sqrt_weight**2) * out
 
     def gram_structure(self, like: torch.Tensor) -> tuple[float, torch.Tensor, torch.Tensor] | None:
         """No low-rank form: ``None``."""

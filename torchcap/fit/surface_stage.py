@@ -1,0 +1,183 @@
+"""The ``surface`` stage: the non-rigid surface of every frame (stage 6).
+
+:class:`SurfaceStage` deforms the pose-refined template of each frame with the
+embedded deformation graph to meet the silhouettes the refine stage extracted
+again (:func:`~torchcap.surface.refine_surface`) and writes ``surface.npz``
+(docs/formats.md). Finished windows are checkpointed in ``surface.parts/``, so an
+interrupted run resumes; they are dropped once ``surface.npz`` is written. The
+overlay video then shows the deformed surface.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from torchcap._version import __version__
+from torchcap.errors import ShapeError
+from torchcap.fit.cache import inputs_digest
+from torchcap.fit.outdir import OutputDir
+from torchcap.fit.silhouette_stage import drop_parts
+from torchcap.fit.state import FitState, FrameConsumer, Stage
+from torchcap.progress import Progress
+from torchcap.surface import STATUS_NAMES, SurfaceResult, refine_surface
+from torchcap.surface.surface import FIGURES
+
+SURFACE_NAME = "surface.npz"
+"""The surface stage's output file."""
+
+SURFACE_PARTS_DIR = "surface.parts"
+"""Folder of the surface stage's checkpoints (one file per window)."""
+
+
+def surface_key(state: FitState) -> str:
+    """A hash of everything the surface depends on (its checkpoint key).
+
+    The poses, the valid frames, the silhouettes, the template, the camera, the
+    ``surface`` and ``solver`` config sections and torchcap's version.
+    """
+    assert state.params is not None and state.silhouettes is not None
+    cfg = state.config
+    meta = {"torchcap": __version__, "surface": dataclasses.asdict(cfg.surface),
+            "solver": dataclasses.asdict(cfg.solver),
+            "size": [state.camera.width, state.camera.height]}
+    shape = [] if state.template is None else [state.template]
+    return inputs_digest(meta, state.params, state.camera.K,
+                         None if state.valid is None else np.asarray(state.valid),
+                         state.silhouettes.packed, *shape)
+
+
+class SurfaceParts:
+    """The surface stage's checkpoints: ``surface.parts/<first frame>.npz`` per window.
+
+    Implements :class:`~torchcap.surface.surface.Checkpoint`. A part carries the
+    key; parts with another key, or unreadable ones, are ignored.
+    """
+
+    def __init__(self, out: OutputDir, key: str) -> None:
+        self.out, self.key = out, key
+        self.loaded = 0
+
+    def _name(self, first: int) -> str:
+        return f"{SURFACE_PARTS_DIR}/{first:07d}.npz"
+
+    def load(self, first: int, frames: int) -> Any:
+        """The window's node parameters and figures, if a part with this key exists."""
+        name = self._name(first)
+        if name not in self.out.owned or not self.out.file(name).is_file():
+            return None
+        try:
+            with np.load(self.out.file(name)) as z:
+                if str(z["key"]) != self.key or z["node_params"].shape[0] != frames:
+                    return None
+                x = z["node_params"].astype(np.float64)
+                figures = {k: z[k].copy() for k in FIGURES}
+        except (OSError, ValueError, KeyError):
+            return None
+        if not np.isfinite(x).all():
+            return None
+        self.loaded += frames
+        return x, figures
+
+    def save(self, first: int, result: Any) -> None:
+        """Write the window's part atomically."""
+        x, figures = result
+        arrays: dict[str, Any] = {k: np.asarray(figures[k]) for k in FIGURES}
+        arrays["node_params"] = np.asarray(x)
+        arrays["key"] = np.asarray(self.key)
+        with self.out.atomic(self._name(first)) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    def drop(self) -> None:
+        """Delete the parts (only files torchcap wrote)."""
+        drop_parts(self.out, SURFACE_PARTS_DIR)
+
+
+def surface_arrays(result: SurfaceResult, fps: float) -> dict[str, np.ndarray]:
+    """The arrays of ``surface.npz`` (docs/formats.md), each checked finite.
+
+    Raises:
+        ShapeError: If an array holds NaN or inf (never expected: the stage falls back).
+    """
+    g = result.graph
+    arrays: dict[str, np.ndarray] = {
+        "vertices": np.asarray(result.vertices, np.float32),
+        "faces": np.asarray(result.faces, np.int64),
+        "node_params": np.asarray(result.node_params, np.float32),
+        "node_vertex": g.node_vertex.cpu().numpy().astype(np.int64),
+        "graph_edges": g.edges.cpu().numpy().astype(np.int64),
+        "node_radius": g.radius.cpu().numpy().astype(np.float32),
+        "cost": np.asarray(result.cost, np.float64),
+        "cost_start": np.asarray(result.cost_start, np.float64),
+        "arap": np.asarray(result.arap, np.float64),
+        "matches": np.asarray(result.matches, np.int64),
+        "status": np.asarray(result.status, np.int8),
+        "status_names": np.asarray(STATUS_NAMES),
+        "fps": np.asarray(float(fps)),
+    }
+    for key, value in arrays.items():
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            raise ShapeError(f"surface.npz: {key} is not finite; this is a bug, please report it")
+    return arrays
+
+
+class SurfaceStage(Stage):
+    """The embedded deformation graph of every frame, solved against the silhouettes."""
+
+    name = "surface"
+    summary = ("non-rigid surface: an embedded deformation graph of the refined template "
+               "fitted to the silhouettes (surface.npz)")
+    requires = ("refine",)
+    reads = ("camera", "template", "params", "silhouettes")
+    produces = ("surface",)
+    files = (SURFACE_NAME,)
+
+    def key(self, state: FitState) -> str:
+        """:func:`surface_key`: the checkpoints of an interrupted run with this key are reused."""
+        return surface_key(state)
+
+    def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
+        """Solve the surface and write ``surface.npz``."""
+        assert state.template is not None and state.params is not None
+        bar = Progress(state.num_frames, "surface", enabled=not state.quiet)
+
+        def step(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.done)
+
+        t0 = time.perf_counter()
+        parts = SurfaceParts(state.out, self.key(state))
+        try:
+            result = refine_surface(state.silhouettes, state.template, state.camera,
+                                    state.params, state.config, valid=state.valid,
+                                    progress=step, checkpoint=parts)
+        finally:
+            bar.close()
+        if parts.loaded:
+            state.say(f"surface: resumed {parts.loaded} frames checkpointed in "
+                      f"{state.out.file(SURFACE_PARTS_DIR)}")
+        arrays = surface_arrays(result, state.fps)
+        with state.out.atomic(SURFACE_NAME) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, allow_pickle=False, **arrays)
+        state.files.append(state.out.file(SURFACE_NAME))
+        parts.drop()
+        for part, seconds in result.timings.items():
+            if part != "total":
+                state.timings[f"surface_{part}"] = state.timings.get(f"surface_{part}", 0.0) \
+                    + seconds
+        state.timings["surface"] = state.timings.get("surface", 0.0) + time.perf_counter() - t0
+        counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
+        kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)
+                         if c and name != "surfaced")
+        state.say(f"surface: {int(counts[0])} of {len(result.status)} frames deformed, "
+                  f"{result.graph.num_nodes} graph nodes"
+                  + (f"; kept the previous frame's graph or fell back: {kept}" if kept else ""))
+        state.surface = result
+
+
+__all__ = ["SURFACE_NAME", "SURFACE_PARTS_DIR", "SurfaceParts", "SurfaceStage",
+           "surface_arrays", "surface_key"]
