@@ -66,12 +66,12 @@ surface:                   # non-rigid surface refinement (stage 6, --stages ...
   ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
   pcg_tol: 1.0e-2          # relative residual of each conjugate-gradient solve (inexact Newton steps)
   pcg_iterations: 10       # cap on conjugate-gradient iterations per LM step
-  w_arap: 3.0e+4           # weight of E_arap (metres^2 per node) against E_con (pixels^2)
-  w_temporal: 1.0e+4       # weight of node parameter changes between frames (radians^2, metres^2)
-  w_anchor: 100.0          # weight of node translations (metres^2): the template where nothing is seen
+  w_arap: 1.0e+4           # weight of E_arap (metres^2 per node) against E_con (pixels^2)
+  w_temporal: 1.0e+5       # weight of node parameter changes between frames (radians^2, metres^2)
+  w_anchor: 1.0e+3         # weight of node translations (metres^2): the template where nothing is seen
   huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
   normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
-  max_distance: 0.04       # reject matches farther than this fraction of the person's height in pixels
+  max_distance: 0.02       # reject matches farther than this fraction of the person's height in pixels
   min_matches: 30          # a frame with fewer matches keeps the previous frame's graph
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices

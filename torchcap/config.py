@@ -112,12 +112,12 @@ class SurfaceConfig:
     ftol: float = 1e-3
     pcg_tol: float = 1e-2
     pcg_iterations: int = 10
-    w_arap: float = 3e4
-    w_temporal: float = 1e4
-    w_anchor: float = 100.0
+    w_arap: float = 1e4
+    w_temporal: float = 1e5
+    w_anchor: float = 1e3
     huber_px: float = 3.0
     normal_angle_deg: float = 45.0
-    max_distance: float = 0.04
+    max_distance: float = 0.02
     min_matches: int = 30
     border_px: int = 2
     render_scale: float = 0.35
