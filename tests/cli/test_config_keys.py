@@ -1,13 +1,14 @@
 """Every key of configs/default.yaml reaches the code it configures.
 
-One ``torchcap fit --stages refine`` of a short synthetic clip sets a changed
+One ``torchcap fit --stages surface`` of a short synthetic clip sets a changed
 value for every key with ``--set``. While it runs, each config section records every read
 of its fields with the module that read it; the solver defaults are caught where the pose
 stage hands them to Levenberg-Marquardt. Each key must be read with its changed value by
 the code of its section: ``pose`` keys inside ``torchcap.pose``, ``silhouette`` keys inside
 ``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
-the refine stage), the camera and runtime keys where ``fit`` builds the camera and the
-reader, the ``solver`` keys in the LM options of the pose stage's solves.
+the refine stage), ``surface`` keys inside ``torchcap.surface``, the camera and runtime keys
+where ``fit`` builds the camera and the reader, the ``solver`` keys in the LM options of the
+pose stage's solves.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ CONSUMERS = {
     "pose": "torchcap.pose",
     "silhouette": "torchcap.silhouette",
     "refine": "torchcap.refine",
+    "surface": "torchcap.surface",
     "runtime": "torchcap.fit.inputs",  # open_reader -> FrameReader's budget
 }
 """Where each section's keys must be read (a module or a package prefix)."""
@@ -53,6 +55,11 @@ CHANGED: dict[str, Any] = {
     "refine.stab_depth": 0.6,  # in [0, 1]
     "refine.inside_weight": 0.7,  # in (0, 1]
     "refine.min_matches": 5,  # the 320x240 clip's outlines are short
+    "surface.placement": "decimate",
+    "surface.num_nodes": 300,  # a smaller graph keeps the test fast
+    "surface.min_matches": 5,
+    "surface.window": 4,
+    "surface.render_scale": 0.5,
 }
 """Changed values where ``x * 1.25`` or ``x + 1`` would not exercise the key."""
 
@@ -120,7 +127,7 @@ def test_every_key_reaches_its_consumer(tmp_path: Path, monkeypatch: pytest.Monk
     # no --intrinsics: the camera comes from camera.fov_deg
     argv = ["fit", "--video", str(syn / "video.mp4"), "--template", str(syn / "template.npz"),
             "--out", str(tmp_path / "F"),
-            "--stages", "refine", "--quiet", *sets]
+            "--stages", "surface", "--quiet", *sets]
     assert main(argv) == 0, capsys.readouterr().err
     monkeypatch.undo()  # stop recording; the written config must hold every changed value
     assert load_config(tmp_path / "F" / "config.yaml").to_dict() == {

@@ -107,3 +107,8 @@ def test_surface_on_a_synthetic_clip(tmp_path: Path, capsys: pytest.CaptureFixtu
     vc = cv2.VideoCapture(str(fit / "overlay.mp4"))
     assert int(vc.get(cv2.CAP_PROP_FRAME_COUNT)) == N
     vc.release()
+    # torchcap eval scores the surface against the true vertices (same topology: v2v)
+    capsys.readouterr()
+    assert main(["eval", "--pred", str(fit), "--gt", str(syn)]) == 0
+    out = capsys.readouterr().out
+    assert "surface.npz" in out and "v2v" in out

@@ -107,3 +107,26 @@ def test_only_the_latest_view_keeps_its_rasterisation(template: Template) -> Non
     assert first._frags is None  # released when the pass moved on
     np.testing.assert_array_equal(renderer.view(0).mask(), m0)  # made again, and counted
     assert renderer.rasterised == 3
+
+
+def test_given_vertices_replace_the_skinned_template(template: Template) -> None:
+    """The surface stage's deformed vertices: views draw them, joints still follow params."""
+    from torchcap.geometry.mesh import vertex_normals
+
+    cam = Camera.from_fov(W, H, 60.0)
+    params = _params(3)
+    with torch.no_grad():
+        skinned = template.pose(params.float())
+    moved = skinned + torch.tensor([0.2, 0.0, 0.0])  # 20 cm to the right
+    r = ModelRenderer(template, cam, params, vertices=moved.numpy())
+    plain = ModelRenderer(template, cam, params)
+    for i in range(3):
+        v = r.view(i)
+        torch.testing.assert_close(v.vertices, moved[i])
+        torch.testing.assert_close(v.normals, vertex_normals(moved[i], template.faces))
+        torch.testing.assert_close(v.joints2d, plain.view(i).joints2d)
+        cols = np.nonzero(v.mask().any(0))[0]
+        ref = np.nonzero(plain.view(i).mask().any(0))[0]
+        assert cols.mean() > ref.mean() + 2  # drawn where the vertices are
+    with pytest.raises(ShapeError, match="vertices must have shape"):
+        ModelRenderer(template, cam, params, vertices=moved[:2].numpy())

@@ -64,7 +64,7 @@ class DeformationGraph(nn.Module):
 
     @classmethod
     def from_mesh(cls, vertices: torch.Tensor, faces: torch.Tensor, num_nodes: int = 1000,
-                  max_influences: int = 4) -> DeformationGraph:
+                  max_influences: int = 4, placement: str = "sample") -> DeformationGraph:
         """Build the graph of a mesh (:func:`~torchcap.deform.graph.build_graph`).
 
         Args:
@@ -72,8 +72,10 @@ class DeformationGraph(nn.Module):
             faces: ``(F, 3)`` triangles.
             num_nodes: About how many nodes.
             max_influences: Nodes per vertex.
+            placement: ``"sample"`` (even) or ``"decimate"`` (fast-simplification).
         """
-        graph = build_graph(vertices, faces, num_nodes=num_nodes, max_influences=max_influences)
+        graph = build_graph(vertices, faces, num_nodes=num_nodes, max_influences=max_influences,
+                            placement=placement)
         return cls(graph, torch.as_tensor(vertices))
 
     @property

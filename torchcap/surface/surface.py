@@ -120,7 +120,8 @@ def template_graph(template: Template, config: SurfaceConfig | None = None) -> D
     cfg = config or SurfaceConfig()
     return DeformationGraph.from_mesh(template.vertices.detach().double().cpu(),
                                       template.faces.cpu(), num_nodes=cfg.num_nodes,
-                                      max_influences=cfg.max_influences).double()
+                                      max_influences=cfg.max_influences,
+                                      placement=cfg.placement).double()
 
 
 def _configs(config: Config | SurfaceConfig | None) -> tuple[SurfaceConfig, SolverConfig | None]:
