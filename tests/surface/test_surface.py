@@ -84,6 +84,28 @@ def test_a_surface_moving_too_far_falls_back_to_the_template(scene) -> None:
     np.testing.assert_allclose(res.vertices, posed.numpy(), atol=1e-5)
 
 
+def test_exploding_arap_or_a_nan_solve_falls_back(scene, monkeypatch) -> None:
+    import torchcap.surface.surface as module
+
+    t, p, posed, masks, graph = scene
+    monkeypatch.setattr(module, "MAX_ARAP", 0.0)  # any bend counts as exploding
+    res = refine_surface(masks, t, CAM, p, CFG, graph=graph)
+    assert all(STATUS_NAMES[s] == "diverged" for s in res.status)
+    monkeypatch.undo()
+    real = module.levenberg_marquardt
+
+    def nan_solve(*args, **kwargs):
+        out = real(*args, **kwargs)
+        return dataclasses.replace(out, x=torch.full_like(out.x, float("nan")))
+
+    monkeypatch.setattr(module, "levenberg_marquardt", nan_solve)
+    res = refine_surface(masks, t, CAM, p, CFG, graph=graph)
+    assert all(STATUS_NAMES[s] == "diverged" for s in res.status)
+    assert np.isfinite(res.vertices).all() and np.isfinite(res.node_params).all()
+    assert np.isfinite(res.arap).all() and np.isfinite(res.cost).all()
+    np.testing.assert_allclose(res.vertices, posed.numpy(), atol=1e-5)
+
+
 def test_a_template_outside_the_image_is_kept(scene) -> None:
     t, p, _, masks, graph = scene
     away = p.clone()

@@ -16,8 +16,9 @@ vertices (:func:`~torchcap.refine.model_outline`), match them to the silhouette
 
 A frame with no detection, an empty silhouette, a surface outside the image or fewer
 than ``surface.min_matches`` matches keeps the previous frame's graph. A frame whose
-result is not finite, or moves a vertex more than ``surface.max_move_m`` from the
-pose-refined template, falls back to that template (identity graph). The status is
+result is not finite, moves a vertex more than ``surface.max_move_m`` from the
+pose-refined template or has an ``E_arap`` above :data:`MAX_ARAP`, falls back to that
+template (identity graph). The status is
 recorded per frame (:data:`STATUS_NAMES`); nothing non-finite is returned.
 """
 
@@ -57,6 +58,9 @@ STATUS_NAMES = ("surfaced", "no_detection", "no_silhouette", "outside", "few_mat
 
 (STATUS_SURFACED, STATUS_NO_DETECTION, STATUS_NO_SILHOUETTE, STATUS_OUTSIDE,
  STATUS_FEW_MATCHES, STATUS_DIVERGED) = range(len(STATUS_NAMES))
+
+MAX_ARAP = 1e-2
+"""A frame whose ``E_arap`` exceeds this (m^2: edges ~4 cm RMS off a rigid motion) diverged."""
 
 FIGURES = ("status", "cost", "cost_start", "arap", "matches")
 """The per-frame figures of a window (:data:`WindowResult`)."""
@@ -266,6 +270,7 @@ class _Window:
         counts = np.zeros(w, np.int64)
         round_status = status.copy()
         final: tuple[torch.Tensor, ...] | None = None
+        broken = torch.zeros(w, dtype=torch.bool)
         for round_ in range(cfg.icp_iterations):
             with torch.no_grad():
                 deformed = deform_points(canonical, nodes, x.reshape(w, m, NODE_DOF),
@@ -298,7 +303,11 @@ class _Window:
                                            prev, self.weights, active)
             timer.lap("other")
             result = levenberg_marquardt(problem, x, args=args, config=self.lm)
-            x = result.x.detach()
+            new = result.x.detach().reshape(w, m, NODE_DOF)
+            bad_round = ~torch.isfinite(new).all(-1).all(-1)  # never carry NaN into a round
+            broken |= bad_round
+            x = torch.where(bad_round[:, None, None], x.reshape(w, m, NODE_DOF),
+                            new).reshape(1, -1)
             timer.lap("solve")
             final = (matches.matched & active[:, None], outline.indices, matches.targets,
                      matches.normals)
@@ -311,7 +320,7 @@ class _Window:
             moved = (deformed - canonical).norm(dim=-1).amax(-1)
             arap = arap_energy(nodes, xs, g.edges)
         bad = ~torch.isfinite(xs).all(-1).all(-1) | ~torch.isfinite(moved) | \
-            (moved > cfg.max_move_m) | ~torch.isfinite(arap)
+            (moved > cfg.max_move_m) | ~torch.isfinite(arap) | (arap > MAX_ARAP) | broken
         out = xs.clone()
         status_out = round_status.copy()
         for f in range(w):  # frames kept: the previous frame's graph (or the last window's)
@@ -336,5 +345,5 @@ class _Window:
         return out.numpy(), figures
 
 
-__all__ = ["FIGURES", "STATUS_NAMES", "Checkpoint", "SurfaceResult", "WindowResult",
+__all__ = ["FIGURES", "MAX_ARAP", "STATUS_NAMES", "Checkpoint", "SurfaceResult", "WindowResult",
            "refine_surface", "template_graph"]
