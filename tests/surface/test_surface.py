@@ -20,7 +20,8 @@ from torchcap.surface import STATUS_NAMES, refine_surface, template_graph
 N = 4
 CAM = Camera(300.0, 300.0, 160.0, 120.0, 320, 240)
 CFG = SurfaceConfig(num_nodes=150, window=2, render_scale=1.0, max_outline=0, min_matches=10,
-                    icp_iterations=3, max_iterations=5)
+                    icp_iterations=3, max_iterations=5, w_arap=1000.0, w_anchor=100.0,
+                    max_distance=0.04)
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def scene():
     p[:, 4] = torch.linspace(-0.2, 0.2, N)  # turning about y
     with torch.no_grad():
         posed = t.pose(p.float())
-        wider = posed + 0.03 * vertex_normals(posed, t.faces)  # cloth 3 cm out all round
+        wider = posed + 0.015 * vertex_normals(posed, t.faces)  # cloth 1.5 cm out all round
         masks, _ = coverage_depth(wider, t.faces, CAM)
     graph = template_graph(t, CFG)
     return t, p, posed, masks.numpy(), graph
@@ -51,7 +52,7 @@ def test_the_surface_grows_onto_a_wider_silhouette(scene) -> None:
     assert np.isfinite(res.vertices).all() and np.isfinite(res.node_params).all()
     before = _iou(t, posed.numpy(), masks)
     after = _iou(t, res.vertices, masks)
-    assert after > before + 0.03, (before, after)
+    assert after > before + 0.05, (before, after)
     assert (res.cost < res.cost_start).all() and (res.matches > 10).all()
     assert (res.arap >= 0).all()
     # the surface moved outwards: the mean displacement along the normals is positive

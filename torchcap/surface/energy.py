@@ -11,7 +11,8 @@ frame, ``x (B, W * M * 6)`` (frame-major, then node, then ``[axis-angle, transla
 * ``E_arap = sum_f (1/M) sum_i sum_{j in N(i)} |(g_i - g_j) - R_i (g_hat_i - g_hat_j)|^2``
   (metres^2), with ``g = g_hat + t``.
 * ``E_temporal = sum_f (1/M) sum_i |D_{f,i} - D_{f-1,i}|^2``: node parameters change
-  smoothly; the first frame's previous parameters are the last solved frame's.
+  smoothly; the first frame's previous parameters are the last solved frame's (none in
+  the clip's first window).
   The rotation part is a residual block (rotations are retracted); the translation part
   a sparse linear term.
 * ``E_anchor = sum_f (1/M) sum_i |t_{f,i}|^2``: a weak pull to the pose-refined surface
@@ -175,9 +176,12 @@ def rotation_first_block(sqrt_w: float, prev_arg: int) -> tuple[Callable[..., to
     return fn, jac
 
 
-def _translation_terms(w: int, m: int, prev: torch.Tensor, weights: Weights,
+def _translation_terms(w: int, m: int, prev: torch.Tensor | None, weights: Weights,
                        dtype: torch.dtype) -> list[SparseLinearResidual]:
-    """Temporal differences and the anchor of the translations, as sparse linear terms."""
+    """Temporal differences and the anchor of the translations, as sparse linear terms.
+
+    Without ``prev`` (the clip's first window) the first frame has no difference row.
+    """
     n = w * m * NODE_DOF
     frames = torch.arange(w).repeat_interleave(m * 3)
     nodes = torch.arange(m).repeat_interleave(3).repeat(w)
@@ -185,14 +189,19 @@ def _translation_terms(w: int, m: int, prev: torch.Tensor, weights: Weights,
     col = (frames * m + nodes) * NODE_DOF + 3 + comp  # (W M 3,)
     rows = torch.arange(col.numel())
     terms = []
-    if weights.w_temporal > 0:
-        later = frames > 0
-        prev_col = col - m * NODE_DOF
-        idx = torch.cat([torch.stack([rows, col]), torch.stack([rows[later], prev_col[later]])], 1)
-        vals = torch.cat([torch.ones(col.numel()), -torch.ones(int(later.sum()))]).to(dtype)
-        a = torch.sparse_coo_tensor(idx, vals, (col.numel(), n), check_invariants=True)
-        target = torch.zeros(prev.shape[0], col.numel(), dtype=dtype)
-        target[:, : m * 3] = prev[..., 3:].reshape(prev.shape[0], -1)
+    start = 0 if prev is not None else m * 3
+    if weights.w_temporal > 0 and col.numel() > start:
+        c = col[start:]
+        r = torch.arange(c.numel())
+        later = frames[start:] > 0
+        prev_col = c - m * NODE_DOF
+        idx = torch.cat([torch.stack([r, c]), torch.stack([r[later], prev_col[later]])], 1)
+        vals = torch.cat([torch.ones(c.numel()), -torch.ones(int(later.sum()))]).to(dtype)
+        a = torch.sparse_coo_tensor(idx, vals, (c.numel(), n), check_invariants=True)
+        target = None
+        if prev is not None:
+            target = torch.zeros(prev.shape[0], c.numel(), dtype=dtype)
+            target[:, : m * 3] = prev[..., 3:].reshape(prev.shape[0], -1)
         terms.append(SparseLinearResidual(a, target=target,
                                           sqrt_weight=math.sqrt(weights.w_temporal / m),
                                           name="e_temporal_t"))
@@ -206,7 +215,7 @@ def _translation_terms(w: int, m: int, prev: torch.Tensor, weights: Weights,
 
 def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.Tensor,
                    blend: torch.Tensor, node_positions: torch.Tensor, con: ConData,
-                   prev: torch.Tensor, weights: Weights, active: torch.Tensor
+                   prev: torch.Tensor | None, weights: Weights, active: torch.Tensor
                    ) -> tuple[Problem, tuple[torch.Tensor, ...]]:
     """The problem of one window (``B = 1``) and its ``args``.
 
@@ -217,7 +226,8 @@ def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.
         blend: ``(V, K)`` their weights.
         node_positions: ``(W, M, 3)`` canonical node positions of the window's frames.
         con: The window's matches (:class:`ConData`).
-        prev: ``(1, M, 6)`` node parameters of the frame before the window.
+        prev: ``(1, M, 6)`` node parameters of the frame before the window; ``None`` for
+            the clip's first window (its first frame then has no temporal term).
         weights: Term weights.
         active: ``(W,)`` bool, frames whose matches count.
 
@@ -245,17 +255,19 @@ def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.
     args = (con.canonical.reshape(1, -1, 3), nodes_of.reshape(1, -1, kk, 3),
             blend[con.vertex].reshape(1, -1, kk).to(dt), con.targets.reshape(1, -1, 2),
             con.normals.reshape(1, -1, 2), (use.to(dt) * sq).reshape(1, -1),
-            rest[None], prev[..., :3])
+            rest[None], (prev if prev is not None else torch.zeros(1, m, NODE_DOF, dtype=dt)
+                         )[..., :3])
     if e:
         fn, jac = arap_block(math.sqrt(weights.w_arap / m), rest_arg=6)
         idx = torch.cat([_node_vars(ef, ei, m), _node_vars(ef, ej, m)], -1)
         blocks.append(ResidualBlock(fn, idx, jacobian=jac, name="e_arap"))
     if weights.w_temporal > 0:
         s = math.sqrt(weights.w_temporal / m)
-        fn, jac = rotation_first_block(s, prev_arg=7)
-        blocks.append(ResidualBlock(fn, _node_vars(torch.zeros(m, dtype=torch.long),
-                                                   torch.arange(m), m, slice(0, 3)),
-                                    jacobian=jac, name="e_temporal_r0"))
+        if prev is not None:
+            fn, jac = rotation_first_block(s, prev_arg=7)
+            blocks.append(ResidualBlock(fn, _node_vars(torch.zeros(m, dtype=torch.long),
+                                                       torch.arange(m), m, slice(0, 3)),
+                                        jacobian=jac, name="e_temporal_r0"))
         if w > 1:
             tf = torch.arange(1, w).repeat_interleave(m)
             tn = torch.arange(m).repeat(w - 1)

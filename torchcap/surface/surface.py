@@ -205,7 +205,7 @@ def refine_surface(
     node_params = np.zeros((n, m, NODE_DOF), np.float32)
     vertices = np.zeros((n, template.num_vertices, 3), np.float32)
     figures = {k: np.zeros(n, np.float64) for k in FIGURES}
-    prev = torch.zeros(1, m, NODE_DOF, dtype=torch.float64)
+    prev: torch.Tensor | None = None  # the last solved frame's graph (none before the first)
     for a in range(0, n, cfg.window):
         b = min(n, a + cfg.window)
         frames = np.arange(a, b)
@@ -256,12 +256,17 @@ class _Window:
                             ftol=cfg.ftol)
 
     def solve(self, canonical: torch.Tensor, contours: Any, valid: np.ndarray,
-              prev: torch.Tensor, timer: LapClock) -> WindowResult:
-        """Node parameters ``(W, M, 6)`` of a window and its figures."""
+              prev: torch.Tensor | None, timer: LapClock) -> WindowResult:
+        """Node parameters ``(W, M, 6)`` of a window and its figures.
+
+        ``prev`` (``(1, M, 6)``, the last solved frame's graph) starts the window and
+        anchors its temporal term; ``None`` starts it from the identity.
+        """
         g, cfg, cam = self.graph, self.cfg, self.camera
         w, m = canonical.shape[0], g.num_nodes
         nodes = canonical[:, g.node_vertex]
-        x = prev.expand(w, -1, -1).reshape(1, -1).clone()
+        start = prev if prev is not None else torch.zeros(1, m, NODE_DOF, dtype=torch.float64)
+        x = start.expand(w, -1, -1).reshape(1, -1).clone()
         status = np.where(valid, STATUS_SURFACED, STATUS_NO_DETECTION)
         status = np.where((status == STATUS_SURFACED) & (contours.counts.numpy() == 0),
                           STATUS_NO_SILHOUETTE, status)
@@ -324,7 +329,7 @@ class _Window:
         out = xs.clone()
         status_out = round_status.copy()
         for f in range(w):  # frames kept: the previous frame's graph (or the last window's)
-            before = prev[0] if f == 0 else out[f - 1]
+            before = start[0] if f == 0 else out[f - 1]
             if status_out[f] == STATUS_SURFACED and bool(bad[f]):
                 out[f] = 0.0
                 status_out[f] = STATUS_DIVERGED
