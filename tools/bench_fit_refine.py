@@ -38,10 +38,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
-from benchlib import machine
+from benchlib import davis_masks, machine
 
 from torchcap.io.masks import load_masks
 
@@ -214,9 +213,7 @@ def davis(data: Path) -> dict[str, Any] | None:
     root = data / "davis" / "dance-twirl"
     if not root.is_dir():
         return None
-    names = sorted((root / "JPEGImages").glob("*.jpg"))
-    truth = np.stack([cv2.imread(str(root / "Annotations" / (f.stem + ".png")),
-                                 cv2.IMREAD_GRAYSCALE) > 127 for f in names])
+    names, truth = davis_masks(root)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "fit"
         run_fit(images=root / "JPEGImages", out=out, stages="refine", quiet=True,

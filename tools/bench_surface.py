@@ -41,7 +41,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
-from benchlib import machine, write_section
+from benchlib import davis_masks, machine, write_section
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = ROOT / "docs" / "images"
@@ -198,9 +198,7 @@ def davis(data: Path) -> dict[str, Any] | None:
     root = data / "davis" / "dance-twirl"
     if not root.is_dir():
         return None
-    names = sorted((root / "JPEGImages").glob("*.jpg"))
-    truth = np.stack([cv2.imread(str(root / "Annotations" / (f.stem + ".png")),
-                                 cv2.IMREAD_GRAYSCALE) > 127 for f in names])
+    names, truth = davis_masks(root)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "fit"
         t0 = time.perf_counter()

@@ -11,6 +11,10 @@ import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "BENCHMARKS.md"
@@ -43,6 +47,17 @@ def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
         fn()
         samples.append(time.perf_counter() - t0)
     return 1000.0 * sorted(samples)[len(samples) // 2]
+
+
+def davis_masks(root: Path) -> tuple[list[Path], np.ndarray]:
+    """The frames of a DAVIS sequence folder and its annotated masks ``(N, H, W)`` bool."""
+    import cv2
+    import numpy as np
+
+    names = sorted((root / "JPEGImages").glob("*.jpg"))
+    truth = np.stack([cv2.imread(str(root / "Annotations" / (f.stem + ".png")),
+                                 cv2.IMREAD_GRAYSCALE) > 127 for f in names])
+    return names, truth
 
 
 def write_section(name: str, title: str, body: str) -> Path:

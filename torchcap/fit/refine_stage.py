@@ -23,8 +23,9 @@ import torch
 from torchcap._version import __version__
 from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
+from torchcap.fit.parts import Parts
 from torchcap.fit.pose_stage import check_finite_frames, motion_arrays, write_motion
-from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage, drop_parts
+from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
 from torchcap.fit.state import (
     BVH_NAME,
     MOTION_NAME,
@@ -64,50 +65,24 @@ def refine_key(state: FitState) -> str:
                          state.silhouettes.packed, *shape)
 
 
-class RefineParts:
+class RefineParts(Parts):
     """The refine stage's checkpoints: ``refine.parts/<first frame>.npz`` per group of windows.
 
-    Implements :class:`~torchcap.refine.refine.Checkpoint`. A part carries the
-    key; parts with another key, or unreadable ones, are ignored.
+    Implements :class:`~torchcap.refine.refine.Checkpoint` (:class:`~torchcap.fit.parts.Parts`).
     """
 
     def __init__(self, out: OutputDir, key: str) -> None:
-        self.out, self.key = out, key
-        self.loaded = 0
-
-    def _name(self, first: int) -> str:
-        return f"{REFINE_PARTS_DIR}/{first:07d}.npz"
+        super().__init__(out, key, REFINE_PARTS_DIR, "params", FIGURES)
 
     def load(self, first: int, shape: tuple[int, int]) -> Any:
-        """The group's poses and figures, if a part with this key and shape exists."""
-        name = self._name(first)
-        if name not in self.out.owned or not self.out.file(name).is_file():
-            return None
-        try:
-            with np.load(self.out.file(name)) as z:
-                if str(z["key"]) != self.key or z["params"].shape != (*shape, 33):
-                    return None
-                x = torch.from_numpy(z["params"].astype(np.float64))
-                figures = {k: z[k].copy() for k in FIGURES}
-        except (OSError, ValueError, KeyError):
-            return None
-        if not bool(torch.isfinite(x).all()):
-            return None
-        self.loaded += int(np.prod(shape))
-        return x, figures
+        """The group's poses ``(G, R, 33)`` and figures, if a part with this key fits."""
+        got = self.load_arrays(first, lambda s: s == (*shape, 33), int(np.prod(shape)))
+        return None if got is None else (torch.from_numpy(got[0]), got[1])
 
     def save(self, first: int, result: Any) -> None:
         """Write the group's part atomically."""
         x, figures = result
-        arrays: dict[str, Any] = {k: np.asarray(figures[k]) for k in FIGURES}
-        arrays["params"] = x.detach().cpu().numpy()
-        arrays["key"] = np.asarray(self.key)
-        with self.out.atomic(self._name(first)) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    def drop(self) -> None:
-        """Delete the parts (only files torchcap wrote)."""
-        drop_parts(self.out, REFINE_PARTS_DIR)
+        self.save_arrays(first, x.detach().cpu().numpy(), figures)
 
 
 def refined_motion_arrays(state: FitState, result: Any) -> dict[str, Any]:

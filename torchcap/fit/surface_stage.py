@@ -21,7 +21,7 @@ from torchcap._version import __version__
 from torchcap.errors import ShapeError
 from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
-from torchcap.fit.silhouette_stage import drop_parts
+from torchcap.fit.parts import Parts
 from torchcap.fit.state import FitState, FrameConsumer, Stage
 from torchcap.progress import Progress
 from torchcap.surface import STATUS_NAMES, SurfaceResult, refine_surface
@@ -51,50 +51,24 @@ def surface_key(state: FitState) -> str:
                          state.silhouettes.packed, *shape)
 
 
-class SurfaceParts:
+class SurfaceParts(Parts):
     """The surface stage's checkpoints: ``surface.parts/<first frame>.npz`` per window.
 
-    Implements :class:`~torchcap.surface.surface.Checkpoint`. A part carries the
-    key; parts with another key, or unreadable ones, are ignored.
+    Implements :class:`~torchcap.surface.surface.Checkpoint`
+    (:class:`~torchcap.fit.parts.Parts`).
     """
 
     def __init__(self, out: OutputDir, key: str) -> None:
-        self.out, self.key = out, key
-        self.loaded = 0
-
-    def _name(self, first: int) -> str:
-        return f"{SURFACE_PARTS_DIR}/{first:07d}.npz"
+        super().__init__(out, key, SURFACE_PARTS_DIR, "node_params", FIGURES)
 
     def load(self, first: int, frames: int) -> Any:
-        """The window's node parameters and figures, if a part with this key exists."""
-        name = self._name(first)
-        if name not in self.out.owned or not self.out.file(name).is_file():
-            return None
-        try:
-            with np.load(self.out.file(name)) as z:
-                if str(z["key"]) != self.key or z["node_params"].shape[0] != frames:
-                    return None
-                x = z["node_params"].astype(np.float64)
-                figures = {k: z[k].copy() for k in FIGURES}
-        except (OSError, ValueError, KeyError):
-            return None
-        if not np.isfinite(x).all():
-            return None
-        self.loaded += frames
-        return x, figures
+        """The window's node parameters ``(W, M, 6)`` and figures, if its part fits."""
+        return self.load_arrays(first, lambda s: len(s) == 3 and s[0] == frames, frames)
 
     def save(self, first: int, result: Any) -> None:
         """Write the window's part atomically."""
         x, figures = result
-        arrays: dict[str, Any] = {k: np.asarray(figures[k]) for k in FIGURES}
-        arrays["node_params"] = np.asarray(x)
-        arrays["key"] = np.asarray(self.key)
-        with self.out.atomic(self._name(first)) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    def drop(self) -> None:
-        """Delete the parts (only files torchcap wrote)."""
-        drop_parts(self.out, SURFACE_PARTS_DIR)
+        self.save_arrays(first, np.asarray(x), figures)
 
 
 def surface_arrays(result: SurfaceResult, fps: float) -> dict[str, np.ndarray]:
