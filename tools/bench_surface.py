@@ -18,7 +18,8 @@
 3. **Speed** (854x480, the 10k-vertex default template, 1000 nodes): ms per frame of each
    part, beside a baseline in the same run: the same solve with exact inner solves
    (``pcg_tol`` 1e-8, 200 conjugate-gradient iterations).
-4. **Memory**: peak RSS of a process that runs the surface stage on a 300-frame clip.
+4. **Memory**: peak RSS of a process that runs the surface stage on a 300-frame clip
+   (the procedural walk: the CMU walk has 249 frames at 30 fps).
 
 Usage::
 
@@ -250,8 +251,8 @@ def memory(data: Path, frames: int = 300) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         seq = Path(tmp) / "long"
-        synthesize(seq, None, SynthOptions(bvh=str(data / "bvh" / "cmu_131_01_walk.bvh"),
-                                           frames=frames, cloth="loose", seed=1))
+        synthesize(seq, None, SynthOptions(motion="walk", frames=frames, cloth="loose",
+                                           seed=1))
         run = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, str(seq)], check=True,
                              capture_output=True, text=True)
         before, peak, seconds = run.stdout.split()
@@ -344,11 +345,11 @@ def main() -> int:
     args = parser.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     data = Path(args.data)
+    mem = memory(data) if "memory" not in skip else None
+    print("memory", mem, flush=True)
     syn = synthetic(args.frames, data) if "synthetic" not in skip else []
     dv = davis(data) if "davis" not in skip else None
     print("davis", dv, flush=True)
-    mem = memory(data) if "memory" not in skip else None
-    print("memory", mem, flush=True)
     body = report(syn, dv, mem, args.frames)
     print(body)
     print("max RSS of this process (MiB):",
