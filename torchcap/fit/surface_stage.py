@@ -11,7 +11,6 @@ overlay video then shows the deformed surface.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -123,7 +122,6 @@ class SurfaceStage(Stage):
             bar.total = total
             bar.update(done - bar.done)
 
-        t0 = time.perf_counter()
         parts = SurfaceParts(state.out, self.key(state))
         try:
             result = refine_surface(state.silhouettes, state.template, state.camera,
@@ -143,7 +141,6 @@ class SurfaceStage(Stage):
             if part != "total":
                 state.timings[f"surface_{part}"] = state.timings.get(f"surface_{part}", 0.0) \
                     + seconds
-        state.timings["surface"] = state.timings.get("surface", 0.0) + time.perf_counter() - t0
         counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
         kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)
                          if c and name != "surfaced")
