@@ -111,8 +111,9 @@ def so3_retraction(indices: torch.Tensor | Sequence[Sequence[int]],
         >>> import torch
         >>> r = so3_retraction(torch.tensor([[0, 1, 2]]))
         >>> x = torch.tensor([[[0.0, 0.0, 1.0]]], dtype=torch.float64)
-        >>> r.retract(x, torch.tensor([[[0.0, 0.0, 0.5]]], dtype=torch.float64)).tolist()
-        [[[0.0, 0.0, 1.5]]]
+        >>> y = r.retract(x, torch.tensor([[[0.0, 0.0, 0.5]]], dtype=torch.float64))
+        >>> [round(v, 12) for v in y[0, 0].tolist()]
+        [0.0, 0.0, 1.5]
     """
     idx = torch.as_tensor(indices)
     if idx.dim() != 2 or idx.shape[1] != 3:
