@@ -295,8 +295,8 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, mem: dict[str, 
                   _row("reference: surface from the true pose and true masks", row["oracle"]),
                   ""]
         r, s = row["refined"]["cloth"], row["surface"]["cloth"]
-        lines[-1:] = [f"Cloth-region error {r:.1f} -> {s:.1f} mm ({100 * (r - s) / r:+.0f} % "
-                      "lower is better); from the true pose the stage alone gives "
+        lines[-1:] = ["", f"Cloth-region error {r:.1f} -> {s:.1f} mm ({100 * (r - s) / r:.0f} % "
+                      "lower; target 40 %); from the true pose the stage alone gives "
                       f"{row['truth_pose']['cloth']:.1f} -> {row['oracle']['cloth']:.1f} mm.",
                       ""]
     if dv is not None:
