@@ -8,7 +8,7 @@
 * :mod:`torchcap.refine.energy`: ``E_con`` and ``E_stab`` as LM residual rows.
 """
 
-from torchcap.refine.contour import Contours, MaskSource, silhouette_contours
+from torchcap.refine.contour import Contours, MaskSource, clip_inputs, silhouette_contours
 from torchcap.refine.match import Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, OutlineMesh, model_outline, outline_mesh
 from torchcap.refine.refine import STATUS_NAMES, RefineResult, refine_pose
@@ -21,6 +21,7 @@ __all__ = [
     "Outline",
     "OutlineMesh",
     "RefineResult",
+    "clip_inputs",
     "height_limit",
     "match_outline",
     "model_outline",

@@ -124,6 +124,40 @@ def _frame_contours(mask: np.ndarray, border_px: int, span: int, min_points: int
     return np.concatenate(pts), np.concatenate(nrm)
 
 
+def clip_inputs(frames_masks: Any, camera: Camera, params: Any, valid: Any,
+                what: str = "pose") -> tuple[torch.Tensor, MaskSource, np.ndarray]:
+    """The checked inputs of a stage that fits a clip's poses to its silhouettes.
+
+    Args:
+        frames_masks: The silhouettes (any form :class:`MaskSource` takes).
+        camera: The camera of the video.
+        params: Poses ``(N, 33)`` (tensor or array).
+        valid: ``(N,)`` bool frames with a detected person, or ``None`` (all).
+        what: What the poses are, for the message about a non-finite frame.
+
+    Returns:
+        ``(poses (N, 33) float64 on the CPU, masks, valid (N,) bool)``.
+
+    Raises:
+        ShapeError: If the shapes disagree, or a pose is not finite.
+    """
+    from torchcap.rig.joints import NUM_PARAMS
+
+    p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
+    if p.dim() != 2 or p.shape[1] != NUM_PARAMS or p.shape[0] < 1:
+        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
+    poses = p.detach().to(torch.float64).cpu()
+    if not bool(torch.isfinite(poses).all()):
+        frame = int(torch.nonzero(~torch.isfinite(poses).all(1))[0, 0])
+        raise ShapeError(f"the {what} of frame {frame} is not finite; fix the motion first")
+    n = poses.shape[0]
+    masks = MaskSource(frames_masks, n, camera)
+    ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
+    if ok.shape != (n,):
+        raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
+    return poses, masks, ok
+
+
 def silhouette_contours(masks: np.ndarray, *, border_px: int = DEFAULT_BORDER_PX,
                         span: int = NORMAL_SPAN, min_points: int = MIN_CONTOUR_POINTS
                         ) -> Contours:
@@ -163,4 +197,4 @@ def silhouette_contours(masks: np.ndarray, *, border_px: int = DEFAULT_BORDER_PX
     return Contours(torch.from_numpy(points), torch.from_numpy(normals), torch.from_numpy(valid))
 
 
-__all__ = ["DEFAULT_BORDER_PX", "Contours", "MaskSource", "silhouette_contours"]
+__all__ = ["DEFAULT_BORDER_PX", "Contours", "MaskSource", "clip_inputs", "silhouette_contours"]

@@ -38,11 +38,10 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
-from torchcap.errors import ShapeError
 from torchcap.pose.dct import dct_penalty
 from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
-from torchcap.refine.contour import Contours, MaskSource, silhouette_contours
+from torchcap.refine.contour import Contours, clip_inputs, silhouette_contours
 from torchcap.refine.energy import con_jacobian, con_residual, dense_bags, stab_residual
 from torchcap.refine.match import Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, model_outline, outline_mesh
@@ -172,18 +171,8 @@ def refine_pose(
     """
     t_start = time.perf_counter()
     rcfg, pcfg, scfg = _configs(config)
-    p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
-    if p.dim() != 2 or p.shape[1] != NUM_PARAMS or p.shape[0] < 1:
-        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
-    batch = p.detach().to(torch.float64).cpu()
-    if not bool(torch.isfinite(batch).all()):
-        frame = int(torch.nonzero(~torch.isfinite(batch).all(1))[0, 0])
-        raise ShapeError(f"the batch pose of frame {frame} is not finite; fix the motion first")
+    batch, masks, ok = clip_inputs(frames_masks, camera, params, valid, "batch pose")
     n = batch.shape[0]
-    masks = MaskSource(frames_masks, n, camera)
-    ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
-    if ok.shape != (n,):
-        raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
     spent: dict[str, float] = {}
     timer = LapClock(spent)
     solver = _Solver(template, camera, rcfg, pcfg, scfg)

@@ -39,14 +39,13 @@ from torchcap.deform import DeformationGraph
 from torchcap.errors import ShapeError
 from torchcap.functional.deformation import NODE_DOF, arap_energy, deform_points
 from torchcap.refine import (
-    MaskSource,
+    clip_inputs,
     height_limit,
     match_outline,
     model_outline,
     outline_mesh,
     silhouette_contours,
 )
-from torchcap.rig.joints import NUM_PARAMS
 from torchcap.rig.template import Template
 from torchcap.solve import levenberg_marquardt, lm_config
 from torchcap.surface.energy import ConData, Weights, window_problem
@@ -181,18 +180,8 @@ def refine_surface(
     """
     t_start = time.perf_counter()
     cfg, scfg = _configs(config)
-    p = params if isinstance(params, torch.Tensor) else torch.as_tensor(np.asarray(params))
-    if p.dim() != 2 or p.shape[1] != NUM_PARAMS or p.shape[0] < 1:
-        raise ShapeError(f"params must have shape (N, {NUM_PARAMS}), got {tuple(p.shape)}")
-    poses = p.detach().to(torch.float64).cpu()
-    if not bool(torch.isfinite(poses).all()):
-        frame = int(torch.nonzero(~torch.isfinite(poses).all(1))[0, 0])
-        raise ShapeError(f"the pose of frame {frame} is not finite; fix the motion first")
+    poses, masks, ok = clip_inputs(frames_masks, camera, params, valid, "pose")
     n = poses.shape[0]
-    masks = MaskSource(frames_masks, n, camera)
-    ok = np.ones(n, bool) if valid is None else np.asarray(valid, dtype=bool).reshape(-1)
-    if ok.shape != (n,):
-        raise ShapeError(f"valid must have shape ({n},), got {ok.shape}")
     g = graph if graph is not None else template_graph(template, cfg)
     if g.num_vertices != template.num_vertices:
         raise ShapeError(f"the graph was built for {g.num_vertices} vertices, the template has "
