@@ -10,13 +10,34 @@ dropped once the stage's output file holds the result.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
+from torchcap._version import __version__
+from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.silhouette_stage import drop_parts
+from torchcap.fit.state import FitState
+
+
+def pose_fit_key(state: FitState, sections: Sequence[str]) -> str:
+    """The checkpoint key of a stage that fits the current poses to the silhouettes.
+
+    A hash of the poses, the valid frames, the silhouettes, the template, the camera,
+    the config ``sections`` named and torchcap's version.
+    """
+    assert state.params is not None and state.silhouettes is not None
+    meta: dict[str, Any] = {name: dataclasses.asdict(getattr(state.config, name))
+                            for name in sections}
+    meta["torchcap"] = __version__
+    meta["size"] = [state.camera.width, state.camera.height]
+    shape = [] if state.template is None else [state.template]
+    return inputs_digest(meta, state.params, state.camera.K,
+                         None if state.valid is None else np.asarray(state.valid),
+                         state.silhouettes.packed, *shape)
 
 
 class Parts:
@@ -78,4 +99,4 @@ class Parts:
         drop_parts(self.out, self.folder)
 
 
-__all__ = ["Parts"]
+__all__ = ["Parts", "pose_fit_key"]

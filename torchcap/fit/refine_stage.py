@@ -20,10 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchcap._version import __version__
-from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
-from torchcap.fit.parts import Parts
+from torchcap.fit.parts import Parts, pose_fit_key
 from torchcap.fit.pose_stage import check_finite_frames, motion_arrays, write_motion
 from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
 from torchcap.fit.state import (
@@ -54,15 +52,7 @@ def refine_key(state: FitState) -> str:
     The batch poses, the valid frames, the silhouettes, the template, the camera,
     the ``refine``, ``pose`` and ``solver`` config sections and torchcap's version.
     """
-    assert state.params is not None and state.silhouettes is not None
-    cfg = state.config
-    meta = {"torchcap": __version__, "refine": dataclasses.asdict(cfg.refine),
-            "pose": dataclasses.asdict(cfg.pose), "solver": dataclasses.asdict(cfg.solver),
-            "size": [state.camera.width, state.camera.height]}
-    shape = [] if state.template is None else [state.template]
-    return inputs_digest(meta, state.params, state.camera.K,
-                         None if state.valid is None else np.asarray(state.valid),
-                         state.silhouettes.packed, *shape)
+    return pose_fit_key(state, ("refine", "pose", "solver"))
 
 
 class RefineParts(Parts):

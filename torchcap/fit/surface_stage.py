@@ -10,17 +10,14 @@ overlay video then shows the deformed surface.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from torchcap._version import __version__
 from torchcap.errors import ShapeError
-from torchcap.fit.cache import inputs_digest
 from torchcap.fit.outdir import OutputDir
-from torchcap.fit.parts import Parts
+from torchcap.fit.parts import Parts, pose_fit_key
 from torchcap.fit.state import FitState, FrameConsumer, Stage
 from torchcap.progress import Progress
 from torchcap.surface import STATUS_NAMES, SurfaceResult, refine_surface
@@ -39,15 +36,7 @@ def surface_key(state: FitState) -> str:
     The poses, the valid frames, the silhouettes, the template, the camera, the
     ``surface`` and ``solver`` config sections and torchcap's version.
     """
-    assert state.params is not None and state.silhouettes is not None
-    cfg = state.config
-    meta = {"torchcap": __version__, "surface": dataclasses.asdict(cfg.surface),
-            "solver": dataclasses.asdict(cfg.solver),
-            "size": [state.camera.width, state.camera.height]}
-    shape = [] if state.template is None else [state.template]
-    return inputs_digest(meta, state.params, state.camera.K,
-                         None if state.valid is None else np.asarray(state.valid),
-                         state.silhouettes.packed, *shape)
+    return pose_fit_key(state, ("surface", "solver"))
 
 
 class SurfaceParts(Parts):
