@@ -49,6 +49,11 @@ class Progress:
                     f"{100 * frac:3.0f}%  {rate:5.1f} fps  eta {eta_s}")
         return f"{self.label} {self.done} frames  {rate:5.1f} fps"
 
+    def advance_to(self, done: int, total: int) -> None:
+        """Set the total and advance to ``done`` items: a ``progress(done, total)`` callback."""
+        self.total = total if total and total > 0 else None
+        self.update(done - self.done)
+
     def update(self, n: int = 1) -> None:
         """Advance by ``n`` items."""
         self.done += n

@@ -68,3 +68,15 @@ def test_progress_on_a_log_stream():
     q.update()
     q.close()
     assert quiet.getvalue() == ""
+
+
+def test_progress_as_a_done_total_callback():
+    """``advance_to`` is the ``progress(done, total)`` callback the stages' cores call."""
+    s = io.StringIO()
+    p = Progress(None, "refine", stream=s)
+    for done in (5, 10, 10, 20):
+        p.advance_to(done, 20)
+    p.close()
+    assert p.done == 20 and p.total == 20 and "20/20 100%" in s.getvalue().splitlines()[-1]
+    p.advance_to(3, 0)  # an unknown total draws no bar
+    assert p.total is None and p.done == 3

@@ -99,14 +99,10 @@ def estimate_pose(detections: DetectionResult, template: Template, camera: Camer
 
     bar = Progress(detections.num_frames, "pose", enabled=not quiet)
 
-    def step(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.done)
-
     try:
         # A copy: the estimator may convert the skeleton it gets (Module.double() is in place).
         return estimate_motion(detections, copy.deepcopy(template.skeleton), camera, cfg.pose,
-                               progress=step, solver=cfg.solver)
+                               progress=bar.advance_to, solver=cfg.solver)
     finally:
         bar.close()
 

@@ -130,15 +130,11 @@ class RefineStage(Stage):
         assert state.template is not None and state.params is not None
         bar = Progress(state.num_frames, "refine", enabled=not state.quiet)
 
-        def step(done: int, total: int) -> None:
-            bar.total = total
-            bar.update(done - bar.done)
-
         t0 = time.perf_counter()
         parts = RefineParts(state.out, self.key(state))
         try:
             result = refine_pose(state.silhouettes, state.template, state.camera, state.params,
-                                 state.config, valid=state.valid, progress=step,
+                                 state.config, valid=state.valid, progress=bar.advance_to,
                                  checkpoint=parts)
         finally:
             bar.close()
@@ -149,10 +145,7 @@ class RefineStage(Stage):
         t1 = time.perf_counter()
         params = write_motion(state, arrays)
         parts.drop()  # motion.npz holds the refinement now
-        for part, seconds in result.timings.items():
-            if part != "total":
-                state.timings[f"refine_{part}"] = state.timings.get(f"refine_{part}", 0.0) \
-                    + seconds
+        state.add_timings("refine", result.timings)
         state.timings["refine"] = state.timings.get("refine", 0.0) + t1 - t0
         counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
         kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)

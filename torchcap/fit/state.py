@@ -111,6 +111,13 @@ class FitState:
     cache_reason: str = ""
     rasterised: int = 0
 
+    def add_timings(self, prefix: str, timings: dict[str, float]) -> None:
+        """Add a core's part timings (seconds) as ``<prefix>_<part>``, its ``total`` left out."""
+        for part, seconds in timings.items():
+            if part != "total":
+                key = f"{prefix}_{part}"
+                self.timings[key] = self.timings.get(key, 0.0) + seconds
+
     @property
     def num_frames(self) -> int:
         """Frames of the clip: the detections', else the pose's, else the reader's count."""

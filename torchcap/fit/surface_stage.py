@@ -107,15 +107,11 @@ class SurfaceStage(Stage):
         assert state.template is not None and state.params is not None
         bar = Progress(state.num_frames, "surface", enabled=not state.quiet)
 
-        def step(done: int, total: int) -> None:
-            bar.total = total
-            bar.update(done - bar.done)
-
         parts = SurfaceParts(state.out, self.key(state))
         try:
             result = refine_surface(state.silhouettes, state.template, state.camera,
                                     state.params, state.config, valid=state.valid,
-                                    progress=step, checkpoint=parts)
+                                    progress=bar.advance_to, checkpoint=parts)
         finally:
             bar.close()
         if parts.loaded:
@@ -126,10 +122,7 @@ class SurfaceStage(Stage):
             np.savez_compressed(fh, allow_pickle=False, **arrays)
         state.files.append(state.out.file(SURFACE_NAME))
         parts.drop()
-        for part, seconds in result.timings.items():
-            if part != "total":
-                state.timings[f"surface_{part}"] = state.timings.get(f"surface_{part}", 0.0) \
-                    + seconds
+        state.add_timings("surface", result.timings)
         counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
         kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)
                          if c and name != "surfaced")
