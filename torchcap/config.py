@@ -176,40 +176,20 @@ class Config:
         check_e3d_align(p.e3d_align)
         _require(self.silhouette.gmm_components >= 1, "silhouette.gmm_components must be >= 1")
         r = self.refine
-        _require(r.icp_iterations >= 1, "refine.icp_iterations must be at least 1")
-        _require(r.max_iterations >= 1, "refine.max_iterations must be at least 1")
-        _require(0.0 <= r.normal_angle_deg <= 180.0, "refine.normal_angle_deg must be in [0, 180]")
+        _check_icp("refine", r)
         _require(r.matcher in ("kdtree", "brute"), "refine.matcher must be kdtree or brute")
-        _require(r.max_distance > 0.0, "refine.max_distance must be positive (a fraction of "
-                 "the person's height in pixels)")
         _require(0.0 <= r.stab_depth <= 1.0, "refine.stab_depth must be in [0, 1]")
-        _require(r.huber_px > 0.0, "refine.huber_px must be positive")
         _require(0.0 < r.inside_weight <= 1.0, "refine.inside_weight must be in (0, 1]")
-        _require(r.min_matches >= 1, "refine.min_matches must be at least 1")
-        _require(r.border_px >= 0, "refine.border_px must be >= 0")
-        _require(0.0 < r.render_scale <= 1.0, "refine.render_scale must be in (0, 1]")
-        _require(r.max_outline >= 0, "refine.max_outline must be >= 0 (0 = every outline vertex)")
         _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")
         sf = self.surface
+        _check_icp("surface", sf)
         _require(sf.num_nodes >= 1, "surface.num_nodes must be at least 1")
         _require(sf.placement in ("sample", "decimate"),
                  "surface.placement must be sample or decimate")
         _require(sf.max_influences >= 1, "surface.max_influences must be at least 1")
         _require(sf.window >= 1, "surface.window must be at least 1")
-        _require(sf.icp_iterations >= 1, "surface.icp_iterations must be at least 1")
-        _require(sf.max_iterations >= 1, "surface.max_iterations must be at least 1")
         _require(sf.pcg_tol > 0.0, "surface.pcg_tol must be positive")
         _require(sf.pcg_iterations >= 1, "surface.pcg_iterations must be at least 1")
-        _require(sf.huber_px > 0.0, "surface.huber_px must be positive")
-        _require(0.0 <= sf.normal_angle_deg <= 180.0,
-                 "surface.normal_angle_deg must be in [0, 180]")
-        _require(sf.max_distance > 0.0, "surface.max_distance must be positive (a fraction of "
-                 "the person's height in pixels)")
-        _require(sf.min_matches >= 1, "surface.min_matches must be at least 1")
-        _require(sf.border_px >= 0, "surface.border_px must be >= 0")
-        _require(0.0 < sf.render_scale <= 1.0, "surface.render_scale must be in (0, 1]")
-        _require(sf.max_outline >= 0, "surface.max_outline must be >= 0 (0 = every outline "
-                 "vertex)")
         _require(sf.max_move_m > 0.0, "surface.max_move_m must be positive")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.runtime.frame_cache_mb >= 0.0,
@@ -220,6 +200,20 @@ class Config:
                 if isinstance(value, float) and f.name.startswith(("w", "lambda")):
                     _require(value >= 0.0, f"{section.name}.{f.name} must be non-negative")
         return self
+
+
+def _check_icp(name: str, c: RefineConfig | SurfaceConfig) -> None:
+    """The checks the silhouette ICP settings of ``refine`` and ``surface`` share."""
+    _require(c.icp_iterations >= 1, f"{name}.icp_iterations must be at least 1")
+    _require(c.max_iterations >= 1, f"{name}.max_iterations must be at least 1")
+    _require(0.0 <= c.normal_angle_deg <= 180.0, f"{name}.normal_angle_deg must be in [0, 180]")
+    _require(c.max_distance > 0.0, f"{name}.max_distance must be positive (a fraction of the "
+             "person's height in pixels)")
+    _require(c.huber_px > 0.0, f"{name}.huber_px must be positive")
+    _require(c.min_matches >= 1, f"{name}.min_matches must be at least 1")
+    _require(c.border_px >= 0, f"{name}.border_px must be >= 0")
+    _require(0.0 < c.render_scale <= 1.0, f"{name}.render_scale must be in (0, 1]")
+    _require(c.max_outline >= 0, f"{name}.max_outline must be >= 0 (0 = every outline vertex)")
 
 
 def _require(ok: bool, message: str) -> None:
