@@ -26,8 +26,10 @@ def test_detect_writes_npz_and_overlay(tiny_spec: Path, dot_video, tmp_path: Pat
     assert "24 frames, person found in 21" in cap.out
     assert "detect [" in cap.err  # progress bar on stderr
     with np.load(out) as z:
-        assert set(z.files) == TABLE_KEYS
+        assert set(z.files) == TABLE_KEYS | {"reason"}  # no person detector: no subject keys
         n = len(centres)
+        assert set(z["reason"][~z["valid"]]) <= {"not_found"}
+        assert set(z["reason"][z["valid"]]) == {"tracked"}
         assert z["joints2d"].shape == (n, 16, 2) and z["conf2d"].shape == (n, 16)
         assert z["joints3d"].shape == (n, 16, 3) and z["joint_names"].shape == (16,)
         assert z["keypoints2d"].shape == (n, 3, 3) and z["world33"].shape == (n, 3, 3)

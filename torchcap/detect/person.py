@@ -34,12 +34,15 @@ class Detection:
         box: ``(x0, y0, x1, y1)`` the detector's box.
         keypoints: ``(P, 2)`` detector keypoints.
         region: ``(x0, y0, x1, y1)`` the person's extent (default: ``box``).
+        turn: Degrees clockwise the frame was turned when the detector found them
+            (:func:`torchcap.detect.people.find_people`; 0: upright).
     """
 
     score: float
     box: tuple[float, float, float, float]
     keypoints: np.ndarray
     region: tuple[float, float, float, float] | None = None
+    turn: int = 0
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -58,7 +61,7 @@ class Detection:
         x0, y0, x1, y1 = self.extent
         return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
-    def contains(self, point: Sequence[float]) -> bool:
+    def contains(self, point: Sequence[float] | np.ndarray) -> bool:
         """Whether ``(x, y)`` lies inside the person's extent."""
         x0, y0, x1, y1 = self.extent
         return x0 <= point[0] <= x1 and y0 <= point[1] <= y1

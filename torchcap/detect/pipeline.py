@@ -25,7 +25,14 @@ from torchcap.detect.regressor import JointRegressor, preprocess
 from torchcap.detect.result import DetectionResult, ResultBuilder
 from torchcap.detect.roi import Roi, crop, full_frame_roi
 from torchcap.detect.spec import DetectorSpec, load_spec
+from torchcap.detect.subject import (
+    SubjectChoice,
+    SubjectOptions,
+    SubjectSpec,
+    choose_subject,
+)
 from torchcap.detect.tracker import FramePose, PoseTracker, frame_pose
+from torchcap.errors import ConfigError
 from torchcap.media.sources import FrameSource, prefetch, timed
 from torchcap.progress import Progress
 from torchcap.timing import StageTimer
@@ -75,19 +82,53 @@ class JointDetector:
         return cls(s, reg, person, mapping)
 
     def tracker(self, person: Sequence[float] | None = None,
-                timer: StageTimer | None = None) -> PoseTracker:
+                timer: StageTimer | None = None, subject: SubjectChoice | None = None,
+                options: SubjectOptions | None = None) -> PoseTracker:
         """A fresh :class:`PoseTracker` on this detector."""
-        return PoseTracker(self.regressor, self.person_detector, person=person, timer=timer)
+        return PoseTracker(self.regressor, self.person_detector, person=person, timer=timer,
+                           subject=subject, options=options)
+
+    def choose(self, frames: FrameSource, subject: SubjectSpec,
+               options: SubjectOptions | None = None,
+               timer: StageTimer | None = None) -> SubjectChoice | None:
+        """Apply ``--subject`` to ``frames`` (:mod:`torchcap.detect.subject`) before tracking.
+
+        Returns:
+            The choice, or ``None`` without a person detector (the whole frame is used).
+
+        Raises:
+            ConfigError: If the box lies outside the frame, past the clip, overlaps nobody,
+                or the source cannot be read ahead for a box.
+        """
+        if self.person_detector is None:
+            return None
+        o = options or SubjectOptions()
+        subject.check(frames.width, frames.height, frames.count)
+        timer = timer if timer is not None else StageTimer()
+        with timer.stage("subject_scan"):
+            if subject.auto:
+                preview = frames.preview(o.scan_frames, o.scan_every)
+                return choose_subject(self.person_detector, preview, subject, o)
+            ahead = frames.preview(subject.frame + 1, max(subject.frame, 1))
+            if ahead is None:
+                raise ConfigError(f"--subject {subject.text}: this input cannot be read ahead; "
+                                  "give a video file or a folder of images, or --subject auto")
+            at = next((f for i, f in ahead if i == subject.frame), None)
+            return choose_subject(self.person_detector, None, subject, o, frame_at=at)
 
     def run(self, frames: FrameSource, *, person: Sequence[float] | None = None,
             overlay: OverlayWriter | None = None, progress: Progress | None = None,
             timer: StageTimer | None = None, background_decode: bool = False,
-            segmentation: bool = False) -> DetectionResult:
+            segmentation: bool = False, subject: SubjectSpec | None = None,
+            subject_options: SubjectOptions | None = None,
+            log: Callable[[str], Any] | None = None) -> DetectionResult:
         """Track one person through ``frames``.
 
         Args:
-            frames: The source (read once, frame by frame).
-            person: ``(x, y)`` pixels picking the person on the first frame (default: largest).
+            frames: The source (read once, frame by frame; ``subject`` reads ahead with
+                :meth:`~torchcap.media.sources.FrameSource.preview`).
+            person: ``(x, y)`` pixels picking the person on the first frame (``--person``;
+                replaces ``subject``).
             overlay: Receives every frame with its skeleton drawn.
             progress: Advanced once per frame.
             timer: Receives stage times (``decode``, ``crop``, ``model``, ...).
@@ -95,19 +136,38 @@ class JointDetector:
                 (off by default: on 2 cores the thread competes with onnxruntime's and the
                 total is slower, see BENCHMARKS.md).
             segmentation: Store person-probability maps in the result.
+            subject: ``--subject`` (default ``auto``).
+            subject_options: The scan and identity settings (``subject`` config section).
+            log: Receives the line reporting the subject choice.
 
         Returns:
             The :class:`DetectionResult`.
+
+        Raises:
+            ConfigError: On a ``subject`` box that selects nobody (see :meth:`choose`).
         """
         timer = timer if timer is not None else StageTimer()
-        tracker = self.tracker(person, timer)
+        choice = None
+        if person is None:
+            choice = self.choose(frames, subject or SubjectSpec(), subject_options, timer)
+            if choice is not None and log is not None:
+                log(choice.describe())
+        tracker = self.tracker(person, timer, choice, subject_options)
         builder = ResultBuilder(self.mapping, frames.width, frames.height, frames.fps,
                                 segmentation=segmentation)
+        if person is not None:
+            builder.set_subject("point", None, 0)
+        elif choice is not None:
+            builder.set_subject(choice.rule, choice.box, choice.frame)
         stream: Iterator[np.ndarray] = prefetch(frames, timer) if background_decode \
             else timed(frames, timer)
         try:
             for frame in stream:
                 pose = tracker.step(frame)
+                if builder.subject_rule == "first" and pose.valid and builder.subject_frame < 0 \
+                        and pose.roi is not None:
+                    x0, y0, x1, y1 = pose.roi.box()
+                    builder.set_subject("first", (x0, y0, x1 - x0, y1 - y0), tracker.frame_index)
                 builder.add(pose)
                 if overlay is not None:
                     j2d, c2d = self.joints(pose)

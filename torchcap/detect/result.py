@@ -22,6 +22,15 @@ key             shape         meaning
                               torchcap's skeleton joints (identity if absent)
 ``segmentation`` (N, H', W')  optional: person probability, uint8 (0-255 = 0-1),
                               the frame scaled to a long side of at most 256
+``reason``      (N,)          optional: ``tracked`` where valid, else why not:
+                              ``not_found``, ``occluded`` or ``rejected_identity``
+                              (:mod:`torchcap.detect.tracker`)
+``subject_rule`` ()           optional: how the subject was chosen: ``auto``,
+                              ``box`` (``--subject X,Y,W,H@F``), ``first`` (the
+                              first person found) or ``point`` (``--person``)
+``subject_box`` (4,)          optional: the chosen person's extent ``x, y, w, h``,
+                              pixels, at ``subject_frame`` (NaN when not known)
+``subject_frame`` ()          optional: the frame of the choice (-1 when not known)
 ==============  ============  =====================================================
 
 Frames where nobody was found hold NaN positions and zero confidences,
@@ -32,6 +41,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,7 +56,8 @@ from torchcap.rig.joints import JOINT_NAMES
 
 KEYS = ("joints2d", "conf2d", "joints3d", "joint_names", "keypoints2d", "world33", "pose_score",
         "valid", "fps", "width", "height")
-OPTIONAL_KEYS = ("segmentation", "model_joints")
+OPTIONAL_KEYS = ("segmentation", "model_joints", "reason", "subject_rule", "subject_box",
+                 "subject_frame")
 
 
 @dataclass
@@ -68,6 +79,11 @@ class DetectionResult:
         segmentation: ``(N, H', W')`` uint8, or ``None``.
         model_joints: ``(16, 16)`` (see :class:`~torchcap.detect.mapping.JointMapping`),
             or ``None`` for the identity.
+        reason: ``(N,)`` str, per-frame status, or ``None`` (files of older versions:
+            :meth:`reasons` derives it from ``valid``).
+        subject_rule: How the subject was chosen (``""``: not recorded).
+        subject_box: ``(4,)`` ``x, y, w, h`` of the chosen person, or ``None``.
+        subject_frame: Frame of the choice (``-1``: not known).
     """
 
     joints2d: np.ndarray
@@ -83,11 +99,24 @@ class DetectionResult:
     height: int
     segmentation: np.ndarray | None = None
     model_joints: np.ndarray | None = None
+    reason: np.ndarray | None = None
+    subject_rule: str = ""
+    subject_box: np.ndarray | None = None
+    subject_frame: int = -1
 
     @property
     def num_frames(self) -> int:
         """``N``."""
         return int(self.valid.shape[0])
+
+    def reasons(self) -> np.ndarray:
+        """``(N,)`` per-frame status.
+
+        :attr:`reason`, or ``tracked`` / ``not_found`` from ``valid`` when the file has none.
+        """
+        if self.reason is not None:
+            return np.asarray(self.reason)
+        return np.where(np.asarray(self.valid, dtype=bool), "tracked", "not_found")
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the ``.npz`` file atomically (compressed)."""
@@ -96,6 +125,13 @@ class DetectionResult:
             arrays["segmentation"] = self.segmentation
         if self.model_joints is not None:
             arrays["model_joints"] = np.asarray(self.model_joints)
+        if self.reason is not None:
+            arrays["reason"] = np.asarray(self.reason, dtype=str)
+        if self.subject_rule:
+            arrays["subject_rule"] = np.array(self.subject_rule)
+            box = self.subject_box if self.subject_box is not None else np.full(4, np.nan)
+            arrays["subject_box"] = np.asarray(box, dtype=np.float64)
+            arrays["subject_frame"] = np.int64(self.subject_frame)
         with atomic_path(path) as tmp, tmp.open("wb") as f:
             np.savez_compressed(f, **arrays)
 
@@ -117,13 +153,23 @@ class DetectionResult:
             d = {k: z[k] for k in KEYS}
             seg = z["segmentation"] if "segmentation" in z.files else None
             model = z["model_joints"] if "model_joints" in z.files else None
+            reason = z["reason"] if "reason" in z.files else None
+            rule = str(z["subject_rule"]) if "subject_rule" in z.files else ""
+            box = z["subject_box"] if "subject_box" in z.files else None
+            sframe = int(z["subject_frame"]) if "subject_frame" in z.files else -1
         if model is not None and model.shape != (16, 16):
             raise InputFileError(f"{p}: model_joints must have shape (16, 16), got {model.shape}")
+        n = d["valid"].shape[0]
+        if reason is not None and reason.shape != (n,):
+            raise InputFileError(f"{p}: reason must have shape ({n},), got {reason.shape}")
+        if box is not None and box.shape != (4,):
+            raise InputFileError(f"{p}: subject_box must have shape (4,), got {box.shape}")
         return cls(joints2d=d["joints2d"], conf2d=d["conf2d"], joints3d=d["joints3d"],
                    joint_names=d["joint_names"], keypoints2d=d["keypoints2d"],
                    world33=d["world33"], pose_score=d["pose_score"], valid=d["valid"],
                    fps=float(d["fps"]), width=int(d["width"]), height=int(d["height"]),
-                   segmentation=seg, model_joints=model)
+                   segmentation=seg, model_joints=model, reason=reason, subject_rule=rule,
+                   subject_box=box, subject_frame=sframe)
 
 
 def _fit_rows(a: np.ndarray | None, k: int, cols: int, fill: float) -> np.ndarray:
@@ -159,6 +205,10 @@ class ResultBuilder:
         self._conf: list[np.ndarray] = []
         self._score: list[float] = []
         self._valid: list[bool] = []
+        self._status: list[str] = []
+        self.subject_rule = ""
+        self.subject_box: np.ndarray | None = None
+        self.subject_frame = -1
         self.seg_size: tuple[int, int] | None = None
         self._seg_file = None
         if segmentation:
@@ -184,6 +234,7 @@ class ResultBuilder:
         self._conf.append(vis * pres)
         self._score.append(float(pose.score))
         self._valid.append(bool(pose.valid))
+        self._status.append(pose.status if not pose.valid else "tracked")
         if self._seg_file is not None and self.seg_size is not None:
             self._seg_file.write(self._seg_map(pose).tobytes())
 
@@ -218,7 +269,15 @@ class ResultBuilder:
             keypoints2d=kp.astype(np.float32), world33=world.astype(np.float32),
             pose_score=np.array(self._score, dtype=np.float32), valid=valid,
             fps=self.fps, width=self.width, height=self.height, segmentation=seg,
-            model_joints=self.mapping.model_joints)
+            model_joints=self.mapping.model_joints, reason=np.array(self._status, dtype=str),
+            subject_rule=self.subject_rule, subject_box=self.subject_box,
+            subject_frame=self.subject_frame)
+
+    def set_subject(self, rule: str, box: Sequence[float] | None, frame: int) -> None:
+        """Record how the subject was chosen (``subject_rule``, ``_box``, ``_frame``)."""
+        self.subject_rule = str(rule)
+        self.subject_box = None if box is None else np.asarray(box, dtype=np.float64)
+        self.subject_frame = int(frame)
 
     def close(self) -> None:
         """Drop the temporary segmentation file."""

@@ -1,16 +1,34 @@
-"""Frame-to-frame tracking of one person: detect, crop, regress, follow the ROI.
+"""Frame-to-frame tracking of one person: detect, crop, regress, follow the ROI, keep identity.
 
-The rules (issue 4, MediaPipe's pose tracking):
+The rules (MediaPipe's pose tracking, plus an identity):
 
-- The person detector runs on the first frame and whenever the pose score drops
-  below ``roi.min_score``; a drop re-runs the detector on the same frame at once,
-  and the frame is kept if the new crop scores well enough.
-- With several people, the tracker keeps the one chosen first: the largest box,
-  or the box containing ``person=(x, y)``; after that, re-detection picks the
-  detection nearest to where the tracked person was last seen.
 - Between detections the next frame's ROI comes from this frame's landmarks
   (auxiliary landmarks C, S for BlazePose, else the confident keypoints' box).
-- A spec without a person detector starts (and restarts) from the whole frame.
+  The ROI turns with the landmarks, so an upside-down subject stays upright in
+  the crop.
+- The subject is given as a :class:`~torchcap.detect.subject.SubjectChoice`
+  (``--subject``), or, without one, is the first person found: the largest, or
+  the one containing ``person=(x, y)``.
+- When the subject is lost (the pose score drops below ``roi.min_score``, or
+  the identity check fails) the person detector searches the frame, upright
+  and, when it finds nobody upright or every ``subject.turn_every`` frames,
+  turned by 90, 180 and 270 degrees (:func:`~torchcap.detect.people.find_people`).
+  A person found is taken back only if they pass the identity gates
+  (:class:`~torchcap.detect.identity.Identity`): their torso colours, and their
+  position against the predicted one unless the subject has been gone for
+  ``subject.reacquire_after`` frames. Failing both never passes.
+- While tracking, the detector looks for other people every
+  ``subject.check_every`` frames, and every frame while one overlaps the
+  subject. During such a crossing the tracked person must be the one of the
+  overlapping people whose torso colours are nearest the subject's, and near
+  enough (``subject.max_appearance``); the tracker switches to another who is,
+  and otherwise flags the frame.
+- A frame without the subject is not valid, with a reason (:attr:`FramePose.status`):
+  ``not_found`` (nobody, or nobody the landmark model accepts), ``occluded``
+  (somebody else covers where the subject should be) or ``rejected_identity``
+  (people were found, none of them the subject).
+- A spec without a person detector starts (and restarts) from the whole frame,
+  with no identity checks.
 """
 
 from __future__ import annotations
@@ -22,7 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torchcap.detect.person import PersonDetector, select_person
+from torchcap.detect.identity import Identity, torso_histogram, torso_quad
+from torchcap.detect.people import TURNS, find_people
+from torchcap.detect.person import Detection, PersonDetector, select_person
 from torchcap.detect.regressor import CropLandmarks, JointRegressor, preprocess
 from torchcap.detect.roi import (
     Roi,
@@ -34,11 +54,28 @@ from torchcap.detect.roi import (
     rotate_xy,
 )
 from torchcap.detect.seg_tta import augmentation_views, combine_views, scaled_roi
+from torchcap.detect.ssd import box_iou
+from torchcap.detect.subject import SubjectChoice, SubjectOptions, detection_histogram
 from torchcap.errors import ShapeError
 from torchcap.timing import StageTimer
 
 MIN_ROI_PIXELS = 8.0
 """An ROI smaller than this (pixels) means the track is lost."""
+
+TRACKED, NOT_FOUND, OCCLUDED, REJECTED = "tracked", "not_found", "occluded", "rejected_identity"
+STATUSES = (TRACKED, NOT_FOUND, OCCLUDED, REJECTED)
+"""Per-frame status of the subject (``reason`` in ``detections.npz``)."""
+
+OWN_DISTANCE = 0.25
+"""A detection whose ROI centre lies within this many ROI sizes of the tracked one is the
+tracked person (the nearest such)."""
+
+CLEAN_APPEARANCE = 0.7
+"""During a crossing the subject's model learns only from frames this much (a fraction of
+``max_appearance``) nearer to it."""
+
+CROSS_IOU = 0.05
+"""Another person overlapping the tracked landmarks' box by more than this is crossing."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +95,7 @@ class FramePose:
         roi: The crop used, or ``None`` when nobody was detected.
         segmentation: ``(h, w)`` person probability in the crop, or ``None``.
         detected: Whether the person detector ran on this frame.
+        status: One of :data:`STATUSES`: ``tracked`` when valid, else why not.
     """
 
     valid: bool
@@ -70,16 +108,17 @@ class FramePose:
     roi: Roi | None
     segmentation: np.ndarray | None
     detected: bool
+    status: str = TRACKED
 
-    def invalidated(self) -> FramePose:
-        """The same frame marked not valid, landmarks blanked (NaN / 0)."""
+    def invalidated(self, status: str = NOT_FOUND) -> FramePose:
+        """The same frame marked not valid (``status`` says why), landmarks blanked."""
         nan = np.full_like(self.points, np.nan)
         return FramePose(
             valid=False, score=self.score, points=nan,
             z=None if self.z is None else np.full_like(self.z, np.nan),
             visibility=np.zeros_like(self.visibility), presence=np.zeros_like(self.presence),
             world=None if self.world is None else np.full_like(self.world, np.nan),
-            roi=self.roi, segmentation=None, detected=self.detected)
+            roi=self.roi, segmentation=None, detected=self.detected, status=status)
 
 
 def frame_pose(out: CropLandmarks, i: int, roi: Roi, min_score: float, rotate_world: bool,
@@ -111,35 +150,74 @@ def frame_pose(out: CropLandmarks, i: int, roi: Roi, min_score: float, rotate_wo
     return pose if pose.valid else pose.invalidated()
 
 
+
+def _points_box(pose: FramePose, k: int) -> np.ndarray | None:
+    """``(4,)`` bounds of a valid pose's first ``k`` landmarks, or ``None``."""
+    pts = pose.points[:k]
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) < 2:
+        return None
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return np.array([lo[0], lo[1], hi[0], hi[1]])
+
+
 class PoseTracker:
     """Tracks one person through a sequence of frames.
 
     Args:
         regressor: The joint regressor.
         detector: The person detector, or ``None`` to start from the whole frame.
-        person: ``(x, y)`` pixels picking the person to track on the first detection.
-        timer: Accumulates stage times (``crop``, ``model``, ``decode_output``, ``detector``).
+        person: ``(x, y)`` pixels picking the person to track on the first detection
+            (used when there is no ``subject``).
+        timer: Accumulates stage times (``crop``, ``model``, ``decode_output``, ``detector``,
+            ``identity``).
+        subject: Who to follow (``--subject``); ``None``: the first person found.
+        options: The identity gates and search cadence.
     """
 
     def __init__(self, regressor: JointRegressor, detector: PersonDetector | None = None, *,
-                 person: Sequence[float] | None = None, timer: StageTimer | None = None) -> None:
+                 person: Sequence[float] | None = None, timer: StageTimer | None = None,
+                 subject: SubjectChoice | None = None,
+                 options: SubjectOptions | None = None) -> None:
         self.regressor = regressor
         self.detector = detector
         self.spec = regressor.spec
         self.timer = timer if timer is not None else StageTimer()
         self.person = None if person is None else (float(person[0]), float(person[1]))
         self.aspect = self.spec.input.width / self.spec.input.height
+        self.subject = subject
+        self.options = options or SubjectOptions()
+        names = list(self.spec.keypoints)
+        torso = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")
+        self._torso = [names.index(n) for n in torso] if all(n in names for n in torso) \
+            else None
         self.reset()
 
     def reset(self) -> None:
         """Forget the track: the next frame starts with a detection."""
         self._roi: Roi | None = None
         self._last_seen: tuple[float, float] | None = self.person
+        self._index = -1
+        self._last_check = -(10 ** 9)
+        self._crossing = False
+        self._fresh: np.ndarray | None = None  # a clean torso histogram of this frame
+        self.identity: Identity | None = None
+        c = self.subject
+        if c is not None and c.detection is not None and self.detector is not None:
+            roi = self.detector.roi(c.detection, self.aspect)
+            self.identity = Identity(c.histogram, (roi.cx, roi.cy), roi.size, c.frame,
+                                     self.options.identity)
+
+    @property
+    def frame_index(self) -> int:
+        """Index of the last frame processed (``-1`` before the first)."""
+        return self._index
 
     def detect_roi(self, frame: np.ndarray) -> Roi | None:
         """Run the person detector and return the chosen person's ROI (``None``: nobody).
 
-        Without a person detector the ROI is the whole frame.
+        Without a person detector the ROI is the whole frame. No identity gating: the
+        person containing ``person`` or last seen, else the largest (``--no-tracking``).
         """
         h, w = frame.shape[:2]
         if self.detector is None:
@@ -205,6 +283,117 @@ class PoseTracker:
             return None
         return roi
 
+    # -- identity ------------------------------------------------------------------------
+
+    def _hist(self, frame: np.ndarray, det: Detection | None = None,
+              pose: FramePose | None = None) -> np.ndarray | None:
+        """Torso histogram of a detection, else of a pose's landmarks."""
+        with self.timer.stage("identity"):
+            if det is not None:
+                return detection_histogram(frame, det)
+            if pose is not None:
+                quad = torso_quad(pose.points, self._torso)
+                return None if quad is None else torso_histogram(frame, quad)
+        return None
+
+    def _people(self, frame: np.ndarray, turned: bool) -> list[Detection]:
+        assert self.detector is not None
+        with self.timer.stage("detector"):
+            people = find_people(self.detector, frame, (0,))
+            if not people or turned:
+                people = find_people(self.detector, frame, TURNS)
+        return people
+
+    def _center(self, det: Detection) -> np.ndarray:
+        assert self.detector is not None
+        return self.detector.roi(det, self.aspect).center
+
+    def _search(self, frame: np.ndarray, i: int, failed: FramePose | None = None) -> FramePose:
+        """Find the subject anew (detector, turned frames, identity gates)."""
+        ident = self.identity
+        lost = 0 if ident is None else ident.unseen(i)
+        turned = lost > 0 and lost % self.options.turn_every == 0
+        people = self._people(frame, turned)
+        if not people:
+            return failed.invalidated(NOT_FOUND) if failed is not None else \
+                self.nobody(NOT_FOUND)
+        if ident is None:
+            chosen = select_person(people, self._last_seen)
+            assert chosen is not None
+            hist = self._hist(frame, chosen)
+        else:
+            scored = [(d, self._hist(frame, d)) for d in people]
+            ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)]
+            if not ok:
+                here = ident.predict(i)
+                covered = any(d.contains(here) for d in people)
+                status = OCCLUDED if covered else REJECTED
+                return failed.invalidated(status) if failed is not None else self.nobody(status)
+            chosen, hist = min(ok, key=lambda dh: ident.distance(dh[1])
+                               if dh[1] is not None else 1.0)
+        assert self.detector is not None
+        pose = self._landmarks(frame, self.detector.roi(chosen, self.aspect), True)
+        if failed is not None and not pose.valid and failed.score > pose.score:
+            return failed
+        self._fresh = hist
+        self._crossing = len(people) > 1
+        return pose
+
+    def _check(self, frame: np.ndarray, i: int, pose: FramePose) -> FramePose:
+        """While tracking: look for other people; during a crossing, confirm the identity."""
+        o = self.options
+        if self.detector is None or (not self._crossing and i - self._last_check < o.check_every):
+            return pose
+        self._last_check = i
+        box = _points_box(pose, self.spec.num_keypoints)
+        here = self.next_roi(pose)
+        if box is None or here is None:
+            return pose
+        with self.timer.stage("detector"):
+            people = self.detector(frame)
+        own, near_d = None, OWN_DISTANCE * here.size
+        for d in people:
+            dist = float(np.linalg.norm(self._center(d) - here.center))
+            if dist <= near_d:
+                own, near_d = d, dist
+        others = [d for d in people if d is not own]
+        overlap = box_iou(box, np.array([d.extent for d in others])) if others else np.zeros(0)
+        crossing = [d for d, v in zip(others, overlap, strict=True) if v > CROSS_IOU]
+        self._crossing = bool(crossing)
+        own_hist = self._hist(frame, own) if own is not None else self._hist(frame, pose=pose)
+        ident = self.identity
+        if own is not None and (not crossing or ident is None or ident.distance(own_hist)
+                                <= CLEAN_APPEARANCE * ident.options.max_appearance):
+            self._fresh = own_hist
+        if not crossing or ident is None or ident.looks_like(own_hist):
+            return pose
+        # The tracked person does not look like the subject while someone else is near:
+        # take the subject back from the others, or flag the frame.
+        fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in crossing)
+                if ident.looks_like(h) and ident.near(self._center(d), i)]
+        if not fits:
+            return pose.invalidated(OCCLUDED)
+        assert self.detector is not None
+        best = min(fits, key=lambda t: t[0])[1]
+        switched = self._landmarks(frame, self.detector.roi(best, self.aspect), True)
+        return switched if switched.valid else pose.invalidated(OCCLUDED)
+
+    def _accept(self, frame: np.ndarray, i: int, pose: FramePose) -> None:
+        """Follow a valid pose (the next ROI, the identity); drop the ROI otherwise."""
+        self._roi = self.next_roi(pose) if pose.valid else None
+        if pose.valid and self._roi is not None and self.detector is not None:
+            roi = self._roi
+            if self.identity is None:
+                hist = self._fresh if self._fresh is not None else self._hist(frame, pose=pose)
+                self.identity = Identity(hist, (roi.cx, roi.cy), roi.size, i,
+                                         self.options.identity)
+            else:
+                self.identity.update(self._fresh, (roi.cx, roi.cy), roi.size, i)
+        seen = self._roi if self._roi is not None else (pose.roi if pose.valid else None)
+        if seen is not None:  # where re-detection looks first (BlazePose: the mid-hip)
+            self._last_seen = (seen.cx, seen.cy)
+        self._fresh = None
+
     def step(self, frame: np.ndarray) -> FramePose:
         """Process the next frame.
 
@@ -212,32 +401,51 @@ class PoseTracker:
             frame: ``(H, W, 3)`` BGR uint8 frame.
 
         Returns:
-            The :class:`FramePose` of the tracked person.
+            The :class:`FramePose` of the tracked person (``status`` says why not, if not
+            valid).
 
         Raises:
             ShapeError: If the frame is not ``(H, W, 3)``.
         """
         if frame.ndim != 3 or frame.shape[2] != 3:
             raise ShapeError(f"frame must have shape (H, W, 3), got {frame.shape}")
+        self._index += 1
+        i = self._index
+        if self.detector is None:
+            return self._step_whole_frame(frame, i)
+        c = self.subject
+        forced = False
+        if c is not None and c.detection is not None and c.frame == i and (
+                self._roi is None or not c.detection.contains((self._roi.cx, self._roi.cy))):
+            self._roi, forced = self.detector.roi(c.detection, self.aspect), True
+            self._fresh = c.histogram
+        if self._roi is not None:
+            pose = self._landmarks(frame, self._roi, forced)
+            if pose.valid:
+                pose = self._check(frame, i, pose)
+            if not pose.valid and pose.status == NOT_FOUND:
+                pose = self._search(frame, i, failed=pose)
+        else:
+            pose = self._search(frame, i)
+        self._accept(frame, i, pose)
+        return pose
+
+    def _step_whole_frame(self, frame: np.ndarray, i: int) -> FramePose:
+        """A spec without a person detector: follow the ROI, restart from the whole frame."""
         detected = self._roi is None
         roi = self.detect_roi(frame) if detected else self._roi
-        if roi is None:
-            self._roi = None
-            return self.nobody()
+        assert roi is not None  # the whole frame
         pose = self._landmarks(frame, roi, detected)
         if not pose.valid and not detected:
             again = self.detect_roi(frame)
             if again is not None:
                 retry = self._landmarks(frame, again, True)
                 pose = retry if retry.valid or retry.score > pose.score else pose
-        self._roi = self.next_roi(pose) if pose.valid else None
-        seen = self._roi if self._roi is not None else (pose.roi if pose.valid else None)
-        if seen is not None:  # where re-detection looks first (BlazePose: the mid-hip)
-            self._last_seen = (seen.cx, seen.cy)
+        self._accept(frame, i, pose)
         return pose
 
-    def nobody(self) -> FramePose:
-        """The blank :class:`FramePose` of a frame where nobody was detected."""
+    def nobody(self, status: str = NOT_FOUND) -> FramePose:
+        """The blank :class:`FramePose` of a frame without the subject."""
         n = self.spec.landmarks.count if self.spec.landmarks is not None else \
             self.spec.num_keypoints
         nan2 = np.full((n, 2), np.nan)
@@ -248,4 +456,4 @@ class PoseTracker:
         return FramePose(valid=False, score=0.0, points=nan2,
                          z=np.full(n, np.nan) if has_z else None, visibility=np.zeros(n),
                          presence=np.zeros(n), world=world, roi=None, segmentation=None,
-                         detected=True)
+                         detected=True, status=status)

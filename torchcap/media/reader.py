@@ -204,6 +204,27 @@ class FrameReader(FrameSource):
             self._frames = keep
             self.count = len(keep)
 
+    def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
+        """From the kept frames, else from the open source (or a freshly opened one)."""
+        if self._frames is not None:
+            kept = self._frames
+            return ((i, kept[i]) for i in range(0, min(int(stop), len(kept)), max(1, int(step))))
+        if self._source is not None:
+            return self._source.preview(stop, step)
+        fresh = self._open()
+        inner = fresh.preview(stop, step)
+        if inner is None:
+            fresh.close()
+            return None
+
+        def closing() -> Iterator[tuple[int, np.ndarray]]:
+            try:
+                yield from inner
+            finally:
+                fresh.close()
+
+        return closing()
+
     def close(self) -> None:
         """Release the open source and the kept frames."""
         if self._source is not None:

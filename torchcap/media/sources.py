@@ -64,6 +64,15 @@ class FrameSource:
         """Yield ``(H, W, 3)`` BGR uint8 frames in order."""
         raise NotImplementedError
 
+    def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
+        """Frames ``0, step, 2 step, ...`` before ``stop`` as ``(index, frame)``, read apart.
+
+        The main pass is not disturbed. ``None`` when the source cannot look ahead.
+        The subject scan of ``torchcap detect`` looks ahead with it
+        (:func:`torchcap.detect.subject.scan_people`).
+        """
+        return None
+
     def close(self) -> None:
         """Release the underlying reader."""
 
@@ -100,6 +109,7 @@ class VideoFrames(FrameSource):
             raise InputFileError(f"{p}: not a video OpenCV/FFmpeg can decode; convert it to mp4 "
                                  "or pass a folder of images with --images")
         self._cap = cap
+        self._path = p
         self.width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
         self.height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         fps = float(cap.get(cv2.CAP_PROP_FPS))
@@ -143,6 +153,29 @@ class VideoFrames(FrameSource):
             ok, got = self._cap.read()
             if ok and got is not None:
                 frame = got if got.ndim == 3 else cv2.cvtColor(got, cv2.COLOR_GRAY2BGR)
+
+    def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
+        """Frames of a second capture of the file (skipped frames are grabbed, not converted)."""
+        return self._preview(stop, max(1, int(step)))
+
+    def _preview(self, stop: int, step: int) -> Iterator[tuple[int, np.ndarray]]:
+        cap = cv2.VideoCapture(str(self._path))
+        try:
+            for _ in range(self.start):
+                if not cap.grab():
+                    return
+            for i in range(max(0, int(stop))):
+                if not cap.grab():
+                    return
+                if i % (step * self.step):
+                    continue
+                ok, got = cap.retrieve()
+                if not ok or got is None:
+                    return
+                yield i // self.step, got if got.ndim == 3 else cv2.cvtColor(got,
+                                                                          cv2.COLOR_GRAY2BGR)
+        finally:
+            cap.release()
 
     def close(self) -> None:
         """Release the capture."""
@@ -189,6 +222,11 @@ class ImageFrames(FrameSource):
         if img is None:
             raise InputFileError(f"{f}: cannot read this image")
         return img
+
+    def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
+        """The selected images read directly (no others are decoded)."""
+        return ((i, self._read(self.files[i]))
+                for i in range(0, min(int(stop), len(self.files)), max(1, int(step))))
 
     def __iter__(self) -> Iterator[np.ndarray]:
         """Yield ``(H, W, 3)`` BGR uint8 images."""
