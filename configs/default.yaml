@@ -7,6 +7,21 @@
 camera:
   fov_deg: 55.0            # horizontal field of view when no --intrinsics are given
 
+subject:                   # choosing and keeping the subject (--subject; stage 2)
+  scan_frames: 90          # --subject auto scans this many opening frames ...
+  scan_every: 6            # ... every 6th (the person detector on each)
+  scan_turn_every: 3       # every 3rd scan sample also searches the frame turned 90/180/270 deg
+  check_every: 5           # while tracking, look for other people every 5 frames (every frame
+                           # while one overlaps the subject)
+  turn_every: 10           # while the subject is lost, search turned frames every 10 frames
+                           # (and whenever nobody is found upright)
+  max_appearance: 0.7      # largest Bhattacharyya distance of the torso colours from the
+                           # subject's model that still counts as the subject
+  appearance_rate: 0.05    # weight of each clean frame in the colour model's moving average
+  motion_gate: 0.5         # a re-detection must lie within 0.5 ROI sizes of the predicted
+  motion_growth: 0.05      # centre, + 0.05 per frame unseen ...
+  reacquire_after: 15      # ... except after 15 frames unseen (left the frame and came back)
+
 pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)

@@ -139,6 +139,22 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class SubjectConfig:
+    """Choosing and keeping the subject (``torchcap.detect.subject``, ``.identity``)."""
+
+    scan_frames: int = 90
+    scan_every: int = 6
+    scan_turn_every: int = 3
+    check_every: int = 5
+    turn_every: int = 10
+    max_appearance: float = 0.7
+    appearance_rate: float = 0.05
+    motion_gate: float = 0.5
+    motion_growth: float = 0.05
+    reacquire_after: int = 15
+
+
+@dataclass(frozen=True)
 class RuntimeConfig:
     """How a run uses the machine."""
 
@@ -150,6 +166,7 @@ class Config:
     """The whole pipeline configuration."""
 
     camera: CameraConfig = field(default_factory=CameraConfig)
+    subject: SubjectConfig = field(default_factory=SubjectConfig)
     pose: PoseConfig = field(default_factory=PoseConfig)
     silhouette: SilhouetteConfig = field(default_factory=SilhouetteConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
@@ -167,6 +184,15 @@ class Config:
         Raises:
             ConfigError: If a value is out of range.
         """
+        sj = self.subject
+        for name in ("scan_frames", "scan_every", "scan_turn_every", "check_every", "turn_every"):
+            _require(getattr(sj, name) >= 1, f"subject.{name} must be at least 1")
+        _require(0.0 <= sj.max_appearance <= 1.0, "subject.max_appearance must be in [0, 1] "
+                 "(a Bhattacharyya distance)")
+        _require(0.0 <= sj.appearance_rate <= 1.0, "subject.appearance_rate must be in [0, 1]")
+        _require(sj.motion_gate >= 0.0, "subject.motion_gate must be >= 0 (ROI sizes)")
+        _require(sj.motion_growth >= 0.0, "subject.motion_growth must be >= 0 (ROI sizes)")
+        _require(sj.reacquire_after >= 0, "subject.reacquire_after must be >= 0 (frames)")
         p = self.pose
         _require(p.window >= 2, "pose.window must be at least 2")
         _require(0 <= p.overlap < p.window, "pose.overlap must be in [0, pose.window)")

@@ -4,7 +4,8 @@ One ``torchcap fit --stages surface`` of a short synthetic clip sets a changed
 value for every key with ``--set``. While it runs, each config section records every read
 of its fields with the module that read it; the solver defaults are caught where the pose
 stage hands them to Levenberg-Marquardt. Each key must be read with its changed value by
-the code of its section: ``pose`` keys inside ``torchcap.pose``, ``silhouette`` keys inside
+the code of its section: ``subject`` keys inside ``torchcap.detect``, ``pose`` keys inside
+``torchcap.pose``, ``silhouette`` keys inside
 ``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
 the refine stage), ``surface`` keys inside ``torchcap.surface``, the camera and runtime keys
 where ``fit`` builds the camera and the reader, the ``solver`` keys in the LM options of the
@@ -28,6 +29,7 @@ from torchcap.config import Config, default_config_path, load_config
 
 CONSUMERS = {
     "camera": "torchcap.fit.inputs",  # resolve_camera
+    "subject": "torchcap.detect",  # subject_options, read for the detect stage
     "pose": "torchcap.pose",
     "silhouette": "torchcap.silhouette",
     "refine": "torchcap.refine",

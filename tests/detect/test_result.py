@@ -80,3 +80,40 @@ def test_progress_as_a_done_total_callback():
     assert p.done == 20 and p.total == 20 and "20/20 100%" in s.getvalue().splitlines()[-1]
     p.advance_to(3, 0)  # an unknown total draws no bar
     assert p.total is None and p.done == 3
+
+
+def test_reason_and_subject_round_trip(tmp_path: Path):
+    rng = np.random.default_rng(1)
+    b = ResultBuilder(load_mapping(SPEC.mapping, SPEC.keypoints), 120, 100, 30.0)
+    b.set_subject("box", (1.0, 2.0, 30.0, 40.0), 2)
+    b.add(_pose(True, rng))
+    b.add(_pose(True, rng).invalidated("occluded"))
+    b.add(_pose(True, rng).invalidated("rejected_identity"))
+    res = b.build()
+    res.save(tmp_path / "r.npz")
+    back = DetectionResult.load(tmp_path / "r.npz")
+    assert back.reasons().tolist() == ["tracked", "occluded", "rejected_identity"]
+    assert back.subject_rule == "box" and back.subject_frame == 2
+    np.testing.assert_array_equal(back.subject_box, [1.0, 2.0, 30.0, 40.0])
+
+
+def test_files_without_reasons_derive_them_and_bad_shapes_are_refused(tmp_path: Path):
+    rng = np.random.default_rng(2)
+    b = ResultBuilder(load_mapping(SPEC.mapping, SPEC.keypoints), 120, 100, 30.0)
+    for v in (True, False):
+        b.add(_pose(v, rng))
+    res = b.build()
+    res.reason = None
+    res.save(tmp_path / "old.npz")
+    old = DetectionResult.load(tmp_path / "old.npz")
+    assert old.reason is None and old.reasons().tolist() == ["tracked", "not_found"]
+    assert old.subject_rule == "" and old.subject_box is None and old.subject_frame == -1
+    with np.load(tmp_path / "old.npz") as z:
+        arrays = dict(z)
+    np.savez(tmp_path / "bad.npz", **arrays, reason=np.array(["tracked"] * 3))
+    with pytest.raises(InputFileError, match=r"reason must have shape \(2,\)"):
+        DetectionResult.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "bad2.npz", **arrays, subject_rule=np.array("auto"),
+             subject_box=np.zeros(3), subject_frame=np.int64(0))
+    with pytest.raises(InputFileError, match=r"subject_box must have shape \(4,\)"):
+        DetectionResult.load(tmp_path / "bad2.npz")

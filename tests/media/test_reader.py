@@ -88,3 +88,30 @@ def test_a_last_pass_keeps_nothing() -> None:
     assert _values(reader) == [0, 1, 2] and not reader.cached
     reader.keep = True
     assert _values(reader) == [0, 1, 2] and reader.cached and reader.decodes == 2
+
+
+def test_preview_from_the_source_then_from_the_kept_frames(tmp_path: Path) -> None:
+    for i in range(4):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), np.full((2, 3, 3), 10 * i, np.uint8))
+    reader = FrameReader.open(images=tmp_path, budget_mb=1)
+    ahead = reader.preview(4, 2)
+    assert ahead is not None and [int(f[0, 0, 0]) for _, f in ahead] == [0, 20]
+    assert len(list(reader)) == 4 and reader.cached
+    kept = reader.preview(4, 3)
+    assert kept is not None and [i for i, _ in kept] == [0, 3]
+    assert reader.decodes == 1
+
+
+def test_preview_of_a_source_that_cannot_look_ahead() -> None:
+    reader = FrameReader(Counted, budget_bytes=1 << 20)
+    assert reader.preview(2) is None
+    list(reader)
+    assert reader.preview(2) is not None  # the kept frames can
+
+
+def test_preview_after_a_streamed_pass_opens_and_closes_a_fresh_source() -> None:
+    reader = FrameReader(Counted, budget_bytes=0)
+    list(reader)
+    before = Counted.opened
+    assert reader.preview(2) is None  # Counted cannot look ahead; the fresh one is closed
+    assert Counted.opened == before + 1

@@ -107,3 +107,33 @@ def test_bad_image_folders(tmp_path: Path):
     (tmp_path / "file.png").write_bytes(b"x")
     with pytest.raises(InputFileError, match="not a folder"):
         ImageFrames(tmp_path / "file.png")
+
+
+def test_preview_reads_ahead_without_disturbing_the_pass(tmp_path: Path):
+    path = write_video(tmp_path / "v.mp4", _frames(9))
+    src = VideoFrames(path)
+    plain = list(VideoFrames(path))
+    ahead = src.preview(7, 3)
+    assert ahead is not None
+    got = list(ahead)
+    assert [i for i, _ in got] == [0, 3, 6]
+    for i, f in got:
+        np.testing.assert_array_equal(f, plain[i])
+    assert len(list(src)) == 9  # the main pass is whole
+    sub = VideoFrames(path, start=1, step=2)  # indices count the source's own frames
+    sub_ahead = sub.preview(3)
+    assert sub_ahead is not None
+    np.testing.assert_array_equal(next(iter(sub_ahead))[1], plain[1])
+
+
+def test_image_preview_and_the_base_class(tmp_path: Path):
+    for i, f in enumerate(_frames(5)):
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), f)
+    src = ImageFrames(tmp_path)
+    ahead = src.preview(10, 2)
+    assert ahead is not None and [i for i, _ in ahead] == [0, 2, 4]
+
+    class Plain(VideoFrames.__mro__[1]):  # FrameSource: cannot look ahead
+        pass
+
+    assert Plain().preview(3) is None

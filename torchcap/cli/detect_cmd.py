@@ -13,6 +13,7 @@ import math
 import sys
 from typing import Any
 
+from torchcap.cli.options import add_subject_option
 from torchcap.errors import ConfigError, InputFileError
 
 EXIT_NOBODY = 1
@@ -35,7 +36,8 @@ def add_detect_parser(sub: Any) -> None:
     parser.add_argument("--overlay", metavar="VIDEO", help="also write an overlay video (.mp4)")
     parser.add_argument("--person", metavar="X,Y",
                         help="pixel position picking the person to track on the first frame "
-                        "(default: the largest)")
+                        "(replaces --subject)")
+    add_subject_option(parser)
     parser.add_argument("--detector", metavar="SPEC",
                         help="detector spec YAML (default: configs/detectors/blazepose_full.yaml)")
     parser.add_argument("--models-dir", metavar="DIR",
@@ -88,7 +90,12 @@ def _detect(args: argparse.Namespace) -> int:
         raise ConfigError(f"--batch must be at least 1, got {args.batch}")
     if args.no_tracking and args.segmentation:
         raise ConfigError("--segmentation is not available with --no-tracking")
+    from torchcap.detect.subject import parse_subject
+
     person = parse_point(args.person)
+    subject = parse_subject(args.subject)
+    if person is not None and not subject.auto:
+        raise ConfigError("give --person or --subject, not both")
     frames: FrameSource = (VideoFrames(args.video) if args.video is not None
                            else ImageFrames(args.images, fps=args.fps))
 
@@ -113,7 +120,7 @@ def _detect(args: argparse.Namespace) -> int:
                                              overlay=overlay, progress=progress)
             else:
                 result = det.run(frames, person=person, overlay=overlay, progress=progress,
-                                 segmentation=args.segmentation)
+                                 segmentation=args.segmentation, subject=subject, log=log)
             progress.close()
             result.save(args.out)
     finally:
@@ -124,4 +131,10 @@ def _detect(args: argparse.Namespace) -> int:
               f"{args.out} has valid all False", file=sys.stderr)
         return EXIT_NOBODY
     print(f"{args.out}: {n} frames, person found in {found} ({100.0 * found / n:.1f} %)")
+    reasons = result.reasons()
+    flagged = {r: int((reasons == r).sum()) for r in ("not_found", "occluded",
+                                                       "rejected_identity")}
+    if found < n:
+        print("  frames without the subject: " + ", ".join(f"{c} {r}" for r, c in
+                                                          flagged.items() if c))
     return 0

@@ -12,7 +12,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from torchcap.cli.options import add_config_options, add_output_options, add_segmenter_option
+from torchcap.cli.options import (
+    add_config_options,
+    add_output_options,
+    add_segmenter_option,
+    add_subject_option,
+)
 from torchcap.errors import ConfigError
 
 
@@ -53,6 +58,7 @@ def add_fit_parser(sub: Any) -> None:
                         "each adds the stages it needs): " + stage_help()
                         + "; --stages with no value lists them")
     add_segmenter_option(parser)
+    add_subject_option(parser)
     add_output_options(parser)
     parser.set_defaults(func=_fit)
 
@@ -77,7 +83,7 @@ def _fit(args: argparse.Namespace) -> int:
     s = run_fit(args.video, args.images, template=args.template, intrinsics=args.intrinsics,
                 fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
                 stages=args.stages, segmenter=args.segmenter, overwrite=args.overwrite,
-                quiet=args.quiet)
+                quiet=args.quiet, subject=args.subject)
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []

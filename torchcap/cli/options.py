@@ -33,3 +33,11 @@ def add_segmenter_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--segmenter", default="torchcap",
                         help="silhouette segmenter: torchcap (GrabCut with the motion cue, "
                         "default) or opencv (cv2.grabCut)")
+
+
+def add_subject_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--subject auto | X,Y,W,H[@FRAME]`` (checked where it is used)."""
+    parser.add_argument("--subject", default="auto", metavar="auto|X,Y,W,H[@FRAME]",
+                        help="who to follow: auto (default: the person seen largest and longest "
+                        "in the opening seconds) or a box in pixels (top-left corner, width, "
+                        "height) at frame FRAME (default 0), taking the person it overlaps most")

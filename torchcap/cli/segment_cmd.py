@@ -44,6 +44,13 @@ def add_segment_parser(sub: Any) -> None:
     parser.add_argument("--model-masks", metavar="M",
                         help="model masks replacing the rasterised template: an .npz of packed "
                         "masks or a folder of PNG masks sorted by name (>127 = foreground)")
+    parser.add_argument("--subject", metavar="auto|X,Y,W,H[@FRAME]",
+                        help="detect this person first (auto: the person seen largest and "
+                        "longest in the opening seconds; a box in pixels at frame FRAME takes "
+                        "the person it overlaps most), when no --motion, --detections or "
+                        "--model-masks is given; writes detections.npz")
+    parser.add_argument("--detector", metavar="SPEC",
+                        help="detector spec YAML for --subject (default: BlazePose)")
     parser.add_argument("--gt-masks", metavar="G",
                         help="ground-truth masks (same formats): print and write the IoU")
     add_config_options(parser)
@@ -62,7 +69,8 @@ def _segment(args: argparse.Namespace) -> int:
                     template=args.template, intrinsics=args.intrinsics, fov=parse_fov(args.fov),
                     out=args.out, segmenter=args.segmenter, model_masks_path=args.model_masks,
                     gt_masks=args.gt_masks, config=args.config, overrides=args.overrides,
-                    overwrite=args.overwrite, quiet=args.quiet)
+                    overwrite=args.overwrite, quiet=args.quiet, subject=args.subject,
+                    detector=args.detector)
     r = s.result
     n = max(r.num_frames, 1)
     reused = int(np.count_nonzero(r.status == STATUS_REUSED))

@@ -2,7 +2,8 @@
 
 Appearance is a colour histogram of the torso: the quadrilateral between the
 shoulders and hips of the landmarks, warped to a small upright patch, binned in
-HSV (hue x saturation x value), normalised to sum 1. Two histograms are compared
+HSV (hue x saturation x value), each bin spread a little over its neighbours,
+normalised to sum 1. Two histograms are compared
 by the Bhattacharyya distance (0: the same colours, 1: no colour in common;
 ``cv2.HISTCMP_BHATTACHARYYA``). The subject's model is updated slowly (an
 exponential moving average) on frames that pass the checks, so lighting may
@@ -98,8 +99,27 @@ def torso_histogram(frame: np.ndarray, quad: np.ndarray) -> np.ndarray:
                                 borderMode=cv2.BORDER_REPLICATE)
     hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)
     hist = cv2.calcHist([hsv], [0, 1, 2], None, list(HIST_BINS), [0, 180, 0, 256, 0, 256])
-    hist = hist.reshape(-1).astype(np.float32)
+    hist = _soften(hist.astype(np.float32)).reshape(-1)
     return hist / max(float(hist.sum()), 1e-12)
+
+
+def _soften(hist: np.ndarray) -> np.ndarray:
+    """Spread each bin over its neighbours (1/4, 1/2, 1/4 per axis; hue wraps round).
+
+    A colour near a bin edge then counts in both bins, so that a small change of
+    light does not move it to a bin the model has never seen.
+    """
+    out = hist
+    for axis in range(3):
+        if axis == 0:
+            prev, nxt = np.roll(out, 1, axis=0), np.roll(out, -1, axis=0)
+        else:
+            pad = np.concatenate([out.take([0], axis=axis), out, out.take([-1], axis=axis)],
+                                 axis=axis)
+            n = out.shape[axis]
+            prev, nxt = pad.take(range(0, n), axis=axis), pad.take(range(2, n + 2), axis=axis)
+        out = 0.5 * out + 0.25 * (prev + nxt)
+    return out
 
 
 def appearance_distance(a: np.ndarray, b: np.ndarray) -> float:

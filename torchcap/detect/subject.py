@@ -28,9 +28,11 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -164,6 +166,31 @@ class SubjectOptions:
                 or o.reacquire_after < 0:
             raise ConfigError(f"subject.reacquire_after must be an integer >= 0, got "
                               f"{o.reacquire_after!r}")
+
+
+def subject_options(section: Any) -> SubjectOptions:
+    """:class:`SubjectOptions` from the config's ``subject`` section (any object with its keys).
+
+    Raises:
+        ConfigError: On an out-of-range value.
+    """
+    identity = IdentityOptions(
+        max_appearance=float(section.max_appearance),
+        appearance_rate=float(section.appearance_rate), motion_gate=float(section.motion_gate),
+        motion_growth=float(section.motion_growth), reacquire_after=int(section.reacquire_after))
+    out = SubjectOptions(scan_frames=int(section.scan_frames), scan_every=int(section.scan_every),
+                         scan_turn_every=int(section.scan_turn_every),
+                         check_every=int(section.check_every), turn_every=int(section.turn_every),
+                         identity=identity)
+    out.check()
+    return out
+
+
+def options_key(options: SubjectOptions) -> dict[str, Any]:
+    """The options as a flat JSON-serialisable dict (for cache keys)."""
+    return {"scan_frames": options.scan_frames, "scan_every": options.scan_every,
+            "scan_turn_every": options.scan_turn_every, "check_every": options.check_every,
+            "turn_every": options.turn_every, **dataclasses.asdict(options.identity)}
 
 
 def detection_torso(det: Detection) -> np.ndarray | None:

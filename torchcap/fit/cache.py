@@ -117,13 +117,16 @@ def spec_fingerprint(spec: str | os.PathLike[str] | None = None) -> dict[str, An
 
 
 def detection_key(source: dict[str, Any], num_frames: int | None,
-                  spec: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+                  spec: str | os.PathLike[str] | None = None, subject: str = "auto",
+                  subject_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """The cache key of a detection run.
 
     Args:
         source: :func:`video_fingerprint` or :func:`images_fingerprint` of the input.
         num_frames: Frame count reported by the reader (``None``: unknown).
         spec: The detector spec file (default: the BlazePose spec).
+        subject: ``--subject``, normalised (:attr:`~torchcap.detect.subject.SubjectSpec.text`).
+        subject_options: The ``subject`` config section.
 
     Returns:
         A JSON-serialisable dict; equal keys mean equal detections.
@@ -131,7 +134,8 @@ def detection_key(source: dict[str, Any], num_frames: int | None,
     fp = spec_fingerprint(spec)
     return {"source": source, "frames": None if num_frames is None else int(num_frames),
             "detector_spec_sha256": fp["sha256"],
-            "detector_mapping_sha256": fp.get("mapping_sha256"), "torchcap": __version__}
+            "detector_mapping_sha256": fp.get("mapping_sha256"), "subject": subject,
+            "subject_options": subject_options or {}, "torchcap": __version__}
 
 
 def key_differences(old: dict[str, Any] | None, new: dict[str, Any]) -> list[str]:

@@ -37,8 +37,11 @@ class DetectStage(Stage):
         return json.dumps(self._key(state), sort_keys=True)
 
     def _key(self, state: FitState) -> dict[str, Any]:
+        from torchcap.detect.subject import options_key, subject_options
+
         return detection_key(state.reader.info.fingerprint, state.reader.info.count,
-                             state.detector)
+                             state.detector, state.subject.text,
+                             options_key(subject_options(state.config.subject)))
 
     def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
         """Reuse ``detections.npz`` when its key matches, else run the detector (and cache)."""
@@ -54,12 +57,16 @@ class DetectStage(Stage):
         else:
             state.say(f"detect: running the detector ({reason})")
             from torchcap.detect.pipeline import JointDetector
+            from torchcap.detect.subject import subject_options
 
             det = JointDetector.from_spec(state.detector, state.models_dir,
                                           segmentation=self.segmentation, log=state.say)
             bar = Progress(state.reader.count, "detect", enabled=not state.quiet)
             try:
-                detections = det.run(state.reader, progress=bar, segmentation=self.segmentation)
+                detections = det.run(state.reader, progress=bar, segmentation=self.segmentation,
+                                     subject=state.subject,
+                                     subject_options=subject_options(state.config.subject),
+                                     log=state.say)
             finally:
                 bar.close()
             save_cache(state.out, detections, key)
@@ -75,4 +82,18 @@ class DetectStage(Stage):
                                  "torchcap fit needs one person visible in the video")
         if detections.fps > 0:
             state.fps = float(detections.fps)
+        report_flagged(detections, state.say)
         state.detections = detections
+
+
+def report_flagged(detections: Any, say: Any) -> None:
+    """Say how many frames lack the subject, by reason (nothing when every frame has them)."""
+    reasons = np.asarray(detections.reasons())
+    missing = [(r, int(np.count_nonzero(reasons == r))) for r in
+               ("not_found", "occluded", "rejected_identity")]
+    missing = [(r, c) for r, c in missing if c]
+    if missing:
+        listing = ", ".join(f"{c} {r}" for r, c in missing)
+        say(f"detect: the subject is missing from {sum(c for _, c in missing)} of "
+            f"{len(reasons)} frames ({listing}); the pose stage carries the motion through "
+            "them")

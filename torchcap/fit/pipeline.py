@@ -135,6 +135,7 @@ def run_fit(
     detector: str | os.PathLike[str] | None = None,
     models_dir: str | os.PathLike[str] | None = None,
     log: Callable[[str], Any] | None = None,
+    subject: str | None = None,
 ) -> FitSummary:
     """Fit the skeleton motion of one person in a video (or folder of images).
 
@@ -158,6 +159,8 @@ def run_fit(
         detector: Detector spec YAML (default: BlazePose).
         models_dir: Folder of installed models.
         log: Receives one-line messages (default: print to stderr).
+        subject: ``--subject``: ``auto`` (default) or ``X,Y,W,H[@FRAME]``
+            (:mod:`torchcap.detect.subject`).
 
     Returns:
         A :class:`FitSummary`.
@@ -175,6 +178,9 @@ def run_fit(
     from torchcap.silhouette.stage import check_segmenter
 
     seg_name = check_segmenter(segmenter)
+    from torchcap.detect.subject import parse_subject
+
+    subject_spec = parse_subject(subject)
     cfg = load_config(config, list(overrides))
     check_camera_options(intrinsics, fov)
     reader = open_reader(video, images, cfg)
@@ -190,11 +196,12 @@ def run_fit(
         if out_dir.foreign:
             say(f"fit: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
                 "write; they are left untouched")
+        subject_spec.check(reader.width, reader.height, reader.count)
         camera = resolve_camera(reader.width, reader.height, intrinsics=intrinsics, fov=fov,
                                 config=cfg)
         tmpl = load_template(template) if template is not None else None
         state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say,
-                         quiet=quiet, segmenter=seg_name,
+                         quiet=quiet, segmenter=seg_name, subject=subject_spec,
                          detector=None if detector is None else str(detector),
                          models_dir=None if models_dir is None else str(models_dir),
                          fps=reader.fps, template=tmpl)

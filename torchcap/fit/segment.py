@@ -46,7 +46,11 @@ from torchcap.fit.state import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, FitState
 from torchcap.silhouette.stage import SilhouetteResult, check_segmenter
 
 SEGMENT_JSON_NAME = "segment.json"
-SEGMENT_OUTPUT_NAMES = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SEGMENT_JSON_NAME)
+SEGMENT_DETECTIONS_NAME = "detections.npz"
+"""The subject's detections, written when ``torchcap segment --subject`` detects them itself."""
+
+SEGMENT_OUTPUT_NAMES = (SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SEGMENT_JSON_NAME,
+                        SEGMENT_DETECTIONS_NAME)
 """Every file ``torchcap segment`` writes into its output folder (besides the manifest)."""
 
 
@@ -132,6 +136,32 @@ def _check_count(what: str, n: int, frames: int | None, name: str) -> None:
                              "file of this video")
 
 
+def _detect_subject(reader: Any, subject: Any, cfg: Config,
+                    detector: str | os.PathLike[str] | None,
+                    models_dir: str | os.PathLike[str] | None, quiet: bool,
+                    say: Callable[[str], None]) -> Any:
+    """``torchcap segment --subject``: the subject's detections, with person probabilities."""
+    from torchcap.detect.pipeline import JointDetector
+    from torchcap.detect.subject import subject_options
+    from torchcap.fit.detect_stage import report_flagged
+    from torchcap.progress import Progress
+
+    subject.check(reader.width, reader.height, reader.count)
+    seg = cfg.silhouette.person_prob_weight > 0
+    det = JointDetector.from_spec(detector, models_dir, segmentation=seg, log=say)
+    bar = Progress(reader.count, "detect", enabled=not quiet)
+    try:
+        result = det.run(reader, progress=bar, segmentation=seg, subject=subject,
+                         subject_options=subject_options(cfg.subject), log=say)
+    finally:
+        bar.close()
+    if not bool(np.asarray(result.valid).any()):
+        raise InputFileError(f"{reader.name}: no person was found in any of its "
+                             f"{result.num_frames} frames")
+    report_flagged(result, say)
+    return result
+
+
 def run_segment(
     video: str | os.PathLike[str] | None = None,
     images: str | os.PathLike[str] | None = None,
@@ -150,6 +180,9 @@ def run_segment(
     overwrite: bool = False,
     quiet: bool = False,
     log: Callable[[str], Any] | None = None,
+    subject: str | None = None,
+    detector: str | os.PathLike[str] | None = None,
+    models_dir: str | os.PathLike[str] | None = None,
 ) -> SegmentSummary:
     """Extract the person's silhouette in every frame (``torchcap segment``).
 
@@ -157,7 +190,9 @@ def run_segment(
     precedence: ``model_masks_path`` (``R`` empty; no pose needed), ``motion``
     (its ``params`` and ``K``; the template is ``template``, else the default
     template sized from the detections, else from the motion's ``joints3d``),
-    or ``detections`` (the batch pose estimation runs first). Person
+    or ``detections`` (the batch pose estimation runs first), or, given none
+    of them and a ``subject``, the subject's detections made here (written as
+    ``detections.npz``; the batch pose estimation runs on them). Person
     probabilities of the detections are passed to the segmenter when present.
     Like ``torchcap fit``, it checkpoints every
     :data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames and resumes an
@@ -182,6 +217,10 @@ def run_segment(
         overwrite: Write into a folder holding files torchcap did not write.
         quiet: No progress bars and no messages (unless ``log`` is given).
         log: Receives one-line messages (default: print to stderr).
+        subject: ``--subject`` (``auto`` or ``X,Y,W,H[@FRAME]``): with no model masks,
+            motion or detections given, detect this person first.
+        detector: Detector spec YAML for that (default: BlazePose).
+        models_dir: Folder of installed models.
 
     Returns:
         A :class:`SegmentSummary`.
@@ -197,9 +236,19 @@ def run_segment(
     cfg = load_config(config, list(overrides))
     if out is None:
         raise ConfigError("pass --out DIR, the folder for silhouettes.npz and silhouettes.mp4")
-    if model_masks_path is None and motion is None and detections is None:
+    subject_spec = None
+    if subject is not None:
+        from torchcap.detect.subject import parse_subject
+
+        subject_spec = parse_subject(subject)
+        if model_masks_path is not None or motion is not None or detections is not None:
+            raise ConfigError("--subject picks the person to detect; it cannot change "
+                              "--motion, --detections or --model-masks (drop one or the other)")
+    if model_masks_path is None and motion is None and detections is None and \
+            subject_spec is None:
         raise ConfigError("pass --motion motion.npz, --detections detections.npz or "
-                          "--model-masks M to give the model masks")
+                          "--model-masks M to give the model masks, or --subject auto to "
+                          "detect the person first")
     if model_masks_path is not None and motion is not None:
         raise ConfigError("pass --model-masks or --motion, not both (--model-masks replaces "
                           "the model masks of the motion)")
@@ -229,6 +278,14 @@ def run_segment(
             say(f"segment: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
                 "write; they are left untouched")
         timings: dict[str, float] = {}
+        detected_files: list[Path] = []
+        if subject_spec is not None:
+            t0 = time.perf_counter()
+            det = _detect_subject(reader, subject_spec, cfg, detector, models_dir, quiet, say)
+            timings["detect"] = time.perf_counter() - t0
+            det.save(out_dir.path / SEGMENT_DETECTIONS_NAME)
+            detected_files.append(out_dir.file(SEGMENT_DETECTIONS_NAME))
+            detections = out_dir.path / SEGMENT_DETECTIONS_NAME
         prob = det.segmentation if det is not None else None
         given = None
         tmpl = None
@@ -290,7 +347,7 @@ def run_segment(
         run_stages(state, [SilhouetteStage()], overlay=False)
         result = state.silhouettes
         assert result is not None  # run_stages checks the stage's products
-        files = list(state.files)
+        files = detected_files + list(state.files)
         iou = None
         if gt is not None:
             iou = mask_iou(result.masks, gt)

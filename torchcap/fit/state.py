@@ -28,6 +28,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import Config
 from torchcap.detect.result import DetectionResult
+from torchcap.detect.subject import SubjectSpec
 from torchcap.fit.outdir import OutputDir
 from torchcap.media.reader import FrameReader
 from torchcap.pose.estimate import MotionEstimate
@@ -65,6 +66,7 @@ class FitState:
         quiet: No progress bars.
         segmenter: The silhouette stage's segmenter.
         detector: Detector spec file (``None``: BlazePose).
+        subject: ``--subject``.
         models_dir: Folder of installed models.
         fps: Frame rate (the detections' once they exist).
         template: The actor template (``None`` until the pose stage sizes the
@@ -94,6 +96,7 @@ class FitState:
     quiet: bool = False
     segmenter: str = "torchcap"
     detector: str | None = None
+    subject: SubjectSpec = field(default_factory=SubjectSpec)
     models_dir: str | None = None
     fps: float = 0.0
     template: Template | None = None
