@@ -132,3 +132,15 @@ def test_options_from_the_config_and_their_checks():
         Config(subject=SubjectConfig(reacquire_after=-1)).validate()
     with pytest.raises(ConfigError, match="subject.turn_every must be a positive integer"):
         SubjectOptions(turn_every=0).check()
+
+
+def test_a_person_back_after_a_gap_continues_their_track_by_colour():
+    frame = np.zeros((120, 300, 3), np.uint8)
+    frame[:] = (0, 0, 200)
+    a0, a1, back = _person(10, 10, 60, 110), _person(12, 10, 62, 110), _person(200, 10, 250, 110)
+    # Sample 0 searches every turn (4 calls), the others upright (1 call), and an empty
+    # upright sample searches every turn again (4 more calls).
+    script = [[a0], [], [], [], [a1]] + [[], [], [], [], []] * 4 + [[back]]
+    tracks = scan_people(_Scripted(script), ((6 * k, frame) for k in range(7)),
+                         SubjectOptions(scan_turn_every=100))
+    assert len(tracks) == 1 and [f for f, _ in tracks[0].detections] == [0, 6, 36]

@@ -54,7 +54,11 @@ LINK_APPEARANCE = 0.6
 """... with torso colours at most this far apart (Bhattacharyya distance)."""
 
 LINK_GAP = 3
-"""A track not continued for this many samples ends."""
+"""A track not continued for this many samples ends ..."""
+
+REJOIN_APPEARANCE = 0.4
+"""... but a person whose torso colours lie this near its last ones continues it wherever
+they are (the subject left the frame and came back)."""
 
 
 @dataclass(frozen=True)
@@ -298,8 +302,21 @@ def scan_people(detector: PersonDetector, samples: Iterable[tuple[int, np.ndarra
             used_tracks.add(ti)
             taken.add(di)
         for di, d in enumerate(people):
-            if di not in taken:
-                tracks.append(Track([(i, d)], [hists[di]]))
+            if di in taken:
+                continue
+            h = hists[di]
+            ended = [(appearance_distance(prev, h), ti) for ti, t in enumerate(tracks)
+                     if ti not in used_tracks and k - last_sample[ti] > LINK_GAP
+                     and h is not None and (prev := t.last_histogram()) is not None]
+            ended = [(dist, ti) for dist, ti in ended if dist <= REJOIN_APPEARANCE]
+            if ended:
+                ti = min(ended)[1]
+                tracks[ti].detections.append((i, d))
+                tracks[ti].histograms.append(h)
+                last_sample[ti] = k
+                used_tracks.add(ti)
+            else:
+                tracks.append(Track([(i, d)], [h]))
                 last_sample.append(k)
     return tracks
 
