@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from torchcap.detect.evaluate import (
@@ -7,6 +8,7 @@ from torchcap.detect.evaluate import (
     scale_aligned_errors,
     swap_margins,
 )
+from torchcap.errors import ShapeError
 from torchcap.rig.joints import JOINT_INDEX
 
 
@@ -44,3 +46,23 @@ def test_axis_turns():
     pts[:, 0] = [[1, 0, 0], [1, 0, 0.1], [-1, 0, 0]]
     t = axis_turns(pts, 0, 1)
     assert t[0] < 10 and t[1] > 170
+
+
+def test_follow_scores_count_subject_and_bystander_frames():
+    from torchcap.detect.evaluate import follow_scores, limb_errors
+
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(100, 200, (5, 16, 2))
+    other = gt + 300.0
+    pred = gt + 2.0
+    pred[1] = other[1] + 1.0  # frame 1 follows the bystander
+    pred[3] = np.nan  # frame 3 lost
+    valid = np.array([True, True, True, False, True])
+    pred[4] = gt[4] + 30.0  # too far off (height 100 -> 10 px)
+    s = follow_scores(pred, valid, gt, np.full(5, 100.0), visible=np.array([1, 1, 1, 1, 0], bool),
+                      others2d=other[None])
+    assert s["frames"] == 4 and s["tracked"] == 0.75 and s["on_subject"] == 0.5
+    assert s["on_bystander"] == 1
+    np.testing.assert_allclose(limb_errors(pred[:1], gt[:1]), [2.0 * np.sqrt(2)])
+    with pytest.raises(ShapeError, match=r"\(N, 16, 2\)"):
+        limb_errors(pred[:, :3], gt[:, :3])

@@ -122,3 +122,63 @@ def axis_turns(points3d: np.ndarray, left: int, right: int) -> np.ndarray:
     ax /= np.maximum(np.linalg.norm(ax, axis=1, keepdims=True), 1e-12)
     cos = np.clip((ax[1:] * ax[:-1]).sum(axis=1), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+def limb_errors(joints2d: np.ndarray, gt2d: np.ndarray) -> np.ndarray:
+    """``(N,)`` mean 2D distance over the 12 limb joints (pixels; NaN where ``joints2d`` is).
+
+    Args:
+        joints2d: ``(N, 16, 2)`` detected joints.
+        gt2d: ``(N, 16, 2)`` ground truth.
+
+    Raises:
+        ShapeError: If the shapes differ or are not ``(N, 16, 2)``.
+    """
+    if joints2d.shape != gt2d.shape or joints2d.ndim != 3 or joints2d.shape[1:] != (16, 2):
+        raise ShapeError(f"joints2d and gt2d must both have shape (N, 16, 2), got "
+                         f"{joints2d.shape} and {gt2d.shape}")
+    idx = [JOINT_INDEX[j] for j in LIMB_JOINTS]
+    return np.linalg.norm(joints2d[:, idx] - gt2d[:, idx], axis=-1).mean(axis=1)
+
+
+def follow_scores(joints2d: np.ndarray, valid: np.ndarray, gt2d: np.ndarray,
+                  height_px: np.ndarray, visible: np.ndarray | None = None,
+                  others2d: np.ndarray | None = None, tolerance: float = 0.1
+                  ) -> dict[str, float]:
+    """How well a track follows its subject among other people (synthetic ground truth).
+
+    A frame is *on the subject* when it is valid and the mean limb-joint error is at
+    most ``tolerance`` times the subject's height in pixels there. It is *on a
+    bystander* when it is valid and its joints lie nearer (mean limb distance) to one
+    of ``others2d`` than to the subject.
+
+    Args:
+        joints2d: ``(N, 16, 2)`` tracked joints, pixels (NaN where not valid).
+        valid: ``(N,)`` bool.
+        gt2d: ``(N, 16, 2)`` the subject's true joints.
+        height_px: ``(N,)`` the subject's height in pixels per frame.
+        visible: ``(N,)`` bool: the frames that count (default all), e.g. where at
+            least half of the subject is visible.
+        others2d: ``(B, N, 16, 2)`` other people's true joints, or ``None``.
+        tolerance: Fraction of the height.
+
+    Returns:
+        ``frames`` (counted), ``tracked`` (valid share of them), ``on_subject`` (share on the
+        subject), ``error_px`` (mean limb error over the valid counted frames),
+        ``on_bystander`` (frames on a bystander, over all frames).
+    """
+    n = joints2d.shape[0]
+    valid = np.asarray(valid, dtype=bool)
+    err = limb_errors(joints2d, gt2d)
+    counted = np.ones(n, bool) if visible is None else np.asarray(visible, dtype=bool)
+    on = valid & (err <= tolerance * np.asarray(height_px, dtype=np.float64))
+    on_bystander = 0
+    if others2d is not None and len(others2d):
+        near = np.stack([limb_errors(joints2d, o) for o in others2d]).min(axis=0)
+        on_bystander = int(np.count_nonzero(valid & (near < err)))
+    k = max(int(counted.sum()), 1)
+    good = valid & counted
+    return {"frames": float(counted.sum()), "tracked": float(good.sum() / k),
+            "on_subject": float((on & counted).sum() / k),
+            "error_px": float(err[good].mean()) if good.any() else float("nan"),
+            "on_bystander": float(on_bystander)}
