@@ -79,6 +79,8 @@ def _run_mode(det, mode: str, kind: str, path: Path):
     t0 = time.perf_counter()
     if mode == "tracked":
         res = det.run(frames, timer=timer)
+    elif mode == "earlier":
+        res = earlier_rule(det).run(frames, timer=timer)
     elif mode == "tracked_thread":
         res = det.run(frames, timer=timer, background_decode=True)
     elif mode == "baseline":
@@ -90,6 +92,127 @@ def _run_mode(det, mode: str, kind: str, path: Path):
     row: dict[str, object] = {k: timer.ms_per(k, n) for k in STAGES}
     row["end_to_end"] = 1000.0 * wall / n
     return row, res
+
+
+def earlier_rule(det):
+    """``det`` tracking by the rule before subject following (the baseline of issue 18).
+
+    The largest person on the first detection; on a lost track, the person nearest
+    to where the tracked one was last seen; the upright detector only; no identity
+    checks and no detector runs while tracking.
+    """
+    from torchcap.detect import JointDetector, PoseTracker
+
+    class EarlierTracker(PoseTracker):
+        def _check(self, frame, i, pose):  # type: ignore[no-untyped-def]
+            return pose
+
+        def _search(self, frame, i, failed=None):  # type: ignore[no-untyped-def]
+            roi = self.detect_roi(frame)
+            if roi is None:
+                return failed if failed is not None else self.nobody()
+            pose = self._landmarks(frame, roi, True)
+            if failed is not None and not pose.valid and failed.score >= pose.score:
+                return failed
+            return pose
+
+    class EarlierDetector(JointDetector):
+        def choose(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            return None
+
+        def tracker(self, person=None, timer=None, subject=None,  # type: ignore[no-untyped-def]
+                    options=None):
+            return EarlierTracker(self.regressor, self.person_detector, person=person,
+                                  timer=timer)
+
+    return EarlierDetector(det.spec, det.regressor, det.person_detector, det.mapping)
+
+
+SUBJECT_CLIPS = (
+    ("CMU walk (131_01), 3 bystanders", dict(bvh="cmu_131_01_walk.bvh", bystanders=3, seed=0)),
+    ("jumping jacks, 3 bystanders", dict(motion="jumping_jack", bystanders=3, seed=1)),
+    ("handstand", dict(motion="handstand", seed=2)),
+    ("cartwheel", dict(motion="cartwheel", seed=3)),
+)
+"""Synthetic clips of the subject-following rows (150 frames each, 854x480)."""
+
+
+def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
+    """Subject following on synthetic clips: torchcap's tracker and the earlier rule."""
+    import tempfile
+
+    from torchcap.detect.evaluate import follow_scores
+    from torchcap.media import VideoFrames
+    from torchcap.paths import shared_data_dir
+    from torchcap.rig.template import Template
+    from torchcap.synth.sequence import SynthOptions, synthesize
+    from torchcap.timing import StageTimer
+
+    rows: list[dict[str, object]] = []
+    bvh_dir = shared_data_dir() / "bvh"
+    with tempfile.TemporaryDirectory(prefix="torchcap-bench-subject-") as tmp:
+        for label, kw in SUBJECT_CLIPS:
+            opts = dict(kw)
+            if "bvh" in opts:
+                path = bvh_dir / str(opts["bvh"])
+                if not path.exists():
+                    rows.append({"clip": label, "skipped": f"{path} absent"})
+                    continue
+                opts["bvh"] = str(path)
+            out = Path(tmp) / label.split()[0].lower()
+            t0 = time.perf_counter()
+            synthesize(out, options=SynthOptions(frames=frames, cloth="none", **opts))
+            synth_s = time.perf_counter() - t0
+            with np.load(out / "gt.npz") as z:
+                gt = {k: z[k] for k in z.files}
+            tmpl = Template.load(out / "template.npz")
+            verts = tmpl.vertices.detach().numpy()
+            height_m = float(np.ptp(verts[:, 1]))
+            fx = float(gt["K"][0, 0])
+            height_px = height_m * fx / gt["joints3d"][:, 0, 2]
+            visible = gt.get("visible_fraction", np.ones(len(height_px))) >= 0.5
+            others = gt.get("bystander_joints2d")
+            for name, detector in (("torchcap", det), ("earlier rule", earlier_rule(det))):
+                timer = StageTimer()
+                t0 = time.perf_counter()
+                res = detector.run(VideoFrames(out / "video.mp4"), timer=timer)
+                wall = time.perf_counter() - t0
+                sc = follow_scores(res.joints2d.astype(np.float64), res.valid, gt["joints2d"],
+                                   height_px, visible, others)
+                reasons = res.reasons()
+                row = {"clip": label, "tracker": name, **sc,
+                       "ms": 1000.0 * wall / res.num_frames, "synth_s": synth_s,
+                       "half_visible": int(visible.sum()), "n": res.num_frames,
+                       "flagged": {r: int((reasons == r).sum()) for r in
+                                   ("not_found", "occluded", "rejected_identity")},
+                       "detector_calls": timer.count("detector")}
+                rows.append(row)
+                print(f"{label:36s} {name:13s} on subject {100 * sc['on_subject']:6.2f} % "
+                      f"tracked {100 * sc['tracked']:6.2f} % on bystander "
+                      f"{sc['on_bystander']:.0f} err {sc['error_px']:6.2f} px "
+                      f"{row['ms']:6.2f} ms/frame", flush=True)
+    return rows
+
+
+def _subject_table(rows: list[dict[str, object]]) -> str:
+    lines = ["| synthetic clip, 150 frames 854x480 | tracker | frames counted (subject >= half "
+             "visible) | tracked | on the subject (limb joints within 10 % of its height) | "
+             "frames on a bystander | 2D error, limb joints (px) | frames flagged "
+             "(not found / occluded / rejected) | person-detector runs | ms/frame |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "skipped" in r:
+            lines.append(f"| {r['clip']} | skipped: {r['skipped']} | | | | | | | | |")
+            continue
+        fl = r["flagged"]
+        assert isinstance(fl, dict)
+        lines.append(
+            f"| {r['clip']} | {r['tracker']} | {r['half_visible']} / {r['n']} | "
+            f"{100 * float(r['tracked']):.2f} % | **{100 * float(r['on_subject']):.2f} %** | "
+            f"{float(r['on_bystander']):.0f} | {_f(r['error_px'])} | {fl['not_found']} / "
+            f"{fl['occluded']} / {fl['rejected_identity']} | {r['detector_calls']} | "
+            f"{_f(r['ms'])} |")
+    return "\n".join(lines)
 
 
 def _deviation(res, ref) -> float:
@@ -104,7 +227,9 @@ def _deviation(res, ref) -> float:
     return float(d.mean())
 
 
-MODES = (("tracked", "tracked (torchcap)"), ("tracked_thread", "tracked, decode thread"),
+MODES = (("tracked", "tracked (torchcap)"),
+         ("earlier", "tracked, earlier rule: no subject scan, no identity, upright only"),
+         ("tracked_thread", "tracked, decode thread"),
          ("baseline", "baseline: whole frame, detector every frame"),
          ("independent", "no tracking, detected ROI, batch 4"))
 
@@ -302,11 +427,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    parser.add_argument("--skip-subject", action="store_true",
+                        help="skip the synthetic subject-following clips")
     args = parser.parse_args()
     from torchcap.detect import JointDetector
 
     det = JointDetector.from_spec(None, log=lambda m: print(m, file=sys.stderr))
     busy0, own0, wall0 = _cpu_busy_seconds(), _own_cpu_seconds(), time.perf_counter()
+    subject_rows = [] if args.skip_subject else bench_subject(det)
     rows = bench_speed(det, args.repeats)
     acc = bench_accuracy(det)
     batches = bench_batches(det)
@@ -315,7 +443,8 @@ def main() -> int:
     others = (_cpu_busy_seconds() - busy0) - (_own_cpu_seconds() - own0)
     share = others / wall if wall > 0 else float("nan")  # cores' worth used by other processes
     shared = share > 0.1
-    command = f"python tools/bench_detect.py --repeats {args.repeats}"
+    command = f"python tools/bench_detect.py --repeats {args.repeats}" + (
+        " --skip-subject" if args.skip_subject else "")
     header = (
         f"Machine: {_machine()}.  \nCommand: `{command}`, {datetime.date.today()}.  \n"
         f"Other processes used {max(others, 0.0):.0f} CPU-seconds during the {wall:.0f} s run "
@@ -337,6 +466,12 @@ def main() -> int:
     )
     text = (f"{header}\n\n{_speed_table(rows)}\n\n{batch_text}\n\nAccuracy (same run):\n\n"
             f"{_accuracy_text(acc)}")
+    if subject_rows:
+        text += ("\n\nFollowing the subject (same run; `torchcap synth` clips, cloth none, the "
+                 "subject's ground truth against each tracker; \"on a bystander\": valid frames "
+                 "whose limb joints lie nearer a bystander's ground truth than the subject's; "
+                 "targets: >= 97 % on the subject with bystanders, no frame on a bystander, "
+                 ">= 95 % tracked when inverted):\n\n" + _subject_table(subject_rows))
     print()
     print(text)
     if args.write:
