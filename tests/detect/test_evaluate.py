@@ -66,3 +66,17 @@ def test_follow_scores_count_subject_and_bystander_frames():
     np.testing.assert_allclose(limb_errors(pred[:1], gt[:1]), [2.0 * np.sqrt(2)])
     with pytest.raises(ShapeError, match=r"\(N, 16, 2\)"):
         limb_errors(pred[:, :3], gt[:, :3])
+
+
+def test_swap_invariant_limb_errors():
+    from torchcap.detect.evaluate import LIMB_PAIRS, limb_errors
+
+    rng = np.random.default_rng(3)
+    gt = rng.uniform(0, 100, (2, 16, 2))
+    pred = gt.copy()
+    for a, b in LIMB_PAIRS:
+        pred[1, JOINT_INDEX[a]], pred[1, JOINT_INDEX[b]] = gt[1, JOINT_INDEX[b]], \
+            gt[1, JOINT_INDEX[a]]
+    plain = limb_errors(pred, gt)
+    assert plain[0] == 0.0 and plain[1] > 1.0
+    np.testing.assert_allclose(limb_errors(pred, gt, swap_invariant=True), [0.0, 0.0])

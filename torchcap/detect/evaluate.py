@@ -124,12 +124,16 @@ def axis_turns(points3d: np.ndarray, left: int, right: int) -> np.ndarray:
     return np.degrees(np.arccos(cos))
 
 
-def limb_errors(joints2d: np.ndarray, gt2d: np.ndarray) -> np.ndarray:
+def limb_errors(joints2d: np.ndarray, gt2d: np.ndarray, *, swap_invariant: bool = False
+                ) -> np.ndarray:
     """``(N,)`` mean 2D distance over the 12 limb joints (pixels; NaN where ``joints2d`` is).
 
     Args:
         joints2d: ``(N, 16, 2)`` detected joints.
         gt2d: ``(N, 16, 2)`` ground truth.
+        swap_invariant: Per frame, the smaller of the errors of the joints as labelled and
+            with every left/right pair exchanged (a detector's left/right swap, which the
+            pose stage relabels, is then no error).
 
     Raises:
         ShapeError: If the shapes differ or are not ``(N, 16, 2)``.
@@ -138,7 +142,13 @@ def limb_errors(joints2d: np.ndarray, gt2d: np.ndarray) -> np.ndarray:
         raise ShapeError(f"joints2d and gt2d must both have shape (N, 16, 2), got "
                          f"{joints2d.shape} and {gt2d.shape}")
     idx = [JOINT_INDEX[j] for j in LIMB_JOINTS]
-    return np.linalg.norm(joints2d[:, idx] - gt2d[:, idx], axis=-1).mean(axis=1)
+    err = np.linalg.norm(joints2d[:, idx] - gt2d[:, idx], axis=-1).mean(axis=1)
+    if not swap_invariant:
+        return err
+    mirror = [JOINT_INDEX[b if j == a else a] for j in LIMB_JOINTS for a, b in LIMB_PAIRS
+              if j in (a, b)]
+    swapped = np.linalg.norm(joints2d[:, mirror] - gt2d[:, idx], axis=-1).mean(axis=1)
+    return np.fmin(err, swapped)
 
 
 def follow_scores(joints2d: np.ndarray, valid: np.ndarray, gt2d: np.ndarray,
@@ -150,7 +160,8 @@ def follow_scores(joints2d: np.ndarray, valid: np.ndarray, gt2d: np.ndarray,
     A frame is *on the subject* when it is valid and the mean limb-joint error is at
     most ``tolerance`` times the subject's height in pixels there. It is *on a
     bystander* when it is valid and its joints lie nearer (mean limb distance) to one
-    of ``others2d`` than to the subject.
+    of ``others2d`` than to the subject. Distances are left/right-swap invariant
+    (:func:`limb_errors`): a swap mislabels limbs, it does not follow someone else.
 
     Args:
         joints2d: ``(N, 16, 2)`` tracked joints, pixels (NaN where not valid).
@@ -164,17 +175,18 @@ def follow_scores(joints2d: np.ndarray, valid: np.ndarray, gt2d: np.ndarray,
 
     Returns:
         ``frames`` (counted), ``tracked`` (valid share of them), ``on_subject`` (share on the
-        subject), ``error_px`` (mean limb error over the valid counted frames),
+        subject), ``error_px`` (mean swap-invariant limb error over the valid counted frames),
         ``on_bystander`` (frames on a bystander, over all frames).
     """
     n = joints2d.shape[0]
     valid = np.asarray(valid, dtype=bool)
-    err = limb_errors(joints2d, gt2d)
+    err = limb_errors(joints2d, gt2d, swap_invariant=True)
     counted = np.ones(n, bool) if visible is None else np.asarray(visible, dtype=bool)
     on = valid & (err <= tolerance * np.asarray(height_px, dtype=np.float64))
     on_bystander = 0
     if others2d is not None and len(others2d):
-        near = np.stack([limb_errors(joints2d, o) for o in others2d]).min(axis=0)
+        near = np.stack([limb_errors(joints2d, o, swap_invariant=True)
+                         for o in others2d]).min(axis=0)
         on_bystander = int(np.count_nonzero(valid & (near < err)))
     k = max(int(counted.sum()), 1)
     good = valid & counted

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torchcap.detect.identity import Identity, torso_histogram, torso_quad
+from torchcap.detect.identity import Identity, appearance_distance, torso_histogram, torso_quad
 from torchcap.detect.people import TURNS, find_people
 from torchcap.detect.person import Detection, PersonDetector, select_person
 from torchcap.detect.regressor import CropLandmarks, JointRegressor, preprocess
@@ -201,6 +201,7 @@ class PoseTracker:
         self._last_check = -(10 ** 9)
         self._crossing = False
         self._fresh: np.ndarray | None = None  # a clean torso histogram of this frame
+        self._track_model: np.ndarray | None = None  # the tracked torso's colours (landmarks)
         self.identity: Identity | None = None
         c = self.subject
         if c is not None and c.detection is not None and self.detector is not None:
@@ -335,14 +336,45 @@ class PoseTracker:
         pose = self._landmarks(frame, self.detector.roi(chosen, self.aspect), True)
         if failed is not None and not pose.valid and failed.score > pose.score:
             return failed
-        self._fresh = hist
         self._crossing = len(people) > 1
+        if not self._torso_agrees(frame, pose):
+            return pose.invalidated(OCCLUDED)
+        self._fresh = hist
         return pose
 
+    def _torso_agrees(self, frame: np.ndarray, pose: FramePose) -> bool:
+        """Whether a pose's landmark torso looks like the track's (always, without a model).
+
+        A person in front of the subject can take the landmark model's crop: the
+        detection was the subject's, the landmarks are the other person's.
+        """
+        if not pose.valid or self._track_model is None or self.identity is None:
+            return True
+        torso = self._hist(frame, pose=pose)
+        return torso is None or appearance_distance(self._track_model, torso) <= \
+            self.identity.options.max_appearance
+
     def _check(self, frame: np.ndarray, i: int, pose: FramePose) -> FramePose:
-        """While tracking: look for other people; during a crossing, confirm the identity."""
+        """While tracking: watch the torso colours, look for other people, confirm identity.
+
+        Every frame compares the tracked torso's colours with the track's own model
+        (landmark torsos, learnt on clean frames). The person detector runs every
+        ``check_every`` frames, every frame while another person overlaps the subject, and
+        at once when the torso colours jump. Then the tracked person must pass the
+        subject's appearance check (detector torsos); if not, the tracker takes a near
+        person who does, or flags the frame ``occluded``.
+        """
         o = self.options
-        if self.detector is None or (not self._crossing and i - self._last_check < o.check_every):
+        ident = self.identity
+        if self.detector is None or ident is None:
+            return pose
+        torso = self._hist(frame, pose=pose)
+        track = self._track_model
+        jumped = track is not None and torso is not None and \
+            appearance_distance(track, torso) > ident.options.max_appearance
+        due = i - self._last_check >= o.check_every
+        if not (self._crossing or jumped or due):
+            self._learn_track(torso)
             return pose
         self._last_check = i
         box = _points_box(pose, self.spec.num_keypoints)
@@ -360,23 +392,38 @@ class PoseTracker:
         overlap = box_iou(box, np.array([d.extent for d in others])) if others else np.zeros(0)
         crossing = [d for d, v in zip(others, overlap, strict=True) if v > CROSS_IOU]
         self._crossing = bool(crossing)
-        own_hist = self._hist(frame, own) if own is not None else self._hist(frame, pose=pose)
-        ident = self.identity
-        if own is not None and (not crossing or ident is None or ident.distance(own_hist)
-                                <= CLEAN_APPEARANCE * ident.options.max_appearance):
+        own_hist = self._hist(frame, own) if own is not None else None
+        own_ok = ident.looks_like(own_hist) if own is not None else not jumped
+        if own is not None and not crossing and not jumped and ident.distance(own_hist) <= \
+                CLEAN_APPEARANCE * ident.options.max_appearance:
             self._fresh = own_hist
-        if not crossing or ident is None or ident.looks_like(own_hist):
+        if own_ok:
+            if not crossing and not jumped:
+                self._learn_track(torso)
             return pose
-        # The tracked person does not look like the subject while someone else is near:
-        # take the subject back from the others, or flag the frame.
-        fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in crossing)
+        # The tracked person does not look like the subject: take the subject back from
+        # the people near, or flag the frame.
+        fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in others)
                 if ident.looks_like(h) and ident.near(self._center(d), i)]
         if not fits:
             return pose.invalidated(OCCLUDED)
         assert self.detector is not None
         best = min(fits, key=lambda t: t[0])[1]
         switched = self._landmarks(frame, self.detector.roi(best, self.aspect), True)
-        return switched if switched.valid else pose.invalidated(OCCLUDED)
+        if switched.valid and self._torso_agrees(frame, switched):
+            return switched
+        return pose.invalidated(OCCLUDED)
+
+    def _learn_track(self, torso: np.ndarray | None) -> None:
+        """Move the track's landmark-torso model towards a clean frame's."""
+        if torso is None:
+            return
+        if self._track_model is None:
+            self._track_model = torso.copy()
+            return
+        a = self.options.identity.appearance_rate
+        m = (1.0 - a) * self._track_model + a * torso
+        self._track_model = (m / max(float(m.sum()), 1e-12)).astype(np.float32)
 
     def _accept(self, frame: np.ndarray, i: int, pose: FramePose) -> None:
         """Follow a valid pose (the next ROI, the identity); drop the ROI otherwise."""
