@@ -42,8 +42,8 @@ def test_unknown_keys_list_valid_ones(tmp_path):
         load_config(overrides=["pose.windw=3"])
     with pytest.raises(
         ConfigError,
-        match=r"unknown config key .posx.; valid keys: camera, subject, pose, silhouette, refine, surface, "
-              r"solver, runtime",
+        match=r"unknown config key .posx.; valid keys: camera, subject, pose, silhouette, refine, "
+              r"surface, solver, runtime",
     ):
         load_config(overrides=["posx.window=3"])
     f = tmp_path / "c.yaml"

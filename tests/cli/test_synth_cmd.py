@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import require_shared
 
@@ -91,3 +92,29 @@ def test_other_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     a_file.write_text("x")
     assert "exists and is not a folder" in _error(
         capsys, ["synth", "--out", str(a_file), "--frames", "1", "--size", "32x32"])
+
+
+def test_bad_bystanders_and_root_rotation(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = str(tmp_path / "o")
+    for n in ("9", "-1"):
+        err = _error(capsys, ["synth", "--out", out, "--bystanders", n])
+        assert f"--bystanders {n} is out of range; use an integer 0..8" in err
+    for text in ("1,2", "a,b,c", "0,nan,0"):
+        err = _error(capsys, ["synth", "--out", out, f"--root-rotation={text}"])
+        assert "--root-rotation must be three finite numbers RX,RY,RZ in degrees" in err
+        assert "e.g. 0,0,180" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_bystanders_and_root_rotation_run(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "crowd"
+    assert main(["synth", "--out", str(out), "--frames", "2", "--size", "64x48", "--quiet",
+                 "--bystanders", "1", "--root-rotation=-10,0,180", "--cloth", "none"]) == 0
+    printed = capsys.readouterr().out
+    assert "cloth none (RMS 0.0 mm), 1 bystander, camera" in printed
+    with np.load(out / "gt.npz") as gt:
+        assert gt["bystander_params"].shape == (1, 2, 33)
+        head, ankle = gt["joints2d"][:, 3, 1], gt["joints2d"][:, 12, 1]
+        assert bool((head > ankle).all())  # upside down

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import colorsys
+
+import numpy as np
 import pytest
 import torch
 
@@ -11,7 +14,13 @@ from torchcap.render.rasterize import rasterize
 from torchcap.render.shading import shade
 from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS
 from torchcap.rig.template import Template
-from torchcap.synth.appearance import clothing_appearance, fabric_texture
+from torchcap.synth.appearance import (
+    bystander_appearance,
+    clothing_appearance,
+    distinct_colors,
+    fabric_texture,
+    region_colors,
+)
 
 
 def test_template_colours_are_kept() -> None:
@@ -55,3 +64,38 @@ def test_shade_texture_needs_texcoords() -> None:
     light = shade(frags, verts, faces, (1.0, 1.0, 1.0))
     m = frags.mask
     torch.testing.assert_close(dark[m], light[m] * 0.5)
+
+
+def _hsv(rgb) -> tuple[float, float, float]:
+    return colorsys.rgb_to_hsv(*(float(c) for c in rgb))
+
+
+def _clearly_different(a, b) -> bool:
+    """Hue 60 degrees apart (both coloured) or value 0.25 apart, or a grey against a colour."""
+    (h1, s1, v1), (h2, s2, v2) = _hsv(a), _hsv(b)
+    hue = min(abs(h1 - h2), 1 - abs(h1 - h2)) >= 1 / 6 and min(s1, s2) >= 0.25
+    return hue or abs(v1 - v2) >= 0.25 or abs(s1 - s2) >= 0.4
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bystander_colours_differ_from_the_subject(seed: int) -> None:
+    t = Template.default()
+    subject = clothing_appearance(t, seed=0)
+    avoid = np.stack(region_colors(t, subject.colors))
+    look = bystander_appearance(t, seed, avoid)
+    bare = Template(t.vertices, t.faces, t.skeleton, t.skin_weights)
+    # the template's own colours are ignored: dressed by region like a colourless template
+    torch.testing.assert_close(look.colors, bystander_appearance(bare, seed, avoid).colors)
+    assert torch.equal(look.texcoords, subject.texcoords)
+    for mine, theirs in zip(region_colors(t, look.colors), avoid, strict=True):
+        assert _clearly_different(mine, theirs)
+        assert distinct_colors(mine, theirs)
+    assert not torch.equal(look.colors, bystander_appearance(t, seed + 10, avoid).colors)
+
+
+def test_distinct_colors() -> None:
+    assert distinct_colors((0.8, 0.2, 0.2), (0.2, 0.8, 0.2))  # hue
+    assert distinct_colors((0.2, 0.2, 0.6), (0.5, 0.5, 0.9))  # value
+    assert distinct_colors((0.5, 0.5, 0.5), (0.9, 0.3, 0.3))  # grey against red
+    assert not distinct_colors((0.5, 0.5, 0.5), (0.55, 0.5, 0.5))
+    assert not distinct_colors((0.8, 0.2, 0.2), (0.85, 0.3, 0.2))

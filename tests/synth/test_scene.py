@@ -43,6 +43,21 @@ def test_transform_params_moves_the_whole_body_rigidly() -> None:
     torch.testing.assert_close(moved, sk(params).joints @ rot.T + t, atol=1e-10, rtol=0)
 
 
+def test_transform_params_keeps_a_spin_continuous() -> None:
+    sk = Skeleton.default(dtype=torch.float64)
+    params = procedural_motion(480, 240.0, "cartwheel", dtype=torch.float64)  # 1.3 turns
+    rot = view_rotation(25.0, 8.0)
+    moved = transform_params(params, rot, torch.tensor([0.0, 0.0, 4.0], dtype=torch.float64))
+    # no 2 pi jumps: the axis-angle moves little per frame, its norm grows past pi
+    assert float(moved[:, 3:6].diff(dim=0).norm(dim=-1).max()) < 0.3
+    assert float(moved[:, 3:6].norm(dim=-1).max()) > 4.0
+    # and the rotations are R @ root
+    torch.testing.assert_close(axis_angle_to_matrix(moved[:, 3:6]),
+                               rot @ axis_angle_to_matrix(params[:, 3:6]), atol=1e-9, rtol=0)
+    torch.testing.assert_close(sk(moved).joints, sk(params).joints @ rot.T + moved[:1, :3]
+                               - params[:1, :3] @ rot.T, atol=1e-9, rtol=0)
+
+
 def test_view_rotation_yaw_and_pitch() -> None:
     ahead = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     assert abs(float((view_rotation(0.0, 0.0) - torch.eye(3, dtype=torch.float64)).abs().max())) \

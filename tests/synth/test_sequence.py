@@ -11,12 +11,13 @@ from helpers import read_video_frames, require_shared
 
 from torchcap.camera.camera import Camera
 from torchcap.cli.main import main
+from torchcap.errors import ConfigError
 from torchcap.io.masks import pack_masks, unpack_masks
 from torchcap.render.rasterize import rasterize
 from torchcap.rig.joints import JOINT_NAMES, PARAM_NAMES
 from torchcap.rig.template import Template
 from torchcap.synth.cloth import cloth_offsets
-from torchcap.synth.sequence import SynthOptions, synthesize
+from torchcap.synth.sequence import SynthOptions, parse_root_rotation, synthesize
 
 SMALL = SynthOptions(frames=6, size=(128, 96), motion="jumping_jack", cloth="loose", seed=7)
 
@@ -156,3 +157,61 @@ def test_eval_scores_synthetic_ground_truth(small: tuple[Path, dict], tmp_path: 
     assert metrics["iou"]["mean"] == pytest.approx(1.0)
     assert metrics["v2v"]["mean"] == pytest.approx(0.0, abs=1e-6)
     assert "mpjpe" in capsys.readouterr().out
+
+
+def _joints2d(out: Path, opts: SynthOptions) -> np.ndarray:
+    synthesize(out, None, opts)
+    with np.load(out / "gt.npz") as gt:
+        return gt["joints2d"]
+
+
+def test_root_rotation_turns_the_motion(tmp_path: Path) -> None:
+    base = dict(frames=3, size=(96, 64), motion="walk", cloth="none", noise=0.0, yaw_deg=0.0,
+                pitch_deg=0.0)
+    upright = _joints2d(tmp_path / "up", SynthOptions(**base))
+    # 180 degrees about the front-back axis: upside down (image y down), still facing us
+    flipped = _joints2d(tmp_path / "flip", SynthOptions(**base, root_rotation_deg=(0, 0, 180)))
+    head, ankles = JOINT_NAMES.index("head"), [JOINT_NAMES.index(n) for n in ("left_ankle",
+                                                                              "right_ankle")]
+    lh, rh = JOINT_NAMES.index("left_hip"), JOINT_NAMES.index("right_hip")
+    assert bool((upright[:, head, 1] < upright[:, ankles, 1].min(1)).all())
+    assert bool((flipped[:, head, 1] > flipped[:, ankles, 1].max(1)).all())
+    # the yaw counts from the front before the turn: 90 degrees about the vertical shows the
+    # actor side-on, the hips one behind the other
+    side = _joints2d(tmp_path / "side", SynthOptions(**base, root_rotation_deg=(0.0, 90.0, 0.0)))
+    hips_up = np.abs(upright[:, lh, 0] - upright[:, rh, 0])
+    assert bool((np.abs(side[:, lh, 0] - side[:, rh, 0]) < 0.2 * hips_up).all())
+    with np.load(tmp_path / "flip" / "gt.npz") as gt:  # inside the image
+        assert bool((gt["joints2d"] > 0).all() and (gt["joints2d"][..., 0] < 96).all())
+
+
+@pytest.mark.parametrize("bad", [(1.0, 2.0), (0.0, float("nan"), 0.0), "0,0,180",
+                                 (0.0, float("inf"), 1.0), (1, 2, True)])
+def test_bad_root_rotation(bad: object) -> None:
+    with pytest.raises(ConfigError, match=r"--root-rotation must be three finite numbers"):
+        SynthOptions(root_rotation_deg=bad).check()  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("text", ["1,2", "a,b,c", "1,2,nan", "", "1,,2"])
+def test_parse_root_rotation_rejects(text: str) -> None:
+    with pytest.raises(ConfigError, match=r"--root-rotation must be three finite numbers RX,RY,RZ"):
+        parse_root_rotation(text)
+    assert parse_root_rotation(" -90, 0,1.5 ") == (-90.0, 0.0, 1.5)
+
+
+@pytest.mark.parametrize("motion", ["handstand", "cartwheel", "floor_spin"])
+def test_turned_motions_in_view_and_on_the_floor(tmp_path: Path, motion: str) -> None:
+    synthesize(tmp_path / motion, None, SynthOptions(frames=8, size=(96, 64), motion=motion,
+                                                     cloth="none", noise=0.0, seed=1))
+    with np.load(tmp_path / motion / "gt.npz") as gt:
+        masks = unpack_masks(gt)
+        j2d, j3d = gt["joints2d"], gt["joints3d"]
+    assert masks.any((1, 2)).all() and not masks[:, :, [0, -1]].any()  # inside the frame
+    head, pelvis = JOINT_NAMES.index("head"), JOINT_NAMES.index("pelvis")
+    if motion == "handstand":  # upside down in the image: the camera stays upright
+        ankle = JOINT_NAMES.index("left_ankle")
+        assert bool((j2d[:, head, 1] > j2d[:, ankle, 1]).all())
+    if motion == "floor_spin":  # lying: the head is hardly higher than the pelvis
+        rise = j3d[:, pelvis, 1] - j3d[:, head, 1]  # camera y is down
+        length = np.linalg.norm(j3d[:, head] - j3d[:, pelvis], axis=-1)
+        assert bool((rise < 0.5 * length).all())

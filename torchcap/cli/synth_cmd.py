@@ -12,6 +12,7 @@ from torchcap.synth.cloth import CLOTH_LEVELS
 def add_synth_parser(sub: Any) -> None:
     """Register ``synth`` on the subcommand action ``sub``."""
     from torchcap.motion.procedural import MOTION_KINDS
+    from torchcap.synth.bystanders import MAX_BYSTANDERS
     from torchcap.synth.sequence import DEFAULT_FOV_DEG, DEFAULT_FPS, DEFAULT_NOISE
 
     parser = sub.add_parser(
@@ -53,6 +54,15 @@ def add_synth_parser(sub: Any) -> None:
                         help="viewing yaw from the actor's front (default: drawn from the seed)")
     parser.add_argument("--pitch", type=float, metavar="DEG",
                         help="downward camera pitch (default: drawn from the seed)")
+    parser.add_argument("--root-rotation", metavar="RX,RY,RZ",
+                        help="turn the whole motion by this axis-angle vector in degrees, body "
+                        "frame (x the actor's left, y down, z back), before the camera is placed; "
+                        "e.g. 0,0,180 upside down (--yaw still counts from the actor's front "
+                        "before the turn; write --root-rotation=-90,0,0 for a leading minus)")
+    parser.add_argument("--bystanders", type=int, default=0, metavar="N",
+                        help=f"other people (0..{MAX_BYSTANDERS}, default 0) walking past, in "
+                        "front of and behind the subject, in other colours; the masks are then "
+                        "the subject's visible pixels")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=_synth)
 
@@ -60,13 +70,21 @@ def add_synth_parser(sub: Any) -> None:
 def _synth(args: argparse.Namespace) -> int:
     from torchcap.progress import Progress
     from torchcap.rig.template import Template
-    from torchcap.synth.sequence import SynthOptions, parse_size, synthesize
+    from torchcap.synth.sequence import (
+        SynthOptions,
+        parse_root_rotation,
+        parse_size,
+        synthesize,
+    )
 
     options = SynthOptions(
         bvh=args.bvh, bvh_map=args.bvh_map, motion=args.motion, frames=args.frames,
         fps=args.fps, size=parse_size(args.size), cloth=args.cloth,
         background=args.background, seed=args.seed, fov_deg=args.fov, noise=args.noise,
-        motion_blur=args.motion_blur, yaw_deg=args.yaw, pitch_deg=args.pitch)
+        motion_blur=args.motion_blur, yaw_deg=args.yaw, pitch_deg=args.pitch,
+        root_rotation_deg=(None if args.root_rotation is None
+                           else parse_root_rotation(args.root_rotation)),
+        bystanders=args.bystanders)
     options.check()
     template = Template.load(args.template) if args.template else None
     bar: Progress | None = None
@@ -81,9 +99,11 @@ def _synth(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.close()
     t = summary["timings"]
+    crowd = summary["bystanders"]
+    people = f", {crowd} bystander{'s' if crowd > 1 else ''}" if crowd else ""
     print(f"{summary['out_dir']}: {summary['num_frames']} frames {summary['size'][0]}x"
           f"{summary['size'][1]} at {summary['fps']:g} fps, motion {summary['motion']}, cloth "
-          f"{summary['cloth']} (RMS {summary['cloth_rms_mm']:.1f} mm), camera "
+          f"{summary['cloth']} (RMS {summary['cloth_rms_mm']:.1f} mm){people}, camera "
           f"{summary['distance_m']:.2f} m away; {1000 * t['render_per_frame']:.0f} ms per frame, "
           f"{t['total']:.1f} s in all", file=sys.stdout)
     return 0

@@ -26,6 +26,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.errors import InputFileError
 from torchcap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from torchcap.motion.retarget import unwrap_axis_angle
 
 MIN_DISTANCE_M = 2.5
 """Nearest the subject's centre may come to the camera, metres."""
@@ -74,12 +75,17 @@ def view_rotation(yaw_deg: float, pitch_deg: float, dtype: torch.dtype = torch.f
 
 def transform_params(params: torch.Tensor, rotation: torch.Tensor,
                      translation: torch.Tensor) -> torch.Tensor:
-    """Pose parameters ``(N, 33)`` after a rigid motion ``p -> R p + t`` of the whole body."""
+    """Pose parameters ``(N, 33)`` after a rigid motion ``p -> R p + t`` of the whole body.
+
+    The root rotations come out as a continuous axis-angle sequence
+    (:func:`~torchcap.motion.retarget.unwrap_axis_angle`: no 2 pi jumps from frame
+    to frame, so a norm may exceed pi).
+    """
     out = params.clone()
     r = rotation.to(params)
     root = axis_angle_to_matrix(params[:, 3:6])
     out[:, 0:3] = params[:, 0:3] @ r.T + translation.to(params)
-    out[:, 3:6] = matrix_to_axis_angle(r @ root)
+    out[:, 3:6] = unwrap_axis_angle(matrix_to_axis_angle(r @ root))
     return out
 
 
