@@ -70,9 +70,9 @@ OWN_DISTANCE = 0.25
 """A detection whose ROI centre lies within this many ROI sizes of the tracked one is the
 tracked person (the nearest such)."""
 
-CLEAN_APPEARANCE = 0.7
-"""During a crossing the subject's model learns only from frames this much (a fraction of
-``max_appearance``) nearer to it."""
+CLEAN_APPEARANCE = 0.5
+"""The subject's models learn only from frames this much (a fraction of ``max_appearance``)
+nearer to them."""
 
 CROSS_IOU = 0.05
 """Another person overlapping the tracked landmarks' box by more than this is crossing."""
@@ -397,10 +397,17 @@ class PoseTracker:
         if own is not None and not crossing and not jumped and ident.distance(own_hist) <= \
                 CLEAN_APPEARANCE * ident.options.max_appearance:
             self._fresh = own_hist
-        if own_ok:
-            if not crossing and not jumped:
+        if own_ok and not jumped:
+            if not crossing:
                 self._learn_track(torso)
             return pose
+        if own_ok and own is not None:
+            # The subject's own detection is here but the tracked torso changed colour: the
+            # landmarks may have slid onto someone in front. Crop afresh from the detection.
+            again = self._landmarks(frame, self.detector.roi(own, self.aspect), True)
+            if again.valid and self._torso_agrees(frame, again):
+                return again
+            return pose.invalidated(OCCLUDED)
         # The tracked person does not look like the subject: take the subject back from
         # the people near, or flag the frame.
         fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in others)
@@ -415,11 +422,18 @@ class PoseTracker:
         return pose.invalidated(OCCLUDED)
 
     def _learn_track(self, torso: np.ndarray | None) -> None:
-        """Move the track's landmark-torso model towards a clean frame's."""
+        """Move the track's landmark-torso model towards a clean frame's.
+
+        Only frames well within the appearance check teach it (:data:`CLEAN_APPEARANCE`),
+        so that a person sliding in front cannot drag the model over frame by frame.
+        """
         if torso is None:
             return
         if self._track_model is None:
             self._track_model = torso.copy()
+            return
+        if appearance_distance(self._track_model, torso) > \
+                CLEAN_APPEARANCE * self.options.identity.max_appearance:
             return
         a = self.options.identity.appearance_rate
         m = (1.0 - a) * self._track_model + a * torso
