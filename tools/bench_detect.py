@@ -99,9 +99,11 @@ def earlier_rule(det):
 
     The largest person on the first detection; on a lost track, the person nearest
     to where the tracked one was last seen; the upright detector only; no identity
-    checks and no detector runs while tracking.
+    checks and no detector runs while tracking; the person detector's session spins
+    (as it did).
     """
-    from torchcap.detect import JointDetector, PoseTracker
+    from torchcap.detect import JointDetector, PersonDetector, PoseTracker
+    from torchcap.detect.session import open_session, resolve_model
 
     class EarlierTracker(PoseTracker):
         def _check(self, frame, i, pose):  # type: ignore[no-untyped-def]
@@ -125,7 +127,9 @@ def earlier_rule(det):
             return EarlierTracker(self.regressor, self.person_detector, person=person,
                                   timer=timer)
 
-    return EarlierDetector(det.spec, det.regressor, det.person_detector, det.mapping)
+    spec = det.spec.person_detector
+    spinning = PersonDetector(spec, open_session(resolve_model(spec.model, None), spinning=True))
+    return EarlierDetector(det.spec, det.regressor, spinning, det.mapping)
 
 
 SUBJECT_CLIPS = (

@@ -170,9 +170,9 @@ class PersonDetector:
     def from_spec(cls, spec: PersonDetectorSpec, models_dir: str | os.PathLike[str] | None = None,
                   *, threads: int | None = None,
                   log: Callable[[str], Any] = print) -> PersonDetector:
-        """Open the detector model (installing it on first use)."""
+        """Open the detector model (installing it on first use); its threads do not spin."""
         path = resolve_model(spec.model, models_dir, log=log)
-        return cls(spec, open_session(path, threads))
+        return cls(spec, open_session(path, threads, spinning=False))
 
     def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, Letterbox]:
         """``(1, 3, S, S)`` RGB input in the spec's value range, and its letterbox."""

@@ -53,12 +53,18 @@ def resolve_model(model: str, models_dir: str | os.PathLike[str] | None = None, 
     return Path(ensure_model(model, models_dir, log=log))
 
 
-def open_session(path: str | os.PathLike[str], threads: int | None = None) -> Any:
+def open_session(path: str | os.PathLike[str], threads: int | None = None, *,
+                 spinning: bool = True) -> Any:
     """An onnxruntime CPU session for ``path``.
 
     Args:
         path: The ONNX file.
         threads: Intra-op threads (default: :func:`default_threads`).
+        spinning: Let idle intra-op threads spin, waiting for the next run. Right for a
+            model run back to back (the landmark model); wrong for one run now and then
+            (the person detector): its threads then spin beside the landmark model's and
+            slow it down (on 2 cores, 15 -> 10 ms per landmark run when the detector is
+            passive; BENCHMARKS.md, joint detection).
 
     Returns:
         An ``onnxruntime.InferenceSession``.
@@ -74,6 +80,8 @@ def open_session(path: str | os.PathLike[str], threads: int | None = None) -> An
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     opts.log_severity_level = 3
+    if not spinning:
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), sess_options=opts,
                                     providers=["CPUExecutionProvider"])
