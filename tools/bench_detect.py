@@ -80,6 +80,8 @@ def _run_mode(det, mode: str, kind: str, path: Path):
     if mode == "tracked":
         res = det.run(frames, timer=timer)
     elif mode == "earlier":
+        from torchcap.detect.baseline import earlier_rule
+
         res = earlier_rule(det).run(frames, timer=timer)
     elif mode == "tracked_thread":
         res = det.run(frames, timer=timer, background_decode=True)
@@ -92,44 +94,6 @@ def _run_mode(det, mode: str, kind: str, path: Path):
     row: dict[str, object] = {k: timer.ms_per(k, n) for k in STAGES}
     row["end_to_end"] = 1000.0 * wall / n
     return row, res
-
-
-def earlier_rule(det):
-    """``det`` tracking by the rule before subject following (the baseline of issue 18).
-
-    The largest person on the first detection; on a lost track, the person nearest
-    to where the tracked one was last seen; the upright detector only; no identity
-    checks and no detector runs while tracking; the person detector's session spins
-    (as it did).
-    """
-    from torchcap.detect import JointDetector, PersonDetector, PoseTracker
-    from torchcap.detect.session import open_session, resolve_model
-
-    class EarlierTracker(PoseTracker):
-        def _check(self, frame, i, pose):  # type: ignore[no-untyped-def]
-            return pose
-
-        def _search(self, frame, i, failed=None):  # type: ignore[no-untyped-def]
-            roi = self.detect_roi(frame)
-            if roi is None:
-                return failed if failed is not None else self.nobody()
-            pose = self._landmarks(frame, roi, True)
-            if failed is not None and not pose.valid and failed.score >= pose.score:
-                return failed
-            return pose
-
-    class EarlierDetector(JointDetector):
-        def choose(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-            return None
-
-        def tracker(self, person=None, timer=None, subject=None,  # type: ignore[no-untyped-def]
-                    options=None):
-            return EarlierTracker(self.regressor, self.person_detector, person=person,
-                                  timer=timer)
-
-    spec = det.spec.person_detector
-    spinning = PersonDetector(spec, open_session(resolve_model(spec.model, None), spinning=True))
-    return EarlierDetector(det.spec, det.regressor, spinning, det.mapping)
 
 
 SUBJECT_CLIPS = (
@@ -145,6 +109,7 @@ def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
     """Subject following on synthetic clips: torchcap's tracker and the earlier rule."""
     import tempfile
 
+    from torchcap.detect.baseline import earlier_rule
     from torchcap.detect.evaluate import follow_scores
     from torchcap.media import VideoFrames
     from torchcap.paths import shared_data_dir

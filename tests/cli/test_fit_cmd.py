@@ -119,6 +119,14 @@ def test_fewer_than_two_frames(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "one.mp4 has 1 frame; torchcap fit needs at least 2 frames" in err
 
 
+def test_bad_subject(tmp_path: Path, clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = ["--out", str(tmp_path / "o")]
+    assert "needs four finite numbers" in _error(capsys, ["--video", str(clip), *out,
+                                                          "--subject", "1,2,3"])
+    assert "the box lies outside the" in _error(capsys, ["--video", str(clip), *out,
+                                                         "--subject", "5000,0,10,10"])
+
+
 def test_unknown_set_key(clip: Path, capsys: pytest.CaptureFixture[str]) -> None:
     err = _error(capsys, ["--video", str(clip), "--set", "pose.windw=40"])
     assert "unknown config key 'pose.windw'" in err and "window" in err
@@ -155,6 +163,7 @@ def test_fit_end_to_end_on_synth(tmp_path: Path, real_models: Path,
     assert main(argv) == 0
     cap = capsys.readouterr()
     assert "running the detector" in cap.err and "12 frames 320x240" in cap.out
+    assert "subject: the largest and longest seen of 1 people in the opening scan" in cap.err
     assert "detect [" in cap.err and "pose [" in cap.err and "overlay [" in cap.err
     assert "detections detected" in cap.out and "files: " in cap.out
     # detection keeps the frames for the overlay's pass: one decode of the video

@@ -89,6 +89,10 @@ def test_bad_inputs(tmp_path: Path, shots: tuple[Path, np.ndarray],
     img = ["--images", str(d)]
     assert "pass --motion motion.npz, --detections detections.npz or --model-masks" in _error(
         capsys, [*img, *out])
+    assert "or --subject auto to detect the person first" in _error(capsys, [*img, *out])
+    err = _error(capsys, [*img, *out, "--subject", "auto", "--model-masks", str(d)])
+    assert "--subject picks the person to detect; it cannot change --motion" in err
+    assert "--subject 'x' is not understood" in _error(capsys, [*img, *out, "--subject", "x"])
     two = _mask_folder(tmp_path / "two", truth[:2])
     assert "--model-masks" in (err := _error(capsys, [*img, *out, "--model-masks", str(two)]))
     assert "has 2 frames but" in err and "has 3" in err
@@ -270,6 +274,23 @@ def test_fit_with_the_silhouette_stage(tmp_path: Path,
                  "--out", str(out), "--segmenter", "opencv", "--quiet"]) == 0
     assert "model masks from detections" in capsys.readouterr().out
     assert json.loads((out / "segment.json").read_text())["mean_iou"] > 0.6
+
+    # torchcap segment --subject: it detects the subject itself, then estimates the pose.
+    out2 = tmp_path / "seg2"
+    with np.load(fit / "detections.npz") as z:
+        x, y, w, h = z["subject_box"]
+        assert str(z["subject_rule"]) == "auto" and set(z["reason"]) == {"tracked"}
+    box = f"{x + w / 2 - 5:.0f},{y + h / 2 - 5:.0f},10,10@3"
+    assert main(["segment", "--video", str(syn / "video.mp4"), "--subject", box,
+                 "--intrinsics", str(syn / "camera.json"), "--template",
+                 str(syn / "template.npz"), "--gt-masks", str(syn / "gt.npz"), "--out",
+                 str(out2)]) == 0
+    cap = capsys.readouterr()
+    assert "subject: the person overlapping --subject most of 1 found" in cap.err
+    assert "detections.npz, silhouettes.npz" in cap.out
+    with np.load(out2 / "detections.npz") as z:
+        assert str(z["subject_rule"]) == "box" and int(z["subject_frame"]) == 3
+    assert json.loads((out2 / "segment.json").read_text())["mean_iou"] > 0.6
 
 
 def _interrupt_segmentation(monkeypatch: pytest.MonkeyPatch, at: int, chunk: int) -> list[int]:

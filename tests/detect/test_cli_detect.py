@@ -114,6 +114,10 @@ def test_nobody_in_the_video(tmp_path: Path, tiny_spec: Path, capsys):
         (["--person", "ten,20"], "--person expects X,Y"),
         (["--person", "500,20"], "outside the 96x96 frame"),
         (["--threads", "0"], "--threads must be at least 1"),
+        (["--subject", "1,2"], "--subject '1,2' needs four finite numbers"),
+        (["--subject", "500,20,10,10"], "the box lies outside the 96x96 frame"),
+        (["--subject", "5,5,10,10@99"], "frame 99 is past the clip's 24 frames"),
+        (["--person", "20,20", "--subject", "5,5,10,10"], "give --person or --subject, not both"),
     ],
 )
 def test_bad_options(tiny_spec: Path, dot_video, tmp_path: Path, capsys, extra, match):

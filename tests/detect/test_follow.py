@@ -80,3 +80,47 @@ def test_a_subject_who_leaves_and_returns_is_flagged_and_taken_back(blazepose):
     assert not res.valid[15:35].any() and set(reasons[15:35]) == {"not_found"}
     alone = blazepose.run(Frames(frames[15:40]))
     np.testing.assert_allclose(res.joints2d[36:], alone.joints2d[1:], atol=3.0)
+
+
+def _synth_clip(tmp_path: Path, **kw):  # type: ignore[no-untyped-def]
+    from torchcap.rig.template import Template
+    from torchcap.synth.sequence import SynthOptions, synthesize
+
+    out = tmp_path / "clip"
+    synthesize(out, options=SynthOptions(size=(427, 240), cloth="none", noise=0.0, **kw))
+    with np.load(out / "gt.npz") as z:
+        gt = {k: z[k] for k in z.files}
+    verts = Template.load(out / "template.npz").vertices.detach().numpy()
+    height_px = float(np.ptp(verts[:, 1])) * gt["K"][0, 0] / gt["joints3d"][:, 0, 2]
+    return out / "video.mp4", gt, height_px
+
+
+def test_bystanders_crossing_never_take_the_subject(blazepose, tmp_path: Path):
+    """Two people walk past, one in front: the earlier rule follows them for frames, torchcap
+    flags the frames where the subject is hidden and is never on a bystander."""
+    from torchcap.detect.baseline import earlier_rule
+    from torchcap.detect.evaluate import follow_scores
+
+    video, gt, height = _synth_clip(tmp_path, frames=45, bystanders=2, seed=1)
+    visible = gt["visible_fraction"] >= 0.5
+    assert gt["visible_fraction"].min() < 0.5  # somebody does cross in front
+    res = blazepose.run(VideoFrames(video))
+    new = follow_scores(res.joints2d.astype(np.float64), res.valid, gt["joints2d"], height,
+                        visible, gt["bystander_joints2d"])
+    old_res = earlier_rule(blazepose).run(VideoFrames(video))
+    old = follow_scores(old_res.joints2d.astype(np.float64), old_res.valid, gt["joints2d"],
+                        height, visible, gt["bystander_joints2d"])
+    assert old["on_bystander"] >= 3 and new["on_bystander"] == 0
+    assert new["on_subject"] >= 0.9 and new["on_subject"] > old["on_subject"]
+    reasons = res.reasons()
+    assert "occluded" in set(reasons) and set(reasons[res.valid]) == {"tracked"}
+    assert res.subject_rule == "auto" and res.subject_frame == 0
+
+
+def test_a_handstand_is_tracked(blazepose, tmp_path: Path):
+    from torchcap.detect.evaluate import follow_scores
+
+    video, gt, height = _synth_clip(tmp_path, frames=30, motion="handstand", seed=2)
+    res = blazepose.run(VideoFrames(video))
+    s = follow_scores(res.joints2d.astype(np.float64), res.valid, gt["joints2d"], height)
+    assert s["tracked"] >= 0.95 and s["on_subject"] >= 0.95

@@ -100,10 +100,10 @@ class JointDetector:
             ConfigError: If the box lies outside the frame, past the clip, overlaps nobody,
                 or the source cannot be read ahead for a box.
         """
+        subject.check(frames.width, frames.height, frames.count)
         if self.person_detector is None:
             return None
         o = options or SubjectOptions()
-        subject.check(frames.width, frames.height, frames.count)
         timer = timer if timer is not None else StageTimer()
         with timer.stage("subject_scan"):
             if subject.auto:
