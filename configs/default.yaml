@@ -9,9 +9,10 @@ camera:
 
 subject:                   # choosing and keeping the subject (--subject; stage 2)
   scan_frames: 90          # --subject auto scans this many opening frames ...
-  scan_every: 10           # ... every 10th (the person detector on each)
-  scan_turn_every: 4       # every 4th scan sample also searches the frame turned 90/180/270 deg
-  check_every: 10          # while tracking, look for other people every 10 frames (every frame
+  scan_every: 15           # ... every 15th (the person detector on each)
+  scan_turn_every: 6       # every 6th scan sample also searches the frame turned 90/180/270 deg
+                           # (and every sample where nobody is found upright)
+  check_every: 15          # while tracking, look for other people every 15 frames (every frame
                            # while one overlaps the subject)
   turn_every: 10           # while the subject is lost, search turned frames every 10 frames
                            # (and whenever nobody is found upright)

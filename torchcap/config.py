@@ -143,9 +143,9 @@ class SubjectConfig:
     """Choosing and keeping the subject (``torchcap.detect.subject``, ``.identity``)."""
 
     scan_frames: int = 90
-    scan_every: int = 10
-    scan_turn_every: int = 4
-    check_every: int = 10
+    scan_every: int = 15
+    scan_turn_every: int = 6
+    check_every: int = 15
     turn_every: int = 10
     max_appearance: float = 0.7
     appearance_rate: float = 0.05

@@ -147,9 +147,9 @@ class SubjectOptions:
     """
 
     scan_frames: int = 90
-    scan_every: int = 10
-    scan_turn_every: int = 4
-    check_every: int = 10
+    scan_every: int = 15
+    scan_turn_every: int = 6
+    check_every: int = 15
     turn_every: int = 10
     identity: IdentityOptions = field(default_factory=IdentityOptions)
 
