@@ -102,3 +102,13 @@ def test_a_model_without_a_histogram_takes_the_first_one():
     red = torso_histogram(_solid((0, 0, 200)), QUAD)
     ident.update(red, (1.0, 0.0), 10.0, 1)
     assert ident.distance(red) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_no_velocity_from_a_frame_before_the_model_or_after_a_gap():
+    ident, red = _ident()
+    ident.update(red, (80.0, 100.0), 50.0, 4)  # before the frame the subject was chosen at
+    np.testing.assert_allclose(ident.velocity, [0.0, 0.0])
+    ident.update(red, (90.0, 100.0), 50.0, 5)
+    np.testing.assert_allclose(ident.velocity, [10.0, 0.0])
+    ident.update(red, (200.0, 100.0), 50.0, 12)  # back after 7 frames: no velocity
+    np.testing.assert_allclose(ident.velocity, [0.0, 0.0])

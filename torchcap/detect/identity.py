@@ -228,11 +228,8 @@ class Identity:
                frame: int) -> None:
         """Take an accepted frame: move the model towards its histogram, follow its motion."""
         c = np.asarray(center, dtype=np.float64)
-        k = self.unseen(frame)
-        if 0 < k <= 2:
-            self.velocity = (c - self.center) / k
-        elif k > 2:
-            self.velocity = np.zeros(2)
+        k = int(frame) - self.frame  # < 0 before a subject chosen at a later frame
+        self.velocity = (c - self.center) / k if 0 < k <= 2 else np.zeros(2)
         self.center, self.size, self.frame = c, float(size), int(frame)
         if histogram is not None and self.histogram is None:
             self.histogram = np.asarray(histogram, dtype=np.float32).copy()
