@@ -297,13 +297,27 @@ class PoseTracker:
                 return None if quad is None else torso_histogram(frame, quad)
         return None
 
-    def _people(self, frame: np.ndarray, turned: bool) -> list[Detection]:
+    def _people(self, frame: np.ndarray, turned: bool, merge: bool) -> list[Detection]:
+        """People upright; also turned when ``turned`` or nobody is upright.
+
+        Unmerged (``merge`` False), one person may come as several detections at several
+        turns: an upside-down person found upright has keypoints (and a torso band) in the
+        wrong places, the same person found turned has them right, and the identity
+        check picks.
+        """
         assert self.detector is not None
         with self.timer.stage("detector"):
             people = find_people(self.detector, frame, (0,))
             if not people or turned:
-                people = find_people(self.detector, frame, TURNS)
+                if merge:
+                    return find_people(self.detector, frame, TURNS)
+                people = people + self._turned_people(frame)
         return people
+
+    def _turned_people(self, frame: np.ndarray) -> list[Detection]:
+        """Everybody found at the turns 90, 180 and 270, not merged."""
+        assert self.detector is not None
+        return [d for t in TURNS[1:] for d in find_people(self.detector, frame, (t,))]
 
     def _center(self, det: Detection) -> np.ndarray:
         assert self.detector is not None
@@ -314,7 +328,7 @@ class PoseTracker:
         ident = self.identity
         lost = 0 if ident is None else ident.unseen(i)
         turned = lost > 0 and lost % self.options.turn_every == 0
-        people = self._people(frame, turned)
+        people = self._people(frame, turned, merge=ident is None)
         if not people:
             return failed.invalidated(NOT_FOUND) if failed is not None else \
                 self.nobody(NOT_FOUND)
@@ -325,6 +339,13 @@ class PoseTracker:
         else:
             scored = [(d, self._hist(frame, d)) for d in people]
             ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)]
+            if not ok and not turned and any(d.turn == 0 for d in people):
+                # Only others upright: the subject may be upside down or lying.
+                with self.timer.stage("detector"):
+                    turned_people = self._turned_people(frame)
+                people = people + turned_people
+                scored = [(d, self._hist(frame, d)) for d in turned_people]
+                ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)]
             if not ok:
                 here = ident.predict(i)
                 covered = any(d.contains(here) for d in people)
