@@ -100,6 +100,7 @@ SUBJECT_CLIPS = (
     ("CMU walk (131_01), 3 bystanders", dict(bvh="cmu_131_01_walk.bvh", bystanders=3, seed=0)),
     ("jumping jacks, 3 bystanders", dict(motion="jumping_jack", bystanders=3, seed=1)),
     ("handstand", dict(motion="handstand", seed=2)),
+    ("handstand, 3 bystanders", dict(motion="handstand", bystanders=3, seed=4)),
     ("cartwheel", dict(motion="cartwheel", seed=3)),
 )
 """Synthetic clips of the subject-following rows (150 frames each, 854x480)."""
@@ -128,7 +129,7 @@ def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
                     rows.append({"clip": label, "skipped": f"{path} absent"})
                     continue
                 opts["bvh"] = str(path)
-            out = Path(tmp) / label.split()[0].lower()
+            out = Path(tmp) / f"clip{len(rows)}"
             t0 = time.perf_counter()
             synthesize(out, options=SynthOptions(frames=frames, cloth="none", **opts))
             synth_s = time.perf_counter() - t0
