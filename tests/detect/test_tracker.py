@@ -1,6 +1,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 from detect.tiny import draw_dots
 
 from torchcap.detect import JointDetector
@@ -80,3 +81,16 @@ def test_independent_frames_batch_consistently(tiny_spec: Path, dot_video):
     # Each frame on its own: the whole frame is the ROI (no person detector in this spec).
     err = np.abs(one.keypoints2d[one.valid, :, :2] - centres[one.valid])
     assert err.max() < 3.0
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, np.pi / 2, 2.9, np.pi, -np.pi / 2, -2.5])
+def test_upright_turn_stands_the_body_up(theta):
+    from torchcap.detect.people import turn_points
+    from torchcap.detect.roi import rotation
+    from torchcap.detect.tracker import upright_turn
+
+    c = np.array([50.0, 40.0])
+    head = c + rotation(theta) @ np.array([0.0, -10.0])  # the ROI's up direction
+    a, b = turn_points(np.stack([c, head]), upright_turn(theta), 101, 81)
+    d = b - a
+    assert d[1] < 0 and abs(d[0]) <= abs(d[1])  # within 45 degrees of straight up

@@ -49,6 +49,7 @@ from torchcap.detect.roi import (
     crop,
     crop_to_image,
     full_frame_roi,
+    normalize_angle,
     roi_from_box,
     roi_from_points,
     rotate_xy,
@@ -149,6 +150,15 @@ def frame_pose(out: CropLandmarks, i: int, roi: Roi, min_score: float, rotate_wo
                      roi=roi, segmentation=seg, detected=detected)
     return pose if pose.valid else pose.invalidated()
 
+
+
+def upright_turn(theta: float) -> int:
+    """The quarter turn of the frame (degrees clockwise) that best stands a body up.
+
+    ``theta`` is the body's ROI angle (0 for an upright body).
+    """
+    k = int(round(-normalize_angle(theta) / (math.pi / 2))) % 4
+    return TURNS[k]
 
 
 def _points_box(pose: FramePose, k: int) -> np.ndarray | None:
@@ -402,8 +412,8 @@ class PoseTracker:
         here = self.next_roi(pose)
         if box is None or here is None:
             return pose
-        with self.timer.stage("detector"):
-            people = self.detector(frame)
+        with self.timer.stage("detector"):  # on the frame turned to stand the subject up
+            people = find_people(self.detector, frame, (upright_turn(here.theta),))
         own, near_d = None, OWN_DISTANCE * here.size
         for d in people:
             dist = float(np.linalg.norm(self._center(d) - here.center))
