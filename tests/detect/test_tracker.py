@@ -94,3 +94,23 @@ def test_upright_turn_stands_the_body_up(theta):
     a, b = turn_points(np.stack([c, head]), upright_turn(theta), 101, 81)
     d = b - a
     assert d[1] < 0 and abs(d[0]) <= abs(d[1])  # within 45 degrees of straight up
+
+
+def test_people_seen_not_to_be_the_subject_are_remembered(tiny_spec: Path):
+    from torchcap.detect.identity import Identity, torso_histogram
+
+    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
+
+    def hist(bgr):
+        img = np.zeros((40, 40, 3), np.uint8)
+        img[:] = bgr
+        return torso_histogram(img, quad)
+
+    tracker = _det(tiny_spec).tracker()
+    tracker.identity = Identity(hist((0, 0, 200)), (0.0, 0.0), 10.0, 0)
+    orange = hist((0, 120, 220))  # passes the subject's (red) appearance check ...
+    assert tracker.identity.looks_like(orange) and not tracker._someone_else(orange)
+    tracker._remember([hist((0, 125, 220)), None])  # ... until someone like it was rejected
+    assert tracker._someone_else(orange) and not tracker._someone_else(hist((0, 0, 200)))
+    tracker._remember([hist((k, 0, 0)) for k in range(20, 220, 20)])
+    assert len(tracker._others) == 8  # the latest few

@@ -71,6 +71,12 @@ OWN_DISTANCE = 0.25
 """A detection whose ROI centre lies within this many ROI sizes of the tracked one is the
 tracked person (the nearest such)."""
 
+MAX_OTHERS = 8
+"""Torso histograms of other people the tracker remembers."""
+
+OTHER_MARGIN = 0.1
+"""A person whose colours lie this much nearer a remembered other than the subject is them."""
+
 CLEAN_APPEARANCE = 0.5
 """The subject's models learn only from frames this much (a fraction of ``max_appearance``)
 nearer to them."""
@@ -212,6 +218,7 @@ class PoseTracker:
         self._crossing = False
         self._fresh: np.ndarray | None = None  # a clean torso histogram of this frame
         self._track_model: np.ndarray | None = None  # the tracked torso's colours (landmarks)
+        self._others: list[np.ndarray] = []  # colours of people seen not to be the subject
         self.identity: Identity | None = None
         c = self.subject
         if c is not None and c.detection is not None and self.detector is not None:
@@ -348,14 +355,17 @@ class PoseTracker:
             hist = self._hist(frame, chosen)
         else:
             scored = [(d, self._hist(frame, d)) for d in people]
-            ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)]
+            ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)
+                  and not self._someone_else(h)]
+            self._remember([h for d, h in scored if all(d is not k for k, _ in ok)])
             if not ok and not turned and any(d.turn == 0 for d in people):
                 # Only others upright: the subject may be upside down or lying.
                 with self.timer.stage("detector"):
                     turned_people = self._turned_people(frame)
                 people = people + turned_people
                 scored = [(d, self._hist(frame, d)) for d in turned_people]
-                ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)]
+                ok = [(d, h) for d, h in scored if ident.accepts(h, self._center(d), i)
+                      and not self._someone_else(h)]
             if not ok:
                 here = ident.predict(i)
                 covered = any(d.contains(here) for d in people)
@@ -372,6 +382,20 @@ class PoseTracker:
             return pose.invalidated(OCCLUDED)
         self._fresh = hist
         return pose
+
+    def _remember(self, hists: Sequence[np.ndarray | None]) -> None:
+        """Keep the torso colours of people found not to be the subject (the latest few)."""
+        for h in hists:
+            if h is not None:
+                self._others.append(h)
+        del self._others[:-MAX_OTHERS]
+
+    def _someone_else(self, hist: np.ndarray | None) -> bool:
+        """Whether colours lie clearly nearer one of the people seen not to be the subject."""
+        if hist is None or not self._others or self.identity is None:
+            return False
+        nearest = min(appearance_distance(o, hist) for o in self._others)
+        return nearest + OTHER_MARGIN < self.identity.distance(hist)
 
     def _torso_agrees(self, frame: np.ndarray, pose: FramePose) -> bool:
         """Whether a pose's landmark torso looks like the track's (always, without a model).
@@ -423,6 +447,9 @@ class PoseTracker:
         overlap = box_iou(box, np.array([d.extent for d in others])) if others else np.zeros(0)
         crossing = [d for d, v in zip(others, overlap, strict=True) if v > CROSS_IOU]
         self._crossing = bool(crossing)
+        if self.identity is not None:
+            self._remember([h for d in crossing if not self.identity.looks_like(
+                h := self._hist(frame, d))])
         own_hist = self._hist(frame, own) if own is not None else None
         own_ok = ident.looks_like(own_hist) if own is not None else not jumped
         if own is not None and not crossing and not jumped and ident.distance(own_hist) <= \
@@ -442,7 +469,8 @@ class PoseTracker:
         # The tracked person does not look like the subject: take the subject back from
         # the people near, or flag the frame.
         fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in others)
-                if ident.looks_like(h) and ident.near(self._center(d), i)]
+                if ident.looks_like(h) and ident.near(self._center(d), i)
+                and not self._someone_else(h)]
         if not fits:
             return pose.invalidated(OCCLUDED)
         assert self.detector is not None
