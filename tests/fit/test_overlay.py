@@ -173,3 +173,13 @@ def test_one_frame_pass_rasterises_each_frame_once_for_overlay_and_silhouettes(
     state.files.clear()
     frame_pass(state, [OverlayConsumer(state)], "again")
     assert reader.decodes == 1
+
+
+def test_frame_label_says_why_the_subject_is_missing() -> None:
+    from torchcap.fit.overlay import frame_label
+
+    valid = np.array([True, False, False, False])
+    reasons = np.array(["tracked", "not_found", "occluded", "rejected_identity"])
+    assert [frame_label(i, valid, reasons) for i in range(4)] == [
+        "frame 0", "frame 1  no detection", "frame 2  occluded", "frame 3  rejected identity"]
+    assert frame_label(2, valid) == "frame 2  no detection" and frame_label(2, None) == "frame 2"

@@ -127,10 +127,17 @@ def check_frame(i: int, frame: np.ndarray, camera: Camera) -> None:
                          f"{camera.width}x{camera.height}")
 
 
-def frame_label(i: int, valid: np.ndarray | None) -> str:
-    """The overlay's header of frame ``i``: its index, and ``no detection`` where not valid."""
-    note = "" if valid is None or bool(valid[i]) else "  no detection"
-    return f"frame {i}{note}"
+def frame_label(i: int, valid: np.ndarray | None, reasons: np.ndarray | None = None) -> str:
+    """The overlay's header of frame ``i``: its index, and why the subject is missing.
+
+    ``no detection`` where not valid, or the detections' reason when it is more than
+    that (``occluded``, ``rejected identity``).
+    """
+    if valid is None or bool(valid[i]):
+        return f"frame {i}"
+    reason = str(reasons[i]) if reasons is not None and i < len(reasons) else "not_found"
+    note = "no detection" if reason in ("not_found", "tracked") else reason.replace("_", " ")
+    return f"frame {i}  {note}"
 
 
 def draw_skeleton(frame: np.ndarray, joints2d: np.ndarray, label: str | None = None
@@ -231,6 +238,7 @@ class OverlayConsumer:
         self.path = state.out.claim(OVERLAY_NAME)
         assert state.template is not None
         self.colors = state.template.vertex_colors
+        self._reasons: np.ndarray | None = None  # the detections' per-frame reasons
 
     def open(self, stack: contextlib.ExitStack) -> None:
         """Open the video writer."""
@@ -246,7 +254,11 @@ class OverlayConsumer:
         """Draw frame ``i``."""
         assert view is not None
         check_frame(i, frame, self.state.camera)
-        self.writer.write(draw_view(frame, view, self.colors, frame_label(i, self.state.valid)))
+        det = self.state.detections
+        if self._reasons is None and det is not None:
+            self._reasons = det.reasons()
+        self.writer.write(draw_view(frame, view, self.colors,
+                                    frame_label(i, self.state.valid, self._reasons)))
 
     def finish(self, state: FitState, count: int) -> None:
         """List the file (the writer closes with the pass)."""
