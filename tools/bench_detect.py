@@ -149,12 +149,10 @@ def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
                 wall = time.perf_counter() - t0
                 sc = follow_scores(res.joints2d.astype(np.float64), res.valid, gt["joints2d"],
                                    height_px, visible, others)
-                reasons = res.reasons()
                 row = {"clip": label, "tracker": name, **sc,
                        "ms": 1000.0 * wall / res.num_frames, "synth_s": synth_s,
                        "half_visible": int(visible.sum()), "n": res.num_frames,
-                       "flagged": {r: int((reasons == r).sum()) for r in
-                                   ("not_found", "occluded", "rejected_identity")},
+                       "flagged": res.missing_counts(),
                        "detector_calls": timer.count("detector")}
                 rows.append(row)
                 print(f"{label:36s} {name:13s} on subject {100 * sc['on_subject']:6.2f} % "

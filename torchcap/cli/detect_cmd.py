@@ -131,9 +131,7 @@ def _detect(args: argparse.Namespace) -> int:
               f"{args.out} has valid all False", file=sys.stderr)
         return EXIT_NOBODY
     print(f"{args.out}: {n} frames, person found in {found} ({100.0 * found / n:.1f} %)")
-    reasons = result.reasons()
-    flagged = {r: int((reasons == r).sum()) for r in ("not_found", "occluded",
-                                                       "rejected_identity")}
+    flagged = result.missing_counts()
     if found < n:
         print("  frames without the subject: " + ", ".join(f"{c} {r}" for r, c in
                                                           flagged.items() if c))

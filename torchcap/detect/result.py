@@ -50,7 +50,7 @@ import numpy as np
 from torchcap.atomic import atomic_path
 from torchcap.detect.mapping import JointMapping
 from torchcap.detect.roi import warp_to_image
-from torchcap.detect.tracker import FramePose
+from torchcap.detect.tracker import MISSING, NOT_FOUND, TRACKED, FramePose
 from torchcap.errors import InputFileError
 from torchcap.rig.joints import JOINT_NAMES
 
@@ -116,7 +116,12 @@ class DetectionResult:
         """
         if self.reason is not None:
             return np.asarray(self.reason)
-        return np.where(np.asarray(self.valid, dtype=bool), "tracked", "not_found")
+        return np.where(np.asarray(self.valid, dtype=bool), TRACKED, NOT_FOUND)
+
+    def missing_counts(self) -> dict[str, int]:
+        """Frames without the subject, by reason (every reason of :data:`MISSING`, 0 too)."""
+        reasons = self.reasons()
+        return {r: int(np.count_nonzero(reasons == r)) for r in MISSING}
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the ``.npz`` file atomically (compressed)."""
@@ -234,7 +239,7 @@ class ResultBuilder:
         self._conf.append(vis * pres)
         self._score.append(float(pose.score))
         self._valid.append(bool(pose.valid))
-        self._status.append(pose.status if not pose.valid else "tracked")
+        self._status.append(pose.status if not pose.valid else TRACKED)
         if self._seg_file is not None and self.seg_size is not None:
             self._seg_file.write(self._seg_map(pose).tobytes())
 

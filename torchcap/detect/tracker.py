@@ -66,6 +66,8 @@ MIN_ROI_PIXELS = 8.0
 TRACKED, NOT_FOUND, OCCLUDED, REJECTED = "tracked", "not_found", "occluded", "rejected_identity"
 STATUSES = (TRACKED, NOT_FOUND, OCCLUDED, REJECTED)
 """Per-frame status of the subject (``reason`` in ``detections.npz``)."""
+MISSING = STATUSES[1:]
+"""The statuses of a frame without the subject."""
 
 OWN_DISTANCE = 0.25
 """A detection whose ROI centre lies within this many ROI sizes of the tracked one is the
@@ -155,7 +157,6 @@ def frame_pose(out: CropLandmarks, i: int, roi: Roi, min_score: float, rotate_wo
                      presence=np.asarray(out.presence[i], dtype=np.float64), world=world,
                      roi=roi, segmentation=seg, detected=detected)
     return pose if pose.valid else pose.invalidated()
-
 
 
 def upright_turn(theta: float) -> int:
@@ -447,9 +448,14 @@ class PoseTracker:
         overlap = box_iou(box, np.array([d.extent for d in others])) if others else np.zeros(0)
         crossing = [d for d, v in zip(others, overlap, strict=True) if v > CROSS_IOU]
         self._crossing = bool(crossing)
-        if self.identity is not None:
-            self._remember([h for d in crossing if not self.identity.looks_like(
-                h := self._hist(frame, d))])
+        hists: dict[int, np.ndarray | None] = {}
+
+        def hist_of(d: Detection) -> np.ndarray | None:  # each person's torso, once
+            if id(d) not in hists:
+                hists[id(d)] = self._hist(frame, d)
+            return hists[id(d)]
+
+        self._remember([h for h in map(hist_of, crossing) if not ident.looks_like(h)])
         own_hist = self._hist(frame, own) if own is not None else None
         own_ok = ident.looks_like(own_hist) if own is not None else not jumped
         if own is not None and not crossing and not jumped and ident.distance(own_hist) <= \
@@ -468,7 +474,7 @@ class PoseTracker:
             return pose.invalidated(OCCLUDED)
         # The tracked person does not look like the subject: take the subject back from
         # the people near, or flag the frame.
-        fits = [(ident.distance(h), d) for d, h in ((d, self._hist(frame, d)) for d in others)
+        fits = [(ident.distance(h), d) for d, h in ((d, hist_of(d)) for d in others)
                 if ident.looks_like(h) and ident.near(self._center(d), i)
                 and not self._someone_else(h)]
         if not fits:

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from torchcap.config import Config
+from torchcap.detect.result import DetectionResult
+from torchcap.detect.subject import SubjectSpec
 from torchcap.errors import InputFileError
 from torchcap.fit.cache import CACHE_NAME, KEY_NAME, detection_key, load_cached, save_cache
 from torchcap.fit.state import MIN_FRAMES, FitState, FrameConsumer, Stage
+from torchcap.media.reader import FrameReader
 from torchcap.progress import Progress
 
 
@@ -56,19 +60,9 @@ class DetectStage(Stage):
                       f"({reason})")
         else:
             state.say(f"detect: running the detector ({reason})")
-            from torchcap.detect.pipeline import JointDetector
-            from torchcap.detect.subject import subject_options
-
-            det = JointDetector.from_spec(state.detector, state.models_dir,
-                                          segmentation=self.segmentation, log=state.say)
-            bar = Progress(state.reader.count, "detect", enabled=not state.quiet)
-            try:
-                detections = det.run(state.reader, progress=bar, segmentation=self.segmentation,
-                                     subject=state.subject,
-                                     subject_options=subject_options(state.config.subject),
-                                     log=state.say)
-            finally:
-                bar.close()
+            detections = detect_subject(state.reader, state.subject, state.config,
+                                        state.detector, state.models_dir, self.segmentation,
+                                        state.quiet, state.say)
             save_cache(state.out, detections, key)
         state.cache_reason = reason
         state.files.append(state.out.file(CACHE_NAME))
@@ -86,14 +80,42 @@ class DetectStage(Stage):
         state.detections = detections
 
 
-def report_flagged(detections: Any, say: Any) -> None:
+def detect_subject(reader: FrameReader, subject: SubjectSpec, config: Config,
+                   detector: str | os.PathLike[str] | None,
+                   models_dir: str | os.PathLike[str] | None, segmentation: bool, quiet: bool,
+                   say: Callable[[str], None]) -> DetectionResult:
+    """Run the detector over ``reader``, following ``subject`` (``fit`` and ``segment``).
+
+    Args:
+        reader: The run's input.
+        subject: ``--subject``.
+        config: The configuration (its ``subject`` section).
+        detector: Detector spec YAML (``None``: BlazePose).
+        models_dir: Folder of installed models.
+        segmentation: Store person-probability maps.
+        quiet: No progress bar.
+        say: Receives one-line messages (model installs, the subject choice).
+
+    Returns:
+        The detections.
+    """
+    from torchcap.detect.pipeline import JointDetector
+    from torchcap.detect.subject import subject_options
+
+    det = JointDetector.from_spec(detector, models_dir, segmentation=segmentation, log=say)
+    bar = Progress(reader.count, "detect", enabled=not quiet)
+    try:
+        return det.run(reader, progress=bar, segmentation=segmentation, subject=subject,
+                       subject_options=subject_options(config.subject), log=say)
+    finally:
+        bar.close()
+
+
+def report_flagged(detections: DetectionResult, say: Callable[[str], None]) -> None:
     """Say how many frames lack the subject, by reason (nothing when every frame has them)."""
-    reasons = np.asarray(detections.reasons())
-    missing = [(r, int(np.count_nonzero(reasons == r))) for r in
-               ("not_found", "occluded", "rejected_identity")]
-    missing = [(r, c) for r, c in missing if c]
+    missing = {r: c for r, c in detections.missing_counts().items() if c}
     if missing:
-        listing = ", ".join(f"{c} {r}" for r, c in missing)
-        say(f"detect: the subject is missing from {sum(c for _, c in missing)} of "
-            f"{len(reasons)} frames ({listing}); the pose stage carries the motion through "
-            "them")
+        listing = ", ".join(f"{c} {r}" for r, c in missing.items())
+        say(f"detect: the subject is missing from {sum(missing.values())} of "
+            f"{detections.num_frames} frames ({listing}); the pose stage carries the motion "
+            "through them")

@@ -23,6 +23,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.detect.overlay import draw_bones
+from torchcap.detect.tracker import NOT_FOUND, TRACKED
 from torchcap.errors import ShapeError
 from torchcap.fit.state import OVERLAY_NAME, FitState
 from torchcap.io.video import open_video_writer
@@ -135,8 +136,8 @@ def frame_label(i: int, valid: np.ndarray | None, reasons: np.ndarray | None = N
     """
     if valid is None or bool(valid[i]):
         return f"frame {i}"
-    reason = str(reasons[i]) if reasons is not None and i < len(reasons) else "not_found"
-    note = "no detection" if reason in ("not_found", "tracked") else reason.replace("_", " ")
+    reason = str(reasons[i]) if reasons is not None and i < len(reasons) else NOT_FOUND
+    note = "no detection" if reason in (NOT_FOUND, TRACKED) else reason.replace("_", " ")
     return f"frame {i}  {note}"
 
 

@@ -141,20 +141,11 @@ def _detect_subject(reader: Any, subject: Any, cfg: Config,
                     models_dir: str | os.PathLike[str] | None, quiet: bool,
                     say: Callable[[str], None]) -> Any:
     """``torchcap segment --subject``: the subject's detections, with person probabilities."""
-    from torchcap.detect.pipeline import JointDetector
-    from torchcap.detect.subject import subject_options
-    from torchcap.fit.detect_stage import report_flagged
-    from torchcap.progress import Progress
+    from torchcap.fit.detect_stage import detect_subject, report_flagged
 
     subject.check(reader.width, reader.height, reader.count)
-    seg = cfg.silhouette.person_prob_weight > 0
-    det = JointDetector.from_spec(detector, models_dir, segmentation=seg, log=say)
-    bar = Progress(reader.count, "detect", enabled=not quiet)
-    try:
-        result = det.run(reader, progress=bar, segmentation=seg, subject=subject,
-                         subject_options=subject_options(cfg.subject), log=say)
-    finally:
-        bar.close()
+    result = detect_subject(reader, subject, cfg, detector, models_dir,
+                            cfg.silhouette.person_prob_weight > 0, quiet, say)
     if not bool(np.asarray(result.valid).any()):
         raise InputFileError(f"{reader.name}: no person was found in any of its "
                              f"{result.num_frames} frames")
