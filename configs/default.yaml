@@ -100,6 +100,14 @@ solver:                    # Levenberg-Marquardt defaults of every stage (each s
   gtol: 1.0e-8             # stop on a gradient below this (cosine with the residual)
   xtol: 1.0e-8             # stop on relative step norm below this
 
+export:                    # what fit hands over besides motion.npz (stage 7; docs/formats.md)
+  morph_targets: 32        # capture.glb: the surface's offsets from the skinned mesh as this many
+                           # morph targets (the mean offset + principal components)
+  mesh_sequence: none      # meshes/frame_NNNNNN.ply|obj per frame (none, ply, obj; --mesh-sequence)
+  usd: auto                # capture.usdc: auto (when usd-core is installed), true, false
+  floor: true              # exports stand on the floor estimated from the feet (false: camera at
+                           # the origin, only turned y up)
+
 runtime:                   # how a run uses the machine
   frame_cache_mb: 2048     # decoded frames kept for the later passes over the input (MiB);
                            # a longer clip is decoded again on each pass (0 = always)

@@ -154,6 +154,23 @@ class SubjectConfig:
     reacquire_after: int = 15
 
 
+MESH_SEQUENCE_FORMATS = ("none", "ply", "obj")
+"""``export.mesh_sequence`` / ``--mesh-sequence`` values."""
+
+USD_MODES = ("auto", "true", "false")
+"""``export.usd`` values: write ``capture.usdc`` when usd-core is installed, always, never."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """What ``fit`` hands over besides ``motion.npz`` (``torchcap.export``)."""
+
+    morph_targets: int = 32
+    mesh_sequence: str = "none"
+    usd: str = "auto"
+    floor: bool = True
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """How a run uses the machine."""
@@ -172,6 +189,7 @@ class Config:
     refine: RefineConfig = field(default_factory=RefineConfig)
     surface: SurfaceConfig = field(default_factory=SurfaceConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -217,6 +235,13 @@ class Config:
         _require(sf.pcg_tol > 0.0, "surface.pcg_tol must be positive")
         _require(sf.pcg_iterations >= 1, "surface.pcg_iterations must be at least 1")
         _require(sf.max_move_m > 0.0, "surface.max_move_m must be positive")
+        ex = self.export
+        _require(ex.morph_targets >= 1, "export.morph_targets must be at least 1 (the mean "
+                 "offset; more add principal components)")
+        _require(ex.mesh_sequence in MESH_SEQUENCE_FORMATS, "export.mesh_sequence must be one of "
+                 f"{', '.join(MESH_SEQUENCE_FORMATS)}, got {ex.mesh_sequence!r}")
+        _require(str(ex.usd) in USD_MODES, f"export.usd must be one of {', '.join(USD_MODES)}, "
+                 f"got {ex.usd!r}")
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.runtime.frame_cache_mb >= 0.0,
                  "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")
@@ -275,6 +300,8 @@ def _convert(value: Any, kind: type, where: str) -> Any:
             raise ConfigError(f"{where} must be a number, got {value!r}")
         return float(value)
     if kind is str:
+        if isinstance(value, bool):  # YAML reads an unquoted true/false as a bool
+            return "true" if value else "false"
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value

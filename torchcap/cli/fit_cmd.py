@@ -1,7 +1,8 @@
 """``torchcap fit``: fit the skeleton motion of one person in a video.
 
-Writes ``motion.npz``, ``motion.bvh``, ``overlay.mp4``, ``config.yaml`` and
-``detections.npz`` (the detection cache, reused by later runs on the same
+Writes ``motion.npz``, ``motion.bvh``, ``overlay.mp4``, ``capture.glb`` (and
+``capture.usdc`` with usd-core), ``config.yaml``, ``fit.json``, ``report.html``
+and ``detections.npz`` (the detection cache, reused by later runs on the same
 input) into the output folder, and with ``--stages pose,silhouette`` also
 ``silhouettes.npz`` and ``silhouettes.mp4``; see :mod:`torchcap.fit.pipeline`. Exit status 0
 on success, 2 on a user error (one line, ``torchcap: error: ...``).
@@ -30,7 +31,8 @@ def add_fit_parser(sub: Any) -> None:
         help="fit the skeleton motion of one person in a video",
         description="Detect one person's joints in every frame (cached in the output folder), "
         "estimate the skeleton motion in the camera frame and write motion.npz, motion.bvh, "
-        "overlay.mp4, config.yaml and detections.npz into the output folder (with --stages "
+        "overlay.mp4, capture.glb, capture.usdc (with usd-core), config.yaml, fit.json, "
+        "report.html and detections.npz into the output folder (with --stages "
         "pose,silhouette also silhouettes.npz and silhouettes.mp4; with --stages refine the "
         "refined pose in motion.npz, the batch pose beside it, and the silhouettes extracted "
         "again, the first ones in silhouettes_batch.npz). Files in that "
@@ -57,6 +59,12 @@ def add_fit_parser(sub: Any) -> None:
                         help="comma list of stages to run, in pipeline order (default pose; "
                         "each adds the stages it needs): " + stage_help()
                         + "; --stages with no value lists them")
+    parser.add_argument("--mesh-sequence", metavar="FORMAT", default=None,
+                        help="also write one mesh per frame into meshes/, world frame: ply, obj "
+                        "or none (default: export.mesh_sequence of the config, none)")
+    parser.add_argument("--gt", metavar="DIR",
+                        help="ground truth (a torchcap synth folder with gt.npz): score the "
+                        "result against it (scores.json and the report)")
     add_segmenter_option(parser)
     add_subject_option(parser)
     add_output_options(parser)
@@ -83,17 +91,18 @@ def _fit(args: argparse.Namespace) -> int:
     s = run_fit(args.video, args.images, template=args.template, intrinsics=args.intrinsics,
                 fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
                 stages=args.stages, segmenter=args.segmenter, overwrite=args.overwrite,
-                quiet=args.quiet, subject=args.subject)
+                quiet=args.quiet, subject=args.subject, mesh_sequence=args.mesh_sequence,
+                gt=args.gt)
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []
     for k in ("detect", "pose", "read", "render", "silhouette", "refine", "surface", "overlay",
-              "write"):
+              "export", "write"):
         if k not in t:
             continue
         if k == "detect" and s.cache_used:
             parts.append(f"detect {t[k]:.1f} s (cached)")
-        elif k != "write" and t[k] > 0:
+        elif k not in ("write", "export") and t[k] > 0:
             parts.append(f"{k} {t[k]:.1f} s ({n / t[k]:.1f} fps)")
         else:
             parts.append(f"{k} {t[k]:.1f} s")
@@ -102,6 +111,11 @@ def _fit(args: argparse.Namespace) -> int:
     print(f"{s.out_dir}: {s.num_frames} frames {s.size[0]}x{s.size[1]} at {s.fps:g} fps, person "
           f"found in {s.valid_frames} ({100.0 * s.valid_frames / n:.1f} %), detections {cache}")
     print(f"  files: {', '.join(f.name for f in s.files)}")
+    for name, note in s.exports.items():
+        print(f"  {name}: {note}")
+    if s.scores:
+        shown = [f"{k} {v['mean']:.4g} {v['unit']}" for k, v in s.scores.items()]
+        print(f"  scores: {', '.join(shown)}")
     print(f"  time: {stage_times}; {t['total']:.1f} s in all (the template rasterised "
           f"{s.rasterised} times, the input decoded in {s.decoded_passes} pass(es))")
     return 0

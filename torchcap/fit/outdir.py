@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -89,6 +90,34 @@ def foreign_files(folder: str | os.PathLike[str]) -> list[str]:
     return [f for f in _all_files(d) if f != MANIFEST_NAME and f not in owned]
 
 
+def check_writable(folder: str | os.PathLike[str]) -> None:
+    """Raise unless files can be written in ``folder`` (or it can be created).
+
+    A temporary file (or, for a missing folder, a temporary folder in its
+    nearest existing parent) is created and removed again; nothing is left behind.
+
+    Raises:
+        InputFileError: Naming the folder and the reason, e.g. a read-only file system.
+    """
+    d = Path(folder)
+    probe = d
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        if not probe.is_dir():
+            raise NotADirectoryError(20, "not a folder", str(probe))
+        if probe == d:
+            fd, name = tempfile.mkstemp(prefix=".torchcap-probe.", dir=d)
+            os.close(fd)
+            os.unlink(name)
+        else:
+            os.rmdir(tempfile.mkdtemp(prefix=".torchcap-probe.", dir=probe))
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise InputFileError(f"cannot write to {d} ({reason} at {probe}); choose a writable "
+                             "folder with --out") from None
+
+
 class OutputDir:
     """An output folder checked by :meth:`open`; writes go through the manifest.
 
@@ -118,11 +147,13 @@ class OutputDir:
             The :class:`OutputDir`.
 
         Raises:
-            InputFileError: If ``path`` is a file, or holds foreign files (see above).
+            InputFileError: If ``path`` is a file, cannot be written (a read-only
+                path; :func:`check_writable`), or holds foreign files (see above).
         """
         d = Path(path)
         if d.exists() and not d.is_dir():
             raise InputFileError(f"{d} exists and is not a folder; choose another --out")
+        check_writable(d)
         foreign = foreign_files(d)
         clash = [f for f in foreign if f in set(outputs)]
         if clash:
@@ -161,6 +192,15 @@ class OutputDir:
                 "files": sorted(self.owned)}
         atomic_write_bytes(self.path / MANIFEST_NAME,
                            (json.dumps(data, indent=2) + "\n").encode("utf-8"))
+
+    def remove(self, name: str) -> None:
+        """Delete the owned file ``name`` (if it exists) and drop it from the manifest."""
+        rel = Path(name).as_posix()
+        if rel not in self.owned:
+            return
+        (self.path / rel).unlink(missing_ok=True)
+        self.owned.discard(rel)
+        self._write_manifest()
 
     def prune(self) -> None:
         """Drop manifest entries whose files no longer exist (rewrites the manifest)."""

@@ -29,8 +29,22 @@ file                what
                     refined pose's (:mod:`torchcap.fit.refine_stage`)
 ``surface.npz``     with ``surface``: docs/formats.md ``surface.npz``, the
                     deformed surface per frame (:mod:`torchcap.fit.surface_stage`)
+``capture.glb``     the template skinned and animated over the clip, the
+                    surface as morph targets (:mod:`torchcap.fit.exports`)
+``capture.usdc``    UsdSkel skeleton and animation and a point cache
+                    (``export.usd``)
+``meshes/``         ``--mesh-sequence ply|obj``: one mesh per frame
 ``config.yaml``     the resolved configuration (every section)
+``fit.json``        the run: input, stages, timings, flagged frames, exports
+``scores.json``     with ``--gt DIR``: ``torchcap eval``'s report against it
+``report.html``     one self-contained page: the run, plots per frame, overlay
+                    thumbnails and the scores (:mod:`torchcap.report`)
 ==================  =========================================================
+
+The exports (:mod:`torchcap.export`) are in the world frame (``y`` up, the
+floor at ``y = 0``); ``motion.npz`` and ``surface.npz`` stay in the camera
+frame. The stages' checkpoints are kept until everything is written, so a run
+interrupted anywhere resumes without solving a finished stage again.
 """
 
 from __future__ import annotations
@@ -48,7 +62,15 @@ import yaml
 from torchcap._version import __version__
 from torchcap.config import Config, load_config
 from torchcap.errors import InputFileError
+from torchcap.export.capture import MESHES_DIR
 from torchcap.fit.cache import CACHE_NAME, KEY_NAME
+from torchcap.fit.exports import (
+    GLTF_NAME,
+    USD_NAME,
+    resolve_mesh_format,
+    resolve_usd,
+    write_exports,
+)
 from torchcap.fit.inputs import (
     check_camera_options,
     default_out_dir,
@@ -71,9 +93,14 @@ from torchcap.fit.state import (
     FitState,
 )
 from torchcap.fit.surface_stage import SURFACE_NAME
+from torchcap.report import REPORT_NAME
+
+FIT_JSON_NAME = "fit.json"
+SCORES_NAME = "scores.json"
 
 OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, BVH_NAME, OVERLAY_NAME, SILHOUETTES_NAME,
-                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME, CONFIG_NAME, KEY_NAME)
+                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME, GLTF_NAME, USD_NAME,
+                MESHES_DIR, CONFIG_NAME, FIT_JSON_NAME, SCORES_NAME, REPORT_NAME, KEY_NAME)
 """Every file ``torchcap fit`` writes into its output folder (besides the manifest)."""
 
 
@@ -94,6 +121,10 @@ class FitSummary:
             per part of the frame passes (``read``, ``render``, ``overlay``,
             ``silhouette_video``), ``write`` and ``total``.
         stages: The stages run (``detect`` left out).
+        exports: Export file name to a one-line note (``capture.glb``: the morph
+            targets' compression error).
+        scores: With ``gt``: metric to its ``mean`` and ``unit`` (``torchcap eval``).
+        messages: The one-line messages of the run.
         rasterised: Rasterisations of the template (one per frame and pose).
         decoded_passes: Passes that decoded the input from its file.
     """
@@ -108,6 +139,9 @@ class FitSummary:
     cache_reason: str
     timings: dict[str, float] = field(default_factory=dict)
     stages: tuple[str, ...] = STAGES
+    exports: dict[str, str] = field(default_factory=dict)
+    scores: dict[str, dict[str, Any]] = field(default_factory=dict)
+    messages: list[str] = field(default_factory=list)
     rasterised: int = 0
     decoded_passes: int = 0
 
@@ -136,6 +170,8 @@ def run_fit(
     models_dir: str | os.PathLike[str] | None = None,
     log: Callable[[str], Any] | None = None,
     subject: str | None = None,
+    mesh_sequence: str | None = None,
+    gt: str | os.PathLike[str] | None = None,
 ) -> FitSummary:
     """Fit the skeleton motion of one person in a video (or folder of images).
 
@@ -161,6 +197,10 @@ def run_fit(
         log: Receives one-line messages (default: print to stderr).
         subject: ``--subject``: ``auto`` (default) or ``X,Y,W,H[@FRAME]``
             (:mod:`torchcap.detect.subject`).
+        mesh_sequence: ``--mesh-sequence``: ``ply``, ``obj`` or ``none`` (default
+            ``export.mesh_sequence``).
+        gt: ``--gt``: a folder holding ``gt.npz`` (``torchcap synth``); the result is
+            scored against it (``scores.json``, the report).
 
     Returns:
         A :class:`FitSummary`.
@@ -168,10 +208,18 @@ def run_fit(
     Raises:
         TorchcapError: On bad input (one-line message): see the checks above,
             nobody detected in any frame, fewer than 2 frames, a template without
-            a rig, a non-finite fitted value.
+            a rig, a non-finite fitted value, an output folder that cannot be
+            written, an unknown mesh format, ``export.usd=true`` without usd-core,
+            unreadable ground truth (all before any stage runs).
     """
     t_start = time.perf_counter()
-    say = messenger(log, quiet)
+    messages: list[str] = []
+    shout = messenger(log, quiet)
+
+    def say(text: str) -> None:
+        messages.append(text)
+        shout(text)
+
     stage_names = parse_stages(stages)
     asked = parse_stages_raw(stages)
     added = [s for s in stage_names if s not in asked and s != "detect"]
@@ -182,6 +230,13 @@ def run_fit(
 
     subject_spec = parse_subject(subject)
     cfg = load_config(config, list(overrides))
+    mesh_format = resolve_mesh_format(mesh_sequence, cfg.export.mesh_sequence)
+    write_usd = resolve_usd(cfg.export.usd)
+    truth = None
+    if gt is not None:
+        from torchcap.eval.sequence import load_ground_truth
+
+        truth = load_ground_truth(gt)
     check_camera_options(intrinsics, fov)
     reader = open_reader(video, images, cfg)
     try:
@@ -206,10 +261,20 @@ def run_fit(
                          models_dir=None if models_dir is None else str(models_dir),
                          fps=reader.fps, template=tmpl)
         run_stages(state, make_stages(stage_names, cfg))
+        exports = write_exports(state, mesh_format, write_usd)
         t0 = time.perf_counter()
         state.files.append(out_dir.write_text(CONFIG_NAME, config_yaml(cfg)))
-        out_dir.prune()
         state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
+        scores = None
+        if truth is not None:
+            scores = _score(state, truth)
+        state.timings["total"] = time.perf_counter() - t_start
+        info = _report_info(state, video if video is not None else images, stage_names,
+                            exports, messages, scores)
+        state.files.append(out_dir.write_text(FIT_JSON_NAME, _info_json(info)))
+        _write_report(state, info)
+        state.drop_finished()  # everything is written: the stages' checkpoints go
+        out_dir.prune()
     finally:
         reader.close()
     state.timings["total"] = time.perf_counter() - t_start
@@ -221,7 +286,62 @@ def run_fit(
                       size=(reader.width, reader.height), cache_used=state.cache_used,
                       cache_reason=state.cache_reason, timings=state.timings,
                       stages=tuple(s for s in stage_names if s != "detect"),
+                      exports=exports,
+                      scores={} if scores is None else scores.summary,
+                      messages=messages,
                       rasterised=state.rasterised, decoded_passes=reader.decodes)
+
+
+def _score(state: FitState, truth: Any) -> Any:
+    """Score the written outputs against the ground truth; write ``scores.json``."""
+    from torchcap.eval.sequence import evaluate, load_prediction
+
+    report = evaluate(load_prediction(state.out.path), truth)
+    for warning in report.warnings:
+        state.say(f"fit: --gt: {warning}")
+    with state.out.atomic(SCORES_NAME) as tmp:
+        report.save_json(tmp)
+    state.files.append(state.out.file(SCORES_NAME))
+    s = report.summary
+    shown = ", ".join(f"{k} {v['mean']:.3g} {v['unit']}" for k, v in s.items()
+                      if k in ("mpjpe", "pa_mpjpe", "iou", "v2v", "chamfer"))
+    state.say(f"fit: scores against {truth.path}: {shown}")
+    return report
+
+
+def _report_info(state: FitState, source: Any, stage_names: Sequence[str],
+                 exports: dict[str, str], messages: list[str], scores: Any) -> Any:
+    from torchcap.report import ReportInfo
+
+    return ReportInfo(input_name=str(source), size=(state.reader.width, state.reader.height),
+                      fps=float(state.fps), num_frames=int(state.num_frames),
+                      stages=tuple(stage_names), timings=dict(state.timings),
+                      template="" if state.template is None else state.template.name,
+                      scores=scores, exports=dict(exports), messages=list(messages),
+                      cache_used=state.cache_used)
+
+
+def _info_json(info: Any) -> str:
+    """``fit.json``: the run's :class:`~torchcap.report.ReportInfo` (scores as their summary)."""
+    import dataclasses
+    import json
+
+    data = {f.name: getattr(info, f.name) for f in dataclasses.fields(info) if f.name != "scores"}
+    data["size"] = list(info.size)
+    data["stages"] = list(info.stages)
+    data["torchcap"] = __version__
+    if info.scores is not None:
+        data["scores"] = {k: {"mean": v["mean"] if np.isfinite(v["mean"]) else None,
+                              "unit": v["unit"]} for k, v in info.scores.summary.items()}
+    return json.dumps(data, indent=1, default=float, allow_nan=False) + "\n"
+
+
+def _write_report(state: FitState, info: Any) -> None:
+    from torchcap.report import render_report
+
+    t0 = time.perf_counter()
+    state.files.append(state.out.write_text(REPORT_NAME, render_report(state.out.path, info)))
+    state.timings["report"] = time.perf_counter() - t0
 
 
 def _ordered(files: list[Path]) -> list[Path]:

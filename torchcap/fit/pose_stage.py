@@ -128,6 +128,68 @@ def write_motion(state: FitState, arrays: dict[str, Any]) -> torch.Tensor:
     return params
 
 
+POSE_PARTS_DIR = "pose.parts"
+"""Folder of the pose stage's checkpoint (the whole estimate, one file)."""
+
+_POSE_PART = f"{POSE_PARTS_DIR}/estimate.npz"
+_TENSORS = ("params", "joints3d", "joints2d", "detector_joints2d", "init")
+_ARRAYS = ("valid", "use3d", "swapped")
+
+
+def pose_key(state: FitState) -> str:
+    """A hash of everything the batch pose depends on (its checkpoint key).
+
+    The detections, the template, the camera, the ``pose`` and ``solver`` config
+    sections and torchcap's version.
+    """
+    import dataclasses
+
+    from torchcap._version import __version__
+    from torchcap.fit.cache import inputs_digest
+
+    det = state.detections
+    assert det is not None and state.template is not None
+    meta: dict[str, Any] = {name: dataclasses.asdict(getattr(state.config, name))
+                            for name in ("pose", "solver")}
+    meta.update(torchcap=__version__, size=[state.camera.width, state.camera.height],
+                names=[str(n) for n in det.joint_names])
+    return inputs_digest(meta, det.joints2d, det.conf2d, det.joints3d, det.valid,
+                         det.model_joints, state.camera.K, state.template)
+
+
+def save_estimate(state: FitState, key: str, est: MotionEstimate) -> None:
+    """Checkpoint the batch pose (atomically) until the run is done."""
+    arrays: dict[str, Any] = {k: _numpy(getattr(est, k)) for k in _TENSORS + _ARRAYS}
+    arrays.update({f"energy_{k}": np.asarray(v) for k, v in est.energies.items()})
+    arrays.update({f"timing_{k}": np.asarray(v) for k, v in est.timings.items()})
+    arrays["key"] = np.asarray(key)
+    with state.out.atomic(_POSE_PART) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    state.defer_drop(POSE_PARTS_DIR)
+
+
+def load_estimate(state: FitState, key: str) -> MotionEstimate | None:
+    """The checkpointed batch pose of an earlier run with this ``key``, or ``None``."""
+    path = state.out.file(_POSE_PART)
+    if _POSE_PART not in state.out.owned or not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key:
+                return None
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError):
+        return None
+    tensors: dict[str, Any] = {k: torch.as_tensor(data[k]) for k in _TENSORS}
+    if not all(bool(torch.isfinite(t).all()) for t in tensors.values()):
+        return None
+    arrays: dict[str, Any] = {k: data[k] for k in _ARRAYS}
+    return MotionEstimate(
+        **tensors, **arrays,
+        energies={k[7:]: data[k] for k in data if k.startswith("energy_")},
+        timings={k[7:]: float(data[k]) for k in data if k.startswith("timing_")})
+
+
 class PoseStage(Stage):
     """The batch pose estimation over 50-frame windows; writes ``motion.npz`` and the BVH."""
 
@@ -147,7 +209,15 @@ class PoseStage(Stage):
 
             state.template = default_template_for(det)
             state.say(f"fit: no --template; using the default template ({state.template.name})")
-        est = estimate_pose(det, state.template, state.camera, state.config, quiet=state.quiet)
+        key = pose_key(state)
+        est = load_estimate(state, key)
+        if est is not None:
+            state.say(f"pose: resumed the batch pose checkpointed in "
+                      f"{state.out.file(POSE_PARTS_DIR)}")
+        else:
+            est = estimate_pose(det, state.template, state.camera, state.config,
+                                quiet=state.quiet)
+            save_estimate(state, key, est)
         arrays = motion_arrays(est, state.template.skeleton, state.camera, state.fps)
         params = write_motion(state, arrays)
         state.motion, state.params, state.valid = est, params, arrays["valid"]

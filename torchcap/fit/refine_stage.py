@@ -144,7 +144,7 @@ class RefineStage(Stage):
         arrays = refined_motion_arrays(state, result)
         t1 = time.perf_counter()
         params = write_motion(state, arrays)
-        parts.drop()  # motion.npz holds the refinement now
+        state.defer_drop(REFINE_PARTS_DIR)  # motion.npz holds the refinement now
         state.add_timings("refine", result.timings)
         state.timings["refine"] = state.timings.get("refine", 0.0) + t1 - t0
         counts = np.bincount(result.status, minlength=len(STATUS_NAMES))

@@ -353,6 +353,7 @@ def run_segment(
                 "gt": str(gt_masks),
             }
             files.append(out_dir.write_text(SEGMENT_JSON_NAME, json.dumps(report, indent=2) + "\n"))
+        state.drop_finished()
         out_dir.prune()
         state.timings["total"] = time.perf_counter() - t_start
         return SegmentSummary(out_dir=out_dir.path, files=files, result=result, fps=fps,

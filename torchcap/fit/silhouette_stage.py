@@ -177,7 +177,7 @@ class SilhouetteConsumer:
         arrays: dict[str, Any] = silhouette_arrays(result, state.fps)
         with self.out.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
-        drop_parts(self.out)
+        state.defer_drop(PARTS_DIR)  # dropped when the whole run is done
         state.files.extend([self.out.file(SILHOUETTES_NAME), self.out.file(SILHOUETTE_VIDEO_NAME)])
         state.timings["silhouette_video"] = (state.timings.get("silhouette_video", 0.0)
                                              + self.video_seconds)

@@ -86,6 +86,8 @@ class FitState:
         cache_used: Whether the detections came from the cache.
         cache_reason: Why the cache was (not) used.
         rasterised: Rasterisations of the template by the render service.
+        finished_parts: Checkpoint folders of finished stages, deleted at the end
+            of the run (:meth:`defer_drop`).
     """
 
     reader: FrameReader
@@ -113,6 +115,25 @@ class FitState:
     cache_used: bool = False
     cache_reason: str = ""
     rasterised: int = 0
+    finished_parts: list[str] = field(default_factory=list)
+
+    def defer_drop(self, folder: str) -> None:
+        """Keep a finished stage's checkpoint ``folder`` until the run is done.
+
+        A run interrupted after the stage (e.g. in the exports) resumes from the
+        checkpoints without solving it again; :meth:`drop_finished` deletes them
+        once the run has written everything.
+        """
+        if folder not in self.finished_parts:
+            self.finished_parts.append(folder)
+
+    def drop_finished(self) -> None:
+        """Delete the checkpoints of the finished stages (:meth:`defer_drop`)."""
+        from torchcap.fit.silhouette_stage import drop_parts
+
+        for folder in self.finished_parts:
+            drop_parts(self.out, folder)
+        self.finished_parts.clear()
 
     def add_timings(self, prefix: str, timings: dict[str, float]) -> None:
         """Add a core's part timings (seconds) as ``<prefix>_<part>``, its ``total`` left out."""

@@ -121,7 +121,7 @@ class SurfaceStage(Stage):
         with state.out.atomic(SURFACE_NAME) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, allow_pickle=False, **arrays)
         state.files.append(state.out.file(SURFACE_NAME))
-        parts.drop()
+        state.defer_drop(SURFACE_PARTS_DIR)
         state.add_timings("surface", result.timings)
         counts = np.bincount(result.status, minlength=len(STATUS_NAMES))
         kept = ", ".join(f"{int(c)} {name}" for name, c in zip(STATUS_NAMES, counts, strict=True)
