@@ -1,6 +1,11 @@
-"""``torchcap demo``: pose the default template through a procedural motion and render it.
+"""``torchcap demo``: the real job on a clip it makes itself; ``--rig``: the rig alone.
 
-Writes, under the output folder:
+``torchcap demo --out DIR`` synthesises a clip of the default template in a
+skirt, runs ``fit`` with every stage on it, scores the result against the
+synthetic ground truth and writes the report (:mod:`torchcap.fit.demo`).
+
+``torchcap demo --rig`` poses the default template through a procedural motion
+and renders it; it writes, under the output folder:
 
 * ``meshes/frame_0000.ply ...``: the posed mesh of every frame (binary PLY with
   vertex colours, body frame: ``+x`` the actor's left, ``+y`` down, ``+z`` back);
@@ -226,26 +231,40 @@ def add_demo_parser(subparsers: Any) -> argparse.ArgumentParser:
     Returns:
         The new sub-parser (its handler is set with ``set_defaults(func=...)``).
     """
+    from torchcap.fit.demo import DEMO_FRAMES
+
     parser: argparse.ArgumentParser = subparsers.add_parser(
-        "demo", help="animate the built-in template and render a contact sheet",
-        description="Pose the built-in template through a procedural motion; write a PLY "
-                    "sequence, the skeleton motion (motion.npz) and contact_sheet.png.")
+        "demo", help="capture a synthetic clip end to end and score it (--rig: the rig alone)",
+        description="Synthesise a clip of the built-in template in a skirt (854x480), run fit "
+                    "with every stage on it, score the result against the synthetic ground "
+                    "truth and write the report (DIR/fit/report.html). With --rig: pose the "
+                    "built-in template through a procedural motion; write a PLY sequence, the "
+                    "skeleton motion (motion.npz) and contact_sheet.png.")
     parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                         help=f"output folder (default {DEFAULT_OUT})")
-    parser.add_argument("--frames", default=str(DEFAULT_FRAMES), metavar="N",
-                        help=f"number of frames (default {DEFAULT_FRAMES})")
+    parser.add_argument("--rig", action="store_true",
+                        help="only pose the rig through the motion and render a contact sheet")
+    parser.add_argument("--frames", default=None, metavar="N",
+                        help=f"number of frames (default {DEMO_FRAMES}; {DEFAULT_FRAMES} with "
+                        "--rig)")
     parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", metavar="WxH",
-                        help="size of each contact-sheet tile (default %(default)s)")
+                        help="with --rig: size of each contact-sheet tile (default %(default)s)")
     parser.add_argument("--motion", default="walk", choices=MOTION_KINDS,
                         help="procedural motion (default walk)")
     parser.add_argument("--height", default=str(DEFAULT_HEIGHT), metavar="M",
-                        help=f"body height in metres (default {DEFAULT_HEIGHT})")
+                        help=f"with --rig: body height in metres (default {DEFAULT_HEIGHT})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a fit folder holding files torchcap did not write")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars or messages")
     parser.set_defaults(func=_handle)
     return parser
 
 
 def _handle(args: argparse.Namespace) -> int:
-    summary = run_demo(Path(args.out), frames=parse_frames(args.frames), size=parse_size(args.size),
+    if not args.rig:
+        return _capture(args)
+    frames = parse_frames(args.frames) if args.frames is not None else DEFAULT_FRAMES
+    summary = run_demo(Path(args.out), frames=frames, size=parse_size(args.size),
                        motion=args.motion, height=_parse_height(args.height))
     t = summary["timings"]
     print(f"demo: {summary['num_frames']} frames of {summary['motion_kind']}, "
@@ -255,4 +274,23 @@ def _handle(args: argparse.Namespace) -> int:
     w, h = summary["sheet_size"]
     print(f"  contact sheet: {summary['contact_sheet']} ({w}x{h})")
     print("  time: " + ", ".join(f"{k} {v:.2f}s" for k, v in t.items()))
+    return 0
+
+
+def _capture(args: argparse.Namespace) -> int:
+    from torchcap.fit.demo import DEMO_FRAMES, run_capture_demo
+    from torchcap.fit.scoring import headline
+
+    frames = parse_frames(args.frames) if args.frames is not None else DEMO_FRAMES
+    d = run_capture_demo(args.out, frames=frames, motion=args.motion, quiet=args.quiet,
+                         overwrite=args.overwrite)
+    f = d.fit
+    t = d.timings
+    print(f"demo: captured {f.num_frames} synthetic frames {f.size[0]}x{f.size[1]} "
+          f"({args.motion}, skirt) with the stages {', '.join(f.stages)}")
+    print(f"  scores against the synthetic ground truth: {headline(d.scores)}")
+    print(f"  report:  {d.report}")
+    print(f"  capture: {', '.join(str(p) for p in f.files if p.name.startswith('capture.'))}")
+    print(f"  clip:    {d.clip_dir} (video.mp4, template.npz, camera.json, gt.npz)")
+    print("  time: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
     return 0

@@ -46,7 +46,8 @@ def capture_gltf(template: Template, animation: JointAnimation, fps: float, worl
 
     Args:
         template: The actor's template.
-        animation: The joints' world-frame animation (:func:`~torchcap.export.animation.joint_animation`).
+        animation: The joints' world-frame animation
+            (:func:`~torchcap.export.animation.joint_animation`).
         fps: Frame rate; key ``i`` is at ``i / fps`` seconds.
         world: The world frame (recorded in the scene's extras).
         surface: The surface as morph targets (``None``: none, pose only).

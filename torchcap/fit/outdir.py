@@ -202,6 +202,16 @@ class OutputDir:
         self.owned.discard(rel)
         self._write_manifest()
 
+    def drop_folder(self, folder: str) -> None:
+        """Delete the owned files under ``folder``, then the folder if it is empty; prune."""
+        prefix = Path(folder).as_posix() + "/"
+        for name in sorted(n for n in self.owned if n.startswith(prefix)):
+            (self.path / name).unlink(missing_ok=True)
+        path = self.path / folder
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+        self.prune()
+
     def prune(self) -> None:
         """Drop manifest entries whose files no longer exist (rewrites the manifest)."""
         self.owned = {f for f in self.owned if (self.path / f).exists()}

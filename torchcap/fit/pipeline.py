@@ -81,6 +81,7 @@ from torchcap.fit.inputs import (
 )
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.refine_stage import SILHOUETTES_BATCH_NAME
+from torchcap.fit.scoring import FIT_JSON_NAME, SCORES_NAME, headline, info_json, score_folder
 from torchcap.fit.stages import STAGES, make_stages, parse_stages, parse_stages_raw, run_stages
 from torchcap.fit.state import (
     BVH_NAME,
@@ -94,9 +95,6 @@ from torchcap.fit.state import (
 )
 from torchcap.fit.surface_stage import SURFACE_NAME
 from torchcap.report import REPORT_NAME
-
-FIT_JSON_NAME = "fit.json"
-SCORES_NAME = "scores.json"
 
 OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, BVH_NAME, OVERLAY_NAME, SILHOUETTES_NAME,
                 SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME, GLTF_NAME, USD_NAME,
@@ -271,7 +269,7 @@ def run_fit(
         state.timings["total"] = time.perf_counter() - t_start
         info = _report_info(state, video if video is not None else images, stage_names,
                             exports, messages, scores)
-        state.files.append(out_dir.write_text(FIT_JSON_NAME, _info_json(info)))
+        state.files.append(out_dir.write_text(FIT_JSON_NAME, info_json(info)))
         _write_report(state, info)
         state.drop_finished()  # everything is written: the stages' checkpoints go
         out_dir.prune()
@@ -294,18 +292,11 @@ def run_fit(
 
 def _score(state: FitState, truth: Any) -> Any:
     """Score the written outputs against the ground truth; write ``scores.json``."""
-    from torchcap.eval.sequence import evaluate, load_prediction
-
-    report = evaluate(load_prediction(state.out.path), truth)
+    report = score_folder(state.out, truth)
     for warning in report.warnings:
         state.say(f"fit: --gt: {warning}")
-    with state.out.atomic(SCORES_NAME) as tmp:
-        report.save_json(tmp)
     state.files.append(state.out.file(SCORES_NAME))
-    s = report.summary
-    shown = ", ".join(f"{k} {v['mean']:.3g} {v['unit']}" for k, v in s.items()
-                      if k in ("mpjpe", "pa_mpjpe", "iou", "v2v", "chamfer"))
-    state.say(f"fit: scores against {truth.path}: {shown}")
+    state.say(f"fit: scores against {truth.path}: {headline(report)}")
     return report
 
 
@@ -319,21 +310,6 @@ def _report_info(state: FitState, source: Any, stage_names: Sequence[str],
                       template="" if state.template is None else state.template.name,
                       scores=scores, exports=dict(exports), messages=list(messages),
                       cache_used=state.cache_used)
-
-
-def _info_json(info: Any) -> str:
-    """``fit.json``: the run's :class:`~torchcap.report.ReportInfo` (scores as their summary)."""
-    import dataclasses
-    import json
-
-    data = {f.name: getattr(info, f.name) for f in dataclasses.fields(info) if f.name != "scores"}
-    data["size"] = list(info.size)
-    data["stages"] = list(info.stages)
-    data["torchcap"] = __version__
-    if info.scores is not None:
-        data["scores"] = {k: {"mean": v["mean"] if np.isfinite(v["mean"]) else None,
-                              "unit": v["unit"]} for k, v in info.scores.summary.items()}
-    return json.dumps(data, indent=1, default=float, allow_nan=False) + "\n"
 
 
 def _write_report(state: FitState, info: Any) -> None:

@@ -227,12 +227,7 @@ def drop_parts(out_dir: OutputDir, folder: str = PARTS_DIR) -> None:
 
     ``folder`` defaults to :class:`SilhouetteConsumer`'s; the refine stage keeps its own.
     """
-    for name in _part_names(out_dir, folder):
-        out_dir.file(name).unlink(missing_ok=True)
-    path = out_dir.file(folder)
-    if path.is_dir() and not any(path.iterdir()):
-        path.rmdir()
-    out_dir.prune()
+    out_dir.drop_folder(folder)
 
 
 __all__ = ["SilhouetteConsumer", "SilhouetteStage", "drop_parts", "load_parts", "silhouette_key"]

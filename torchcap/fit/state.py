@@ -129,10 +129,8 @@ class FitState:
 
     def drop_finished(self) -> None:
         """Delete the checkpoints of the finished stages (:meth:`defer_drop`)."""
-        from torchcap.fit.silhouette_stage import drop_parts
-
         for folder in self.finished_parts:
-            drop_parts(self.out, folder)
+            self.out.drop_folder(folder)
         self.finished_parts.clear()
 
     def add_timings(self, prefix: str, timings: dict[str, float]) -> None:
