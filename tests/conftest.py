@@ -39,3 +39,11 @@ def device(request: pytest.FixtureRequest) -> torch.device:
 @pytest.fixture
 def makehuman_dir() -> Path:
     return require_shared("mesh", "makehuman_hm08")
+
+
+@pytest.fixture(scope="session")
+def small_capture(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """``(clip, fit folder)`` of a real 16-frame capture (``helpers.make_small_capture``)."""
+    from helpers import make_small_capture
+
+    return make_small_capture(tmp_path_factory.mktemp("small_capture"))

@@ -131,3 +131,60 @@ def interrupt_refinement(monkeypatch: pytest.MonkeyPatch, after: int) -> None:
         return real(self, *args)  # type: ignore[arg-type]
 
     monkeypatch.setattr(module._Solver, "solve", solve)
+
+
+def usd_validation_errors(stage: object) -> list[str]:
+    """Every error usd-core's checkers report on ``stage`` (empty: compliant).
+
+    usd-core 24.x and earlier have ``UsdUtils.ComplianceChecker`` (usdchecker); later
+    versions replace it by the validation framework (``UsdValidation``), whose registry
+    holds the same rules. Whichever of the two is installed is run, both where both are.
+    """
+    from pxr import UsdUtils
+
+    errors: list[str] = []
+    checker_type = getattr(UsdUtils, "ComplianceChecker", None)
+    if checker_type is not None:
+        checker = checker_type(arkit=False, skipARKitRootLayerCheck=False, rootPackageOnly=False,
+                               skipVariants=False, verbose=False)
+        checker.CheckCompliance(stage.GetRootLayer().realPath)  # type: ignore[attr-defined]
+        errors += [str(e) for e in checker.GetErrors()]
+        errors += [str(e) for e in checker.GetFailedChecks()]
+    try:
+        from pxr import UsdValidation
+    except ImportError:
+        UsdValidation = None  # noqa: N806
+    if UsdValidation is not None:
+        validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+        context = UsdValidation.ValidationContext(validators)
+        errors += [f"{e.GetName()}: {e.GetMessage()}" for e in context.Validate(stage)]
+    if checker_type is None and UsdValidation is None:
+        raise AssertionError("usd-core has neither UsdUtils.ComplianceChecker nor UsdValidation")
+    return errors
+
+
+SMALL_CAPTURE_FRAMES = 16
+"""Frames of :func:`make_small_capture`'s clip."""
+
+
+def make_small_capture(folder: Path) -> tuple[Path, Path]:
+    """A real capture end to end: a synthetic clip of the default template in a skirt, fitted.
+
+    ``torchcap synth`` renders 16 frames at 424x240 into ``folder/clip`` and ``torchcap fit
+    --stages surface --mesh-sequence ply`` (the real detector, every stage) writes into
+    ``folder/fit``. Skips (fails under CI) without the default models.
+
+    Returns:
+        ``(clip folder, fit output folder)``.
+    """
+    require_default_models()
+    from torchcap.cli.main import main
+
+    clip, out = folder / "clip", folder / "fit"
+    assert main(["synth", "--out", str(clip), "--frames", str(SMALL_CAPTURE_FRAMES), "--size",
+                 "424x240", "--cloth", "skirt", "--motion", "walk", "--quiet"]) == 0
+    assert main(["fit", "--video", str(clip / "video.mp4"), "--template",
+                 str(clip / "template.npz"), "--intrinsics", str(clip / "camera.json"),
+                 "--stages", "surface", "--mesh-sequence", "ply", "--out", str(out),
+                 "--quiet"]) == 0
+    return clip, out

@@ -7,7 +7,7 @@ stage hands them to Levenberg-Marquardt. Each key must be read with its changed 
 the code of its section: ``subject`` keys inside ``torchcap.detect``, ``pose`` keys inside
 ``torchcap.pose``, ``silhouette`` keys inside
 ``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
-the refine stage), ``surface`` keys inside ``torchcap.surface``, the camera and runtime keys
+the refine stage), ``surface`` keys inside ``torchcap.surface``, ``export`` keys where ``fit`` writes the exports, the camera and runtime keys
 where ``fit`` builds the camera and the reader, the ``solver`` keys in the LM options of the
 pose stage's solves.
 """
@@ -34,6 +34,7 @@ CONSUMERS = {
     "silhouette": "torchcap.silhouette",
     "refine": "torchcap.refine",
     "surface": "torchcap.surface",
+    "export": "torchcap.fit",  # run_fit and write_exports (torchcap.fit.exports)
     "runtime": "torchcap.fit.inputs",  # open_reader -> FrameReader's budget
 }
 """Where each section's keys must be read (a module or a package prefix)."""
@@ -62,6 +63,9 @@ CHANGED: dict[str, Any] = {
     "surface.min_matches": 5,
     "surface.window": 4,
     "surface.render_scale": 0.5,
+    "export.mesh_sequence": "ply",
+    "export.usd": "false",
+    "export.morph_targets": 5,
 }
 """Changed values where ``x * 1.25`` or ``x + 1`` would not exercise the key."""
 

@@ -70,7 +70,7 @@ def _posed_last_frame(template: Template, params: np.ndarray) -> np.ndarray:
 
 def test_cli_demo_prints_summary(tmp_path, capsys):
     out = tmp_path / "cli"
-    assert main(["demo", "--out", str(out), "--frames", "2", "--size", "32x40"]) == 0
+    assert main(["demo", "--rig", "--out", str(out), "--frames", "2", "--size", "32x40"]) == 0
     text = capsys.readouterr().out
     assert "2 frames of walk" in text and "contact_sheet.png" in text
     sheet = cv2.imread(str(out / "contact_sheet.png"))
@@ -82,7 +82,7 @@ def test_cli_demo_prints_summary(tmp_path, capsys):
     ["--frames", "0"], ["--frames", "ten"], ["--height", "9"], ["--height", "tall"],
 ])
 def test_cli_bad_values_give_one_line_error(tmp_path, capsys, args):
-    assert main(["demo", "--out", str(tmp_path / "bad"), *args]) == 2
+    assert main(["demo", "--rig", "--out", str(tmp_path / "bad"), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("torchcap: error: ")
     assert not (tmp_path / "bad").exists()
@@ -92,8 +92,8 @@ def test_parser_registration_and_helpers():
     parser = argparse.ArgumentParser()
     add_demo_parser(parser.add_subparsers())
     args = parser.parse_args(["demo"])
-    got = (args.out, args.frames, args.size, args.motion)
-    assert got == ("torchcap_demo", "30", "512x512", "walk")
+    got = (args.out, args.frames, args.size, args.motion, args.rig)
+    assert got == ("torchcap_demo", None, None, "walk", False)
     assert callable(args.func)
     assert parse_size("640X480") == (640, 480)
     assert sheet_frame_indices(1) == [0] and sheet_frame_indices(30)[-1] == 29

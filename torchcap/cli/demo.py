@@ -247,11 +247,12 @@ def add_demo_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--frames", default=None, metavar="N",
                         help=f"number of frames (default {DEMO_FRAMES}; {DEFAULT_FRAMES} with "
                         "--rig)")
-    parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", metavar="WxH",
-                        help="with --rig: size of each contact-sheet tile (default %(default)s)")
+    parser.add_argument("--size", default=None, metavar="WxH",
+                        help="with --rig: size of each contact-sheet tile (default "
+                        f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
     parser.add_argument("--motion", default="walk", choices=MOTION_KINDS,
                         help="procedural motion (default walk)")
-    parser.add_argument("--height", default=str(DEFAULT_HEIGHT), metavar="M",
+    parser.add_argument("--height", default=None, metavar="M",
                         help=f"with --rig: body height in metres (default {DEFAULT_HEIGHT})")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a fit folder holding files torchcap did not write")
@@ -264,8 +265,10 @@ def _handle(args: argparse.Namespace) -> int:
     if not args.rig:
         return _capture(args)
     frames = parse_frames(args.frames) if args.frames is not None else DEFAULT_FRAMES
-    summary = run_demo(Path(args.out), frames=frames, size=parse_size(args.size),
-                       motion=args.motion, height=_parse_height(args.height))
+    size = parse_size(args.size) if args.size is not None else DEFAULT_SIZE
+    height = _parse_height(args.height) if args.height is not None else DEFAULT_HEIGHT
+    summary = run_demo(Path(args.out), frames=frames, size=size, motion=args.motion,
+                       height=height)
     t = summary["timings"]
     print(f"demo: {summary['num_frames']} frames of {summary['motion_kind']}, "
           f"{summary['num_vertices']} vertices, {summary['num_faces']} faces")
@@ -282,6 +285,11 @@ def _capture(args: argparse.Namespace) -> int:
     from torchcap.fit.scoring import headline
 
     frames = parse_frames(args.frames) if args.frames is not None else DEMO_FRAMES
+    given = [flag for flag, value in (("--size", args.size), ("--height", args.height))
+             if value is not None]
+    if given:
+        raise ConfigError(f"{' and '.join(given)} apply to torchcap demo --rig only (the "
+                          "capture demo's clip is 854x480 with the default template)")
     d = run_capture_demo(args.out, frames=frames, motion=args.motion, quiet=args.quiet,
                          overwrite=args.overwrite)
     f = d.fit

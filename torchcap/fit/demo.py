@@ -84,8 +84,11 @@ def run_capture_demo(out: str | os.PathLike[str], *, frames: int = DEMO_FRAMES,
     from torchcap.progress import Progress
     from torchcap.synth.sequence import SynthOptions, synthesize
 
+    from torchcap.fit.outdir import check_writable
+
     t_start = time.perf_counter()
     root = Path(out)
+    check_writable(root)
     clip = root / "clip"
     options = SynthOptions(motion=motion, frames=int(frames), size=DEMO_SIZE, cloth=DEMO_CLOTH)
     options.check()

@@ -43,6 +43,8 @@ SILHOUETTES_BATCH_NAME = "silhouettes_batch.npz"
 """The silhouettes of the batch pose, kept when the refined pose re-extracts them."""
 
 REFINE_PARTS_DIR = "refine.parts"
+RESEGMENT_PARTS_DIR = "silhouettes_refined.parts"
+"""Checkpoints of the second silhouette pass (kept apart from the first pass's)."""
 """Folder of the refine stage's checkpoints (one file per group of windows)."""
 
 
@@ -160,8 +162,9 @@ class RefineStage(Stage):
         state.files = [f for f in state.files if f.name != SILHOUETTES_NAME]
         state.files.append(state.out.file(SILHOUETTES_BATCH_NAME))
         key = SilhouetteStage().key(state)
-        frame_pass(state, [SilhouetteConsumer(state, key), *extra], "resegment")
+        frame_pass(state, [SilhouetteConsumer(state, key, RESEGMENT_PARTS_DIR), *extra],
+                   "resegment")
 
 
-__all__ = ["REFINE_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts", "RefineStage",
+__all__ = ["REFINE_PARTS_DIR", "RESEGMENT_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts", "RefineStage",
            "refine_key", "refined_motion_arrays"]

@@ -118,20 +118,23 @@ class SilhouetteConsumer:
         state: The run: its output folder, config, segmenter, the detections'
             person-probability maps, and given model masks if any.
         resume_key: Identifies the inputs for checkpoints; ``None``: no checkpoints.
+        folder: The checkpoints' folder in the output folder.
     """
 
     label = "silhouette"
     needs_normals = False
 
-    def __init__(self, state: FitState, resume_key: str | None) -> None:
-        self.state, self.key = state, resume_key
+    def __init__(self, state: FitState, resume_key: str | None,
+                 folder: str = PARTS_DIR) -> None:
+        self.state, self.key, self.folder = state, resume_key, folder
         self.out = state.out
         self.n = state.num_frames
         prob = state.detections.segmentation if state.detections is not None else None
-        done = None if resume_key is None else load_parts(self.out, resume_key, self.n)
+        done = (None if resume_key is None
+                else load_parts(self.out, resume_key, self.n, folder))
         if done is not None:
             state.say(f"silhouette: resuming after {done.num_frames} frames checkpointed in "
-                      f"{self.out.file(PARTS_DIR)}")
+                      f"{self.out.file(folder)}")
         self.segmenter = ClipSegmenter(state.config.silhouette, state.segmenter, prob=prob,
                                        num_frames=self.n, done=done,
                                        on_chunk=self._save if resume_key else None,
@@ -142,7 +145,7 @@ class SilhouetteConsumer:
         arrays: dict[str, Any] = silhouette_arrays(part, self.state.fps)
         arrays["key"] = np.asarray(str(self.key))
         arrays["start"] = np.asarray(start, dtype=np.int64)
-        with self.out.atomic(f"{PARTS_DIR}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
+        with self.out.atomic(f"{self.folder}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 
     def open(self, stack: contextlib.ExitStack) -> None:
@@ -177,14 +180,15 @@ class SilhouetteConsumer:
         arrays: dict[str, Any] = silhouette_arrays(result, state.fps)
         with self.out.atomic(SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
-        state.defer_drop(PARTS_DIR)  # dropped when the whole run is done
+        state.defer_drop(self.folder)  # dropped when the whole run is done
         state.files.extend([self.out.file(SILHOUETTES_NAME), self.out.file(SILHOUETTE_VIDEO_NAME)])
         state.timings["silhouette_video"] = (state.timings.get("silhouette_video", 0.0)
                                              + self.video_seconds)
         state.silhouettes = result
 
 
-def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResult | None:
+def load_parts(out_dir: OutputDir, key: str, num_frames: int,
+               folder: str = PARTS_DIR) -> SilhouetteResult | None:
     """The checkpointed silhouettes of an interrupted run with this ``key``, or ``None``.
 
     Parts are read in frame order from frame 0 while they are contiguous, carry
@@ -195,13 +199,14 @@ def load_parts(out_dir: OutputDir, key: str, num_frames: int) -> SilhouetteResul
         out_dir: The output folder.
         key: The inputs' key (:class:`SilhouetteConsumer`).
         num_frames: Frames of the clip.
+        folder: The parts' folder (the refine stage's second pass keeps its own).
 
     Returns:
         The joined parts, or ``None`` when there is none to use.
     """
     parts: list[SilhouetteResult] = []
     frame = 0
-    for name in _part_names(out_dir):
+    for name in _part_names(out_dir, folder):
         path = out_dir.file(name)
         try:
             with np.load(path) as z:
