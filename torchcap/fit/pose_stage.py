@@ -214,6 +214,7 @@ class PoseStage(Stage):
         if est is not None:
             state.say(f"pose: resumed the batch pose checkpointed in "
                       f"{state.out.file(POSE_PARTS_DIR)}")
+            state.defer_drop(POSE_PARTS_DIR)
         else:
             est = estimate_pose(det, state.template, state.camera, state.config,
                                 quiet=state.quiet)
