@@ -43,7 +43,7 @@ def test_unknown_keys_list_valid_ones(tmp_path):
     with pytest.raises(
         ConfigError,
         match=r"unknown config key .posx.; valid keys: camera, subject, pose, silhouette, refine, "
-              r"surface, solver, runtime",
+              r"surface, solver, export, runtime",
     ):
         load_config(overrides=["posx.window=3"])
     f = tmp_path / "c.yaml"

@@ -7,9 +7,9 @@ stage hands them to Levenberg-Marquardt. Each key must be read with its changed 
 the code of its section: ``subject`` keys inside ``torchcap.detect``, ``pose`` keys inside
 ``torchcap.pose``, ``silhouette`` keys inside
 ``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
-the refine stage), ``surface`` keys inside ``torchcap.surface``, ``export`` keys where ``fit`` writes the exports, the camera and runtime keys
-where ``fit`` builds the camera and the reader, the ``solver`` keys in the LM options of the
-pose stage's solves.
+the refine stage), ``surface`` keys inside ``torchcap.surface``, ``export`` keys where
+``fit`` writes the exports, the camera and runtime keys where ``fit`` builds the camera and
+the reader, the ``solver`` keys in the LM options of the pose stage's solves.
 """
 
 from __future__ import annotations

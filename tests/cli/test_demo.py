@@ -101,3 +101,40 @@ def test_parser_registration_and_helpers():
         run_demo(Path("unused"), frames=3, size=(10,))  # type: ignore[arg-type]
     with pytest.raises(ConfigError):
         run_demo(Path("unused"), motion="dance")
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_capture_demo_runs_the_real_job(tmp_path, capsys):
+    from helpers import require_default_models
+
+    require_default_models()
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "12", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "scores against the synthetic ground truth: mpjpe" in text and "v2v" in text
+    assert str(out / "fit" / "report.html") in text
+    for name in ("video.mp4", "template.npz", "camera.json", "gt.npz"):
+        assert (out / "clip" / name).is_file()
+    fit = out / "fit"
+    for name in ("capture.glb", "motion.npz", "surface.npz", "scores.json", "fit.json"):
+        assert (fit / name).is_file(), name
+    page = (fit / "report.html").read_text(encoding="utf-8")
+    assert "Scores against ground truth" in page and "<svg" in page
+    with np.load(fit / "surface.npz") as s:
+        assert s["vertices"].shape[0] == 12
+    import json
+
+    info = json.loads((fit / "fit.json").read_text())
+    assert info["stages"] == ["detect", "pose", "silhouette", "refine", "surface"]
+    assert info["size"] == [854, 480] and info["scores"]["iou"]["mean"] > 0.8
+
+
+@pytest.mark.parametrize("args", [["--size", "32x40"], ["--height", "1.7"], ["--frames", "0"],
+                                  ["--out", "/sys/torchcap-demo-test"]])
+def test_capture_demo_bad_values_give_one_line_error(tmp_path, capsys, args):
+    argv = ["demo", "--out", str(tmp_path / "bad"), *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("torchcap: error: ")
+    assert not (tmp_path / "bad").exists() and not Path("/sys/torchcap-demo-test").exists()

@@ -179,3 +179,37 @@ def test_fit_mesh_sequence_is_the_world_frame_surface(small_capture: tuple[Path,
     # the floor is y = 0: the lowest point of each frame sits near it
     lows = [trimesh.load(f, process=False).vertices[:, 1].min() for f in files[::5]]
     assert max(abs(v) for v in lows) < 0.05
+
+
+def test_eval_reads_the_world_frame_meshes_back_into_the_camera_frame(
+        small_capture: tuple[Path, Path], tmp_path: Path) -> None:
+    from torchcap.eval.sequence import evaluate, load_ground_truth, load_prediction
+
+    clip, fit = small_capture
+    meshes_only = tmp_path / "pred"
+    meshes_only.mkdir()
+    shutil.copytree(fit / "meshes", meshes_only / "meshes")
+    shutil.copy(fit / "motion.npz", meshes_only)
+    gt = load_ground_truth(clip)
+    from_meshes = evaluate(load_prediction(meshes_only), gt).summary["v2v"]["mean"]
+    from_npz = evaluate(load_prediction(fit), gt).summary["v2v"]["mean"]
+    assert from_meshes == pytest.approx(from_npz, abs=1e-2)
+
+
+def test_eval_report_adds_the_scores_to_the_report(small_capture: tuple[Path, Path],
+                                                   tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from torchcap.cli.main import main
+
+    clip, fit = small_capture
+    out = tmp_path / "fit"
+    shutil.copytree(fit, out)
+    assert "Scores against ground truth" not in (out / "report.html").read_text(encoding="utf-8")
+    assert main(["eval", "--pred", str(out), "--gt", str(clip), "--report"]) == 0
+    assert "updated" in capsys.readouterr().out
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert "Scores against ground truth" in page and "mpjpe" in page and "v2v" in page
+    info = json.loads((out / "fit.json").read_text())
+    assert info["scores"]["iou"]["unit"] == "ratio" and info["scores"]["iou"]["mean"] > 0.5
+    assert json.loads((out / "scores.json").read_text())["num_frames"] == SMALL_CAPTURE_FRAMES
+    assert main(["eval", "--pred", str(out / "motion.npz"), "--gt", str(clip), "--report"]) == 2

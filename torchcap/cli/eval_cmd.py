@@ -32,6 +32,9 @@ def add_eval_parser(sub: Any) -> None:
     parser.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     parser.add_argument("--plots", metavar="DIR",
                         help="also write per_frame.png and per_joint.png to this folder")
+    parser.add_argument("--report", action="store_true",
+                        help="also add the scores to the prediction folder's report.html and "
+                        "fit.json, and write its scores.json (a torchcap fit output folder)")
     parser.add_argument("--pck-px", type=float, default=10.0, metavar="PX",
                         help="PCK threshold in pixels (default 10)")
     parser.set_defaults(func=_eval)
@@ -42,6 +45,12 @@ def _eval(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.pck_px) and args.pck_px > 0):
         raise ConfigError(f"--pck-px must be a positive number of pixels, got {args.pck_px}")
+    if args.report:
+        from pathlib import Path
+
+        if not (Path(args.pred) / "fit.json").is_file():
+            raise ConfigError(f"--report needs the output folder of torchcap fit as --pred; "
+                              f"{args.pred} holds no fit.json")
     pred = load_prediction(args.pred)
     gt = load_ground_truth(args.gt)
     report = evaluate(pred, gt, pck_px=args.pck_px)
@@ -53,6 +62,11 @@ def _eval(args: argparse.Namespace) -> int:
     print(report.format_table())
     if args.json:
         print(f"wrote {report.save_json(args.json)}")
+    if args.report:
+        from torchcap.fit.scoring import rescore
+
+        rescore(args.pred, args.gt, say=lambda m: print(f"torchcap: {m}", file=sys.stderr))
+        print(f"updated {args.pred}/report.html, fit.json and scores.json")
     if args.plots:
         from torchcap.eval.plots import write_report_plots
 

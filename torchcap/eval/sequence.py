@@ -327,9 +327,29 @@ def _load_motion(pred: Prediction, path: Path, name: str) -> None:
     pred.frame = str(data["frame"]) if "frame" in data else None
 
 
+def _mesh_frame(folder: Path) -> np.ndarray | None:
+    """The ``world_from_camera`` of a ``fit`` mesh sequence (its ``world.json``), or ``None``."""
+    info = folder / "world.json"
+    if not info.is_file():
+        return None
+    try:
+        data = json.loads(info.read_text(encoding="utf-8"))
+        matrix = np.asarray(data["world_from_camera"], dtype=np.float64).reshape(4, 4)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputFileError(f"pred {info}: not a mesh sequence's world.json ({exc})") from None
+    if data.get("frame") != "world" or not np.isfinite(matrix).all():
+        raise InputFileError(f"pred {info}: frame must be 'world' with a finite "
+                             "world_from_camera")
+    return matrix
+
+
 def _load_meshes(pred: Prediction, folder: Path, name: str) -> None:
     # One file per frame; load_mesh rejects non-finite vertices, naming the frame's file.
     meshes = [load_mesh(f) for f in sorted(folder.glob("frame_*.ply"))]
+    world = _mesh_frame(folder)
+    if world is not None:  # fit's meshes/ are in the world frame: back to the camera's
+        rot, shift = world[:3, :3], world[:3, 3]
+        meshes = [(((v - shift) @ rot).astype(v.dtype), f) for v, f in meshes]
     faces0 = meshes[0][1]
     same = all(v.shape == meshes[0][0].shape and np.array_equal(f, faces0) for v, f in meshes)
     pred.vertices = np.stack([v for v, _ in meshes]) if same else [v for v, _ in meshes]

@@ -81,10 +81,9 @@ def run_capture_demo(out: str | os.PathLike[str], *, frames: int = DEMO_FRAMES,
     Raises:
         TorchcapError: On bad options or outputs that cannot be written.
     """
+    from torchcap.fit.outdir import check_writable
     from torchcap.progress import Progress
     from torchcap.synth.sequence import SynthOptions, synthesize
-
-    from torchcap.fit.outdir import check_writable
 
     t_start = time.perf_counter()
     root = Path(out)

@@ -166,5 +166,5 @@ class RefineStage(Stage):
                    "resegment")
 
 
-__all__ = ["REFINE_PARTS_DIR", "RESEGMENT_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts", "RefineStage",
-           "refine_key", "refined_motion_arrays"]
+__all__ = ["REFINE_PARTS_DIR", "RESEGMENT_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts",
+           "RefineStage", "refine_key", "refined_motion_arrays"]
