@@ -149,3 +149,17 @@ def test_the_log_checks_can_fail(tmp_path):
 def test_log_errors_match(line):
     assert log_errors("[1:1:1218/000000.1:ERROR:dbus/bus.cc:405] Failed to connect\n" + line) \
         == [line]
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_a_real_fit_report_renders_in_chromium(small_capture, tmp_path):
+    _, fit = small_capture
+    page = fit / "report.html"
+    shot = tmp_path / "shot.png"
+    log = screenshot(page, shot, tmp_path / "profile")
+    assert log_errors(log) == []
+    assert loaded_urls(log) == [page.resolve().as_uri()]
+    img = cv2.imread(str(shot), cv2.IMREAD_COLOR)
+    assert img is not None and float(img.std()) > 10.0, "the screenshot is blank"
+    assert colour_pixels(img, hex_bgr(PALETTE[0])) > 500, "no plotted line"
