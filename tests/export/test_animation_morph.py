@@ -40,6 +40,18 @@ def _params(n: int, seed: int = 0) -> torch.Tensor:
     return p
 
 
+def _posed_rig(template: Template, n: int, seed: int) -> tuple:
+    """A random motion's animation, the exported rest mesh, the skin and the posed surface."""
+    params = _params(n, seed=seed)
+    world = _random_world(seed)
+    anim = joint_animation(template, params, world)
+    rest = template.vertices.detach().double().numpy() @ BODY_TO_YUP.T
+    idx = template.skinning.skin_indices.numpy()
+    w = template.skinning.skin_weights.double().numpy()
+    posed = apply(world, template.pose(params.to(template.vertices.dtype)).detach().numpy())
+    return anim, rest, idx, w, posed
+
+
 @pytest.fixture(scope="module")
 def template() -> Template:
     return Template.default()
@@ -123,14 +135,8 @@ def test_animation_bad_inputs(template: Template) -> None:
 
 
 def test_offsets_skin_exactly_onto_the_surface(template: Template) -> None:
-    params = _params(3, seed=2)
-    world = _random_world(2)
-    anim = joint_animation(template, params, world)
-    rest = template.vertices.detach().double().numpy() @ BODY_TO_YUP.T
-    idx = template.skinning.skin_indices.numpy()
-    w = template.skinning.skin_weights.double().numpy()
+    anim, rest, idx, w, posed = _posed_rig(template, 3, seed=2)
     blend = skinning_blend(anim, idx, w)
-    posed = apply(world, template.pose(params.to(template.vertices.dtype)).detach().numpy())
     target = posed + 0.01 * np.random.default_rng(0).standard_normal(posed.shape)
     d = surface_offsets(target, rest, blend)
     back = (blend[..., :3] @ (rest + d)[..., None])[..., 0] + blend[..., 3]
@@ -170,13 +176,7 @@ def test_compression_bad_inputs() -> None:
 
 
 def test_surface_morph_reports_the_world_error(template: Template) -> None:
-    params = _params(6, seed=4)
-    world = _random_world(4)
-    anim = joint_animation(template, params, world)
-    rest = template.vertices.detach().double().numpy() @ BODY_TO_YUP.T
-    idx = template.skinning.skin_indices.numpy()
-    w = template.skinning.skin_weights.double().numpy()
-    posed = apply(world, template.pose(params.to(template.vertices.dtype)).detach().numpy())
+    anim, rest, idx, w, posed = _posed_rig(template, 6, seed=4)
     rng = np.random.default_rng(1)
     surf = posed + 0.005 * rng.standard_normal(posed.shape)
     one = surface_morph(anim, rest, idx, w, surf, 1)
