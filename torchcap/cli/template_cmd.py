@@ -29,6 +29,23 @@ def add_template_parser(sub: Any) -> None:
     conv.add_argument("out", help="output path ending in .npz or .glb")
     _add_rig_options(conv)
     conv.set_defaults(func=_convert)
+    build = tsub.add_parser(
+        "build", help="build a rigged template from a video orbiting the still actor",
+        description="Film the actor standing still in a T-pose or an A-pose while the camera "
+        "walks a full circle around them (10-20 s, whole body in view). About 60 sharp frames "
+        "are reconstructed (structure from motion with pycolmap, a visual hull of the "
+        "silhouettes), rigged to the 16 joints and written as DIR/template.glb, with "
+        "DIR/build.json (cameras, scale, timings, quality) and DIR/contact_sheet.png.")
+    build.add_argument("--video", help="the orbit video; this or --images")
+    build.add_argument("--images", metavar="DIR", help="folder of the orbit's images, in order")
+    build.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    build.add_argument("--height", metavar="METRES",
+                       help="the actor's height (fixes the scale; without it the bone lengths "
+                       "of an average adult do, about 4 %% off for a typical adult)")
+    build.add_argument("--frames", default="60", metavar="N",
+                       help="frames to reconstruct (default 60)")
+    build.add_argument("--quiet", action="store_true", help="no messages")
+    build.set_defaults(func=_build)
 
 
 def _add_rig_options(parser: argparse.ArgumentParser) -> None:
@@ -95,4 +112,45 @@ def _convert(args: argparse.Namespace) -> int:
     else:
         raise InputFileError(f"{out}: unsupported output type {suffix!r}; use .npz or .glb")
     print(f"wrote {written} ({t.num_vertices} vertices)")
+    return 0
+
+
+def _build(args: argparse.Namespace) -> int:
+    import sys
+
+    from torchcap.errors import ConfigError
+    from torchcap.media.sources import FrameSource, ImageFrames, VideoFrames
+    from torchcap.scan.build import BuildOptions, build_template
+
+    if (args.video is None) == (args.images is None):
+        raise ConfigError("give the orbit as --video FILE or --images DIR (one of them)")
+    try:
+        frames_wanted = int(args.frames)
+    except ValueError:
+        raise ConfigError(f"--frames must be a whole number, got {args.frames!r}") from None
+    try:
+        height = None if args.height is None else float(args.height)
+    except ValueError:
+        raise ConfigError(f"--height must be metres, e.g. 1.72, got {args.height!r}") from None
+    options = BuildOptions(frames=frames_wanted, height=height)
+    from torchcap.scan.align import check_height
+
+    check_height(height)
+    if frames_wanted < 8:
+        raise ConfigError(f"--frames must be at least 8, got {frames_wanted}")
+    source: FrameSource = (VideoFrames(args.video) if args.video is not None
+                           else ImageFrames(args.images))
+    try:
+        result = build_template(source, args.out, options,
+                                log=None if args.quiet else (lambda m: print(m, file=sys.stderr)))
+    finally:
+        source.close()
+    q = result.figures
+    t = result.timings
+    print(f"{result.out_dir / 'template.glb'}: {q['vertices']} vertices, height "
+          f"{q['height_m']:.3f} m (scale from {q['scale_from']}), {q['frames_registered']} of "
+          f"{q['frames_picked']} frames registered, reprojection {q['reprojection_px']:.2f} px")
+    print("  time: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+    for w in result.warnings:
+        print(f"  warning: {w}")
     return 0

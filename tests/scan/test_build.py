@@ -1,0 +1,175 @@
+"""``torchcap template build`` end to end on small synthetic orbits, and its bad inputs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from helpers import require_default_models, skip_unless
+
+from torchcap.cli.main import main
+from torchcap.io.axes import from_body
+from torchcap.rig.template import Template
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+SIZE = "640x360"
+FRAMES = 40
+PICK = 24
+
+
+def _need_tools() -> None:
+    require_default_models()
+    skip_unless(importlib.util.find_spec("pycolmap") is not None
+                and importlib.util.find_spec("skimage") is not None,
+                "pycolmap and scikit-image are not installed (pip install 'torchcap[template]')")
+
+
+def _orbit(folder: Path, pose: str = "tpose") -> Path:
+    assert main(["synth", "--orbit", "--out", str(folder), "--size", SIZE, "--frames",
+                 str(FRAMES), "--orbit-pose", pose, "--quiet"]) == 0
+    return folder
+
+
+def _frames(video: Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(video))
+    out = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        out.append(frame)
+    cap.release()
+    return out
+
+
+def _write_video(path: Path, frames: list[np.ndarray]) -> Path:
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), 30.0, (w, h))
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    return path
+
+
+@pytest.fixture(scope="module")
+def orbit(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    _need_tools()
+    return _orbit(tmp_path_factory.mktemp("orbit") / "clip")
+
+
+@pytest.fixture(scope="module")
+def built(orbit: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("built") / "tpl"
+    gt = np.load(orbit / "orbit_gt.npz")
+    import contextlib
+    import io
+
+    text = io.StringIO()
+    with contextlib.redirect_stdout(text):
+        assert main(["template", "build", "--video", str(orbit / "video.mp4"), "--out", str(out),
+                     "--frames", str(PICK), "--height", f"{float(gt['height_m']):.4f}",
+                     "--quiet"]) == 0
+    return out, text.getvalue()
+
+
+def test_build_writes_a_rigged_template_close_to_the_actor(orbit: Path,
+                                                          built: tuple[Path, str]) -> None:
+    from scipy.spatial import cKDTree
+
+    out, printed = built
+    assert "template.glb" in printed and f"{PICK} of {PICK} frames registered" in printed
+    info = json.loads((out / "build.json").read_text())
+    q = info["quality"]
+    assert q["frames_registered"] == PICK and q["reprojection_px"] < 1.0
+    assert q["moved_frames"] == [] and info["warnings"] == []
+    assert set(info["timings"]) >= {"frames", "detect", "sfm", "silhouettes", "joints", "hull",
+                                    "mesh", "colour", "rig", "total"}
+    assert (out / "contact_sheet.png").is_file()
+    template = Template.load(out / "template.glb")
+    assert abs(template.num_vertices - Template.default().num_vertices) < 1500
+    assert template.vertex_colors is not None
+    gt = np.load(orbit / "orbit_gt.npz")
+    v = from_body(template.vertices.detach().double().numpy(), "y_up")
+    j = from_body(template.bind_joints.detach().double().numpy(), "y_up")
+    assert v[:, 1].max() - v[:, 1].min() == pytest.approx(float(gt["height_m"]), abs=2e-3)
+    # pelvis on pelvis: the template stands like the actor (no rotation fitted here)
+    gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
+    v = v - j[0] + gj[0]
+    j = j - j[0] + gj[0]
+    d_b, _ = cKDTree(gv).query(v)
+    d_g, _ = cKDTree(v).query(gv)
+    assert 500 * (d_b.mean() + d_g.mean()) < 30.0  # mm, at 640x360 from 24 views
+    assert 1000 * np.linalg.norm(j - gj, axis=1).mean() < 60.0
+    # the template drives: posing it works and stays finite
+    import torch
+
+    posed = template.pose(torch.zeros(1, 33, dtype=template.vertices.dtype))
+    assert bool(torch.isfinite(posed).all())
+
+
+def test_an_actor_who_moves_is_reported(orbit: Path, tmp_path: Path) -> None:
+    _need_tools()
+    other = _orbit(tmp_path / "apose", "apose")  # same seed: the same camera path
+    frames = _frames(orbit / "video.mp4")
+    moved = _frames(other / "video.mp4")
+    spliced = [moved[i] if 17 <= i < 21 else f for i, f in enumerate(frames)]
+    video = _write_video(tmp_path / "moving.mp4", spliced)
+    out = tmp_path / "tpl"
+    assert main(["template", "build", "--video", str(video), "--out", str(out), "--frames",
+                 str(PICK), "--quiet"]) == 0
+    info = json.loads((out / "build.json").read_text())
+    flagged = info["quality"]["moved_frames"]
+    assert flagged and all(17 <= f < 21 for f in flagged), flagged
+    assert "moved in frames" in info["warnings"][0]
+    assert info["quality"]["scale_from"] == "bones"
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith("torchcap: error: "), err
+    return err[-1]
+
+
+def test_a_camera_that_does_not_move_is_refused(orbit: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    still = _write_video(tmp_path / "still.mp4", [_frames(orbit / "video.mp4")[0]] * 30)
+    assert main(["template", "build", "--video", str(still), "--out", str(tmp_path / "o"),
+                 "--frames", "12", "--quiet"]) == 2
+    assert "circle around the still actor" in _one_line_error(capsys)
+
+
+def test_a_video_with_nobody_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                        ) -> None:
+    _need_tools()
+    rng = np.random.default_rng(0)
+    base = cv2.resize(rng.uniform(0, 255, (45, 80, 3)).astype(np.uint8), (640, 360))
+    frames = [np.roll(base, 8 * i, axis=1) for i in range(20)]
+    video = _write_video(tmp_path / "empty.mp4", frames)
+    assert main(["template", "build", "--video", str(video), "--out", str(tmp_path / "o"),
+                 "--frames", "10", "--quiet"]) == 2
+    assert "nobody was found" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--frames", "5"], "--frames must be at least 8"),
+    (["--height", "3.5"], "--height must be the actor's height"),
+    (["--height", "tall"], "--height must be metres"),
+])
+def test_bad_options(orbit: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                     extra: list[str], match: str) -> None:
+    assert main(["template", "build", "--video", str(orbit / "video.mp4"), "--out",
+                 str(tmp_path / "o"), *extra]) == 2
+    assert match in _one_line_error(capsys)
+
+
+def test_too_short_a_clip_is_refused(orbit: Path, tmp_path: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    short = _write_video(tmp_path / "short.mp4", _frames(orbit / "video.mp4")[:6])
+    assert main(["template", "build", "--video", str(short), "--out", str(tmp_path / "o"),
+                 "--quiet"]) == 2
+    assert "at least 8" in _one_line_error(capsys)
