@@ -121,14 +121,15 @@ def rotation_error(build_json: dict[str, Any], gt: dict[str, np.ndarray]) -> flo
     return float(np.mean(errs))
 
 
-def downstream(template_true: Path, template_built: Path, work: Path) -> dict[str, Any]:
-    clip = work / "walk"
+def downstream(template_true: Path, template_built: Path, work: Path, name: str
+               ) -> dict[str, Any]:
+    clip = work / f"walk_{name}"
     if not (clip / "gt.npz").is_file():
         run("synth", "--out", str(clip), "--template", str(template_true), "--frames", "90",
             "--cloth", "none", "--quiet")
     out: dict[str, Any] = {}
     for label, tpl in (("true template (baseline)", template_true), ("built", template_built)):
-        fit = work / f"fit_{'true' if 'true' in label else 'built'}"
+        fit = work / f"fit_{name}_{'true' if 'true' in label else 'built'}"
         run("fit", "--video", str(clip / "video.mp4"), "--intrinsics", str(clip / "camera.json"),
             "--template", str(tpl), "--stages", "surface", "--out", str(fit), "--quiet",
             "--overwrite")
@@ -155,6 +156,10 @@ def _chamfer_seq(fit: Path, clip: Path) -> float:
 
 def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, Any]:
     from torchcap.rig.template import Template
+
+    cached = work / f"result_{name}.json"
+    if cached.is_file():  # an earlier run of this version (delete it to measure again)
+        return dict(json.loads(cached.read_text()))
 
     orbit = work / f"orbit_{name}"
     if not (orbit / "orbit_gt.npz").is_file():
@@ -185,7 +190,8 @@ def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, An
 
     fv = from_body(free.vertices.detach().double().numpy(), "y_up")
     fig["height_without_m"] = float(fv[:, 1].max() - fv[:, 1].min())
-    fig["downstream"] = downstream(orbit / "template.npz", built_dir / "template.glb", work)
+    fig["downstream"] = downstream(orbit / "template.npz", built_dir / "template.glb", work, name)
+    (work / f"result_{name}.json").write_text(json.dumps(fig, default=float))
     return fig
 
 

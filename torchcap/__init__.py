@@ -25,7 +25,7 @@ from torchcap.rig import LinearBlendSkinning, Skeleton, Template
 from torchcap.rig.joints import DOFS, JOINT_NAMES, PARAM_NAMES, PARENTS
 
 _PACKAGES = ("camera", "deform", "detect", "eval", "export", "fit", "functional", "geometry",
-             "media", "models", "motion", "pose", "refine", "render", "report", "rig",
+             "media", "models", "motion", "pose", "refine", "render", "report", "rig", "scan",
              "silhouette", "solve", "surface", "synth")
 __getattr__ = lazy_getattr(__name__, {name: f"torchcap.{name}" for name in _PACKAGES})
 

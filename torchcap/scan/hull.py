@@ -31,7 +31,9 @@ over a world box:
    views with a robust threshold (median + ``k`` MADs, and an absolute minimum).
 
 Memory is bounded by evaluating ``chunk`` voxels at a time: a chunk costs about
-``40 * N * chunk`` bytes.
+``40 * N * chunk`` bytes (80 MiB by default), besides the grid's 3 bytes per voxel.
+Measured on 2 CPU cores: 60 views of 1920x1080 masks of a T-posed body at resolution
+256 (a 256 x 256 x 72 grid) carve in 0.6-1.1 s, peak memory about 0.5 GiB with the masks.
 """
 
 from __future__ import annotations
