@@ -48,12 +48,13 @@ Everything is deterministic for a given seed.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +137,11 @@ ROOM_HEIGHT_M = 3.0
 
 MAX_ATLAS_TEXELS = 2400
 """Texels across the floor at most (bounds the texture atlas for large rooms)."""
+
+RENDER_THREADS = 1
+"""torch threads while rendering (restored afterwards). The per-frame tensors are small, and
+two threads on 2 cores shared with other processes spin: at a load of 4-5, 1.4-1.6 s per
+1080p frame with two threads against 0.33-0.42 s with one (measured)."""
 
 MAX_FRAMING_POINTS = 2000
 """At most this many of the actor's points (evenly thinned) set each frame's aim."""
@@ -658,6 +664,17 @@ def _check_framing(vertices: np.ndarray, cams: OrbitCameras, camera: Camera,
                               "use a larger --radius or --fov")
 
 
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads, then restore the number."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def synthesize_orbit(
     out_dir: str | os.PathLike[str],
     template: Template | None = None,
@@ -719,7 +736,8 @@ def synthesize_orbit(
     if progress is not None:
         progress(0, n)
     t_render0 = time.perf_counter()
-    with open_video_writer(out / "video.mp4", w, h, opts.fps) as video, torch.no_grad():
+    with open_video_writer(out / "video.mp4", w, h, opts.fps) as video, torch.no_grad(), \
+            _torch_threads(RENDER_THREADS):
         for f in range(n):
             rot = torch.from_numpy(cams.rotation[f]).float()
             verts = vertices_t @ rot.T + torch.from_numpy(cams.translation[f]).float()
