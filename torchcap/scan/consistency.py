@@ -29,9 +29,10 @@ from torchcap.render.rasterize import coverage_depth
 WORK_SIDE = 480
 """Longest side of the views as rasterised for the check, pixels."""
 
-MOVED_SHARE = 0.06
+MOVED_SHARE = 0.12
 """Share of a silhouette uncovered by the shape above which the view is reported.
-Segmentation noise of a still actor leaves about 1-3 % (synthetic orbits)."""
+Segmentation noise of a still actor leaves about 1-3 % of a view at 1080p and up to about
+8 % at 640x360 (synthetic orbits); a view where an arm moved leaves 15-30 %."""
 
 CONSENSUS_SHARE = 0.3
 """A consensus voxel goes only when more than this share of the views carve it."""
