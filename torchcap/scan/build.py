@@ -226,7 +226,6 @@ def model_skeleton(detected: np.ndarray, model_joints: np.ndarray | None) -> np.
     frame (hips' middle, up to the shoulders' middle, left, forward; scaled by the torso's
     length) where the default template has them.
     """
-    from torchcap.rig.joints import JOINT_INDEX as ix
     from torchcap.rig.template import Template
 
     out = np.asarray(detected, dtype=np.float64).copy()
@@ -240,7 +239,6 @@ def model_skeleton(detected: np.ndarray, model_joints: np.ndarray | None) -> np.
     for k in unseen:
         local = r_axes @ (ref[k] - r_origin) / r_len
         out[k] = origin + length * (axes.T @ local)
-    del ix
     return out
 
 
