@@ -111,3 +111,6 @@ export:                    # what fit hands over besides motion.npz (stage 7; do
 runtime:                   # how a run uses the machine
   frame_cache_mb: 2048     # decoded frames kept for the later passes over the input (MiB);
                            # a longer clip is decoded again on each pass (0 = always)
+  threads: 0               # CPU threads of torch and onnxruntime (--threads); 0 = the cores this
+                           # process may use, at most 4. Idle threads sleep (OMP_WAIT_POLICY=PASSIVE
+                           # unless you set it; torchcap/threads.py)

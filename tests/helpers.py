@@ -188,3 +188,33 @@ def make_small_capture(folder: Path) -> tuple[Path, Path]:
                  "--stages", "surface", "--mesh-sequence", "ply", "--out", str(out),
                  "--quiet"]) == 0
     return clip, out
+
+
+def truncate_mp4(src: Path, dst: Path, keep: float) -> Path:
+    """Copy the mp4 ``src`` to ``dst`` with only the first ``keep`` of its media data.
+
+    The ``moov`` box (the index, which still lists every frame) is kept whole and
+    the ``mdat`` box (the frames' data) is cut, as in a download that stopped
+    early: the container promises every frame, and only the first ones decode.
+    """
+    import struct
+
+    data = Path(src).read_bytes()
+    out, pos = [], 0
+    while pos + 8 <= len(data):
+        size, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        header = 8
+        if size == 1:
+            size, header = struct.unpack(">Q", data[pos + 8:pos + 16])[0], 16
+        elif size == 0:
+            size = len(data) - pos
+        box = data[pos:pos + size]
+        if kind == b"mdat":
+            payload = box[header:]
+            cut = payload[:int(len(payload) * keep)]
+            box = struct.pack(">I4s", 8 + len(cut), b"mdat") + cut
+        out.append(box)
+        pos += size
+    assert any(b[4:8] == b"mdat" for b in out), f"{src}: no mdat box"
+    Path(dst).write_bytes(b"".join(out))
+    return Path(dst)

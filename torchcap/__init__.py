@@ -12,8 +12,15 @@ Public API (see docs/conventions.md for frames, units and joint order):
   ``import torchcap; torchcap.solve.solve(...)``.
 
 Importing torchcap imports :mod:`torchcap.io`, which installs the file-format
-dispatch behind :meth:`Template.load` (docs/architecture.md).
+dispatch behind :meth:`Template.load` (docs/architecture.md). It first sets
+``OMP_WAIT_POLICY=PASSIVE`` when that is unset and torch is not loaded yet, so
+that idle OpenMP threads sleep instead of spinning beside other work
+(:mod:`torchcap.threads`).
 """
+
+from torchcap.threads import set_passive_wait
+
+set_passive_wait()  # before torch loads: OpenMP reads OMP_WAIT_POLICY once (torchcap/threads.py)
 
 import torchcap.io  # noqa: F401 (installs Template.load's format dispatch)
 from torchcap._lazy import lazy_getattr

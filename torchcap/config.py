@@ -176,6 +176,7 @@ class RuntimeConfig:
     """How a run uses the machine."""
 
     frame_cache_mb: float = 2048.0
+    threads: int = 0
 
 
 @dataclass(frozen=True)
@@ -245,6 +246,8 @@ class Config:
         _require(0.0 < self.camera.fov_deg < 180.0, "camera.fov_deg must be in (0, 180)")
         _require(self.runtime.frame_cache_mb >= 0.0,
                  "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")
+        _require(self.runtime.threads >= 0,
+                 "runtime.threads must be >= 0 (0: the cores this process may use, at most 4)")
         for section in fields(self):
             for f in fields(getattr(self, section.name)):
                 value = getattr(getattr(self, section.name), f.name)

@@ -11,8 +11,14 @@ SHARED_DATA_ENV = "TORCHCAP_SHARED_DATA"
 
 
 def configs_dir() -> Path:
-    """The ``configs/`` folder (beside the package in a checkout, or inside it when installed)."""
-    for candidate in (REPO_DIR / "configs", PACKAGE_DIR / "configs"):
+    """The ``configs/`` folder: inside the package when installed from a wheel, else the checkout's.
+
+    The wheel carries the top-level ``configs/`` as ``torchcap/configs``
+    (pyproject.toml); an editable install or a checkout reads ``configs/`` beside
+    the package. The package's own copy comes first, so that an unrelated
+    ``configs`` folder beside an installed package is never read.
+    """
+    for candidate in (PACKAGE_DIR / "configs", REPO_DIR / "configs"):
         if candidate.is_dir():
             return candidate
     return REPO_DIR / "configs"

@@ -115,3 +115,73 @@ def test_preview_after_a_streamed_pass_opens_and_closes_a_fresh_source() -> None
     before = Counted.opened
     assert reader.preview(2) is None  # Counted cannot look ahead; the fresh one is closed
     assert Counted.opened == before + 1
+
+
+def _clip(path: Path, n: int = 20) -> Path:
+    """A small synthetic clip: a bright square moving over noise (mp4v)."""
+    rng = np.random.default_rng(0)
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (96, 64))
+    for k in range(n):
+        f = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+        f[20:40, 4 * k:4 * k + 20] = 255
+        w.write(f)
+    w.release()
+    return path
+
+
+@pytest.mark.parametrize("keep", [0.95, 0.2])
+def test_a_truncated_video_is_warned_about_or_refused(tmp_path: Path, keep: float) -> None:
+    from helpers import truncate_mp4
+
+    cut = truncate_mp4(_clip(tmp_path / "full.mp4"), tmp_path / "cut.mp4", keep)
+    said: list[str] = []
+    reader = FrameReader.open(video=cut, warn=said.append)
+    assert reader.declared == 20
+    if keep > 0.5:
+        n = len(list(reader))
+        assert 10 <= n < 20
+        assert said == [f"warning: {cut}: the container says 20 frames but only {n} decode "
+                        f"(truncated or corrupt); using the {n} frames"]
+        assert reader.input_frames() == {"declared": 20, "decoded": n, "unreadable": [],
+                                         "partial": True}
+        assert len(list(reader)) == n and len(said) == 1  # checked once
+    else:
+        with pytest.raises(InputFileError, match=r"the container says 20 frames but only \d "
+                           r"decode .*re-export or re-download the video, or pass "
+                           r"--allow-partial"):
+            list(reader)
+        allowed = FrameReader.open(video=cut, warn=said.append, allow_partial=True)
+        n = len(list(allowed))
+        assert 0 < n < 10 and allowed.input_frames()["partial"]
+        assert said[-1].endswith(f"using the {n} frames")
+
+
+def test_a_whole_video_is_not_partial(tmp_path: Path) -> None:
+    said: list[str] = []
+    reader = FrameReader.open(video=_clip(tmp_path / "full.mp4"), warn=said.append)
+    assert reader.input_frames()["decoded"] is None  # before a full pass
+    assert len(list(reader)) == 20 and not said
+    assert reader.input_frames() == {"declared": 20, "decoded": 20, "unreadable": [],
+                                     "partial": False}
+
+
+@pytest.mark.parametrize("bad", [1, 3])
+def test_unreadable_images_follow_the_same_rule(tmp_path: Path, bad: int) -> None:
+    for k in range(5):
+        cv2.imwrite(str(tmp_path / f"{k}.png"), np.full((5, 6, 3), 40 * k, np.uint8))
+    for k in range(5 - bad, 5):
+        (tmp_path / f"{k}.png").write_bytes(b"broken")
+    said: list[str] = []
+    reader = FrameReader.open(images=tmp_path, warn=said.append)
+    names = [f"{k}.png" for k in range(5 - bad, 5)]
+    if bad == 1:
+        assert [int(f[0, 0, 0]) for f in reader] == [0, 40, 80, 120]
+        assert said == [f"warning: {tmp_path}: 1 of 5 images cannot be read (4.png), 4 can; "
+                        "using the 4 frames"]
+        assert reader.input_frames() == {"declared": 5, "decoded": 4, "unreadable": names,
+                                         "partial": True}
+    else:
+        with pytest.raises(InputFileError, match=r"3 of 5 images cannot be read \(2.png, 3.png, "
+                           r"4.png\), 2 can; .*replace or remove the unreadable images, or "
+                           "pass --allow-partial"):
+            list(reader)

@@ -48,9 +48,41 @@ def test_prefetch_stops_early_and_reraises(tmp_path: Path):
     next(it)
     it.close()  # consumer stops early: the decoder thread ends
     src = ImageFrames(_image_dir(tmp_path / "imgs", 3))
-    src.files.append(tmp_path / "imgs" / "zzz_missing.png")
-    with pytest.raises(InputFileError, match="cannot read this image"):
+    cv2.imwrite(str(tmp_path / "imgs" / "zzz_small.png"), np.zeros((4, 4, 3), np.uint8))
+    src.files.append(tmp_path / "imgs" / "zzz_small.png")
+    with pytest.raises(InputFileError, match="frames need one size"):
         list(prefetch(src))
+
+
+def test_unreadable_images_are_skipped_and_listed(tmp_path: Path):
+    d = _image_dir(tmp_path / "imgs", 4)  # frame0, frame5, frame10, frame15
+    (d / "frame5.png").write_bytes(b"not a png")
+    (d / "frame7.jpg").write_bytes(b"")
+    src = ImageFrames(d)
+    assert src.count == 5  # five image files
+    frames = list(src)
+    assert len(frames) == 3
+    assert [f.name for f in src.unreadable] == ["frame5.png", "frame7.jpg"]
+    ref = _frames(4)
+    for got, want in zip(frames, [ref[0], ref[2], ref[3]], strict=True):
+        np.testing.assert_array_equal(got, want)
+    # the look-ahead numbers frames as the main pass does (frame10.png is frame 1)
+    ahead = ImageFrames(d).preview(3, 1)
+    assert ahead is not None
+    got = [(i, f) for i, f in ahead]
+    assert [i for i, _ in got] == [0, 1, 2]
+    np.testing.assert_array_equal(got[1][1], ref[2])
+    stepped = ImageFrames(d).preview(3, 2)
+    assert stepped is not None and [i for i, _ in stepped] == [0, 2]
+
+
+def test_a_folder_whose_first_images_are_all_unreadable_is_refused(tmp_path: Path):
+    d = tmp_path / "bad"
+    d.mkdir()
+    for i in range(3):
+        (d / f"{i}.png").write_bytes(b"garbage")
+    with pytest.raises(InputFileError, match="none of the first 3 images can be read"):
+        ImageFrames(d)
 
 
 def _image_dir(d: Path, n: int) -> Path:

@@ -53,7 +53,11 @@ def add_detect_parser(sub: Any) -> None:
     parser.add_argument("--batch", type=int, default=4,
                         help="crops per model call with --no-tracking (default 4)")
     parser.add_argument("--threads", type=int, default=None,
-                        help="onnxruntime threads (default: the CPU count)")
+                        help="CPU threads of onnxruntime and torch (default: the cores this "
+                        "process may use, at most 4)")
+    parser.add_argument("--allow-partial", action="store_true",
+                        help="go on when fewer than half of the input's frames decode (a "
+                        "truncated video, unreadable images); a smaller shortfall only warns")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=_detect)
 
@@ -79,8 +83,10 @@ def parse_point(text: str | None) -> tuple[float, float] | None:
 def _detect(args: argparse.Namespace) -> int:
     from torchcap.detect.overlay import open_overlay
     from torchcap.detect.pipeline import JointDetector
+    from torchcap.media.reader import FrameReader
     from torchcap.media.sources import FrameSource, ImageFrames, VideoFrames
     from torchcap.progress import Progress
+    from torchcap.threads import apply_threads
 
     if not str(args.out).lower().endswith(".npz"):
         raise InputFileError(f"--out {args.out}: the output must be an .npz file")
@@ -96,11 +102,16 @@ def _detect(args: argparse.Namespace) -> int:
     subject = parse_subject(args.subject)
     if person is not None and not subject.auto:
         raise ConfigError("give --person or --subject, not both")
-    frames: FrameSource = (VideoFrames(args.video) if args.video is not None
+    apply_threads(args.threads)
+    source: FrameSource = (VideoFrames(args.video) if args.video is not None
                            else ImageFrames(args.images, fps=args.fps))
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr)
+
+    # one pass, nothing kept; the reader holds the input to the rule on decoded frames
+    frames = FrameReader(lambda: source, budget_bytes=0, allow_partial=args.allow_partial,
+                         warn=lambda m: log(f"torchcap: {m}"))
 
     try:
         det = JointDetector.from_spec(args.detector, args.models_dir, threads=args.threads,

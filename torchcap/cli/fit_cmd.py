@@ -16,6 +16,7 @@ from typing import Any
 from torchcap.cli.options import (
     add_config_options,
     add_output_options,
+    add_runtime_options,
     add_segmenter_option,
     add_subject_option,
 )
@@ -68,6 +69,7 @@ def add_fit_parser(sub: Any) -> None:
     add_segmenter_option(parser)
     add_subject_option(parser)
     add_output_options(parser)
+    add_runtime_options(parser)
     parser.set_defaults(func=_fit)
 
 
@@ -92,7 +94,7 @@ def _fit(args: argparse.Namespace) -> int:
                 fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
                 stages=args.stages, segmenter=args.segmenter, overwrite=args.overwrite,
                 quiet=args.quiet, subject=args.subject, mesh_sequence=args.mesh_sequence,
-                gt=args.gt)
+                gt=args.gt, threads=args.threads, allow_partial=args.allow_partial)
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []

@@ -41,3 +41,13 @@ def add_subject_option(parser: argparse.ArgumentParser) -> None:
                         help="who to follow: auto (default: the person seen largest and longest "
                         "in the opening seconds) or a box in pixels (top-left corner, width, "
                         "height) at frame FRAME (default 0), taking the person it overlaps most")
+
+
+def add_runtime_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--threads N`` and ``--allow-partial`` (commands that read a video or images)."""
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="CPU threads of torch and onnxruntime (default: runtime.threads of "
+                        "the config, 0: the cores this process may use, at most 4)")
+    parser.add_argument("--allow-partial", action="store_true",
+                        help="go on when fewer than half of the input's frames decode (a "
+                        "truncated video, unreadable images); a smaller shortfall only warns")

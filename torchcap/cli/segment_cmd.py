@@ -10,7 +10,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from torchcap.cli.options import add_config_options, add_output_options, add_segmenter_option
+from torchcap.cli.options import (
+    add_config_options,
+    add_output_options,
+    add_runtime_options,
+    add_segmenter_option,
+)
 
 
 def add_segment_parser(sub: Any) -> None:
@@ -21,7 +26,9 @@ def add_segment_parser(sub: Any) -> None:
         description="Segment the person in every frame with GrabCut on a trimap from the model "
         "mask M (the posed template rasterised) and the skeleton mask R. M comes from --motion "
         "(a motion.npz of torchcap fit), from --detections (the batch pose estimation runs "
-        "first) or from --model-masks (then R is empty). Writes silhouettes.npz and "
+        "first) or from --model-masks (then R is empty); given none of them, the person is "
+        "detected (--subject, default auto) and the pose estimated first, as torchcap fit "
+        "--stages pose,silhouette does (detections.npz is written too). Writes silhouettes.npz and "
         "silhouettes.mp4 into --out; with --gt-masks also segment.json (per-frame and mean IoU).",
     )
     parser.add_argument("--video", help="video file; this or --images")
@@ -48,13 +55,14 @@ def add_segment_parser(sub: Any) -> None:
                         help="detect this person first (auto: the person seen largest and "
                         "longest in the opening seconds; a box in pixels at frame FRAME takes "
                         "the person it overlaps most), when no --motion, --detections or "
-                        "--model-masks is given; writes detections.npz")
+                        "--model-masks is given (default then: auto); writes detections.npz")
     parser.add_argument("--detector", metavar="SPEC",
                         help="detector spec YAML for --subject (default: BlazePose)")
     parser.add_argument("--gt-masks", metavar="G",
                         help="ground-truth masks (same formats): print and write the IoU")
     add_config_options(parser)
     add_output_options(parser)
+    add_runtime_options(parser)
     parser.set_defaults(func=_segment)
 
 
@@ -70,7 +78,8 @@ def _segment(args: argparse.Namespace) -> int:
                     out=args.out, segmenter=args.segmenter, model_masks_path=args.model_masks,
                     gt_masks=args.gt_masks, config=args.config, overrides=args.overrides,
                     overwrite=args.overwrite, quiet=args.quiet, subject=args.subject,
-                    detector=args.detector)
+                    detector=args.detector, threads=args.threads,
+                    allow_partial=args.allow_partial)
     r = s.result
     n = max(r.num_frames, 1)
     reused = int(np.count_nonzero(r.status == STATUS_REUSED))

@@ -129,7 +129,8 @@ def decode_outputs(outputs: Sequence[np.ndarray | None], spec: DetectorSpec) -> 
         pres = activate(arr[..., lm.fields["presence"]], lm.presence) \
             if "presence" in lm.fields else ones
     else:
-        vis = pres = points = np.empty(0)
+        vis = pres = np.empty(0)
+        points = np.empty((0, 0, 0))
         b = -1
     if hm_spec is not None and spec.decoding in ("heatmaps", "both"):
         hm = _heatmaps_nchw(get(hm_spec.tensor), hm_spec.layout)

@@ -14,14 +14,15 @@ from pathlib import Path
 from typing import Any
 
 from torchcap.errors import ConfigError, InputFileError
+from torchcap.threads import current_threads, onnx_spinning
 
 
 def default_threads() -> int:
-    """CPU cores this process may use (its affinity mask, else ``os.cpu_count()``)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - non-Linux
-        return max(1, os.cpu_count() or 1)
+    """The threads of a session: ``--threads`` / ``runtime.threads`` once applied, else auto.
+
+    See :func:`torchcap.threads.current_threads`.
+    """
+    return current_threads()
 
 
 def resolve_model(model: str, models_dir: str | os.PathLike[str] | None = None, *,
@@ -54,17 +55,19 @@ def resolve_model(model: str, models_dir: str | os.PathLike[str] | None = None, 
 
 
 def open_session(path: str | os.PathLike[str], threads: int | None = None, *,
-                 spinning: bool = True) -> Any:
+                 spinning: bool | None = None) -> Any:
     """An onnxruntime CPU session for ``path``.
 
     Args:
         path: The ONNX file.
         threads: Intra-op threads (default: :func:`default_threads`).
-        spinning: Let idle intra-op threads spin, waiting for the next run. Right for a
-            model run back to back (the landmark model); wrong for one run now and then
-            (the person detector): its threads then spin beside the landmark model's and
-            slow it down (on 2 cores, 15 -> 10 ms per landmark run when the detector is
-            passive; BENCHMARKS.md, joint detection).
+        spinning: Let idle intra-op threads spin, waiting for the next run. Never right
+            for one run now and then (the person detector): its threads then spin beside
+            the landmark model's and slow it down (on 2 cores, 15 -> 10 ms per landmark
+            run when the detector is passive; BENCHMARKS.md, joint detection). Default
+            (``None``): only under ``OMP_WAIT_POLICY=ACTIVE``
+            (:func:`torchcap.threads.onnx_spinning`), as spinning threads beside another
+            busy process slow both down.
 
     Returns:
         An ``onnxruntime.InferenceSession``.
@@ -80,7 +83,7 @@ def open_session(path: str | os.PathLike[str], threads: int | None = None, *,
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     opts.log_severity_level = 3
-    if not spinning:
+    if not (onnx_spinning() if spinning is None else spinning):
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), sess_options=opts,

@@ -73,8 +73,8 @@ PER_JOINT_METRICS: tuple[str, ...] = ("mpjpe", "rr_mpjpe", "pa_mpjpe", "err2d")
 """Metrics that also get a per-joint breakdown."""
 
 ROOT_JOINT = 0  # pelvis: the root of root-relative errors
-MOTION, SURFACE, MESHES, SILHOUETTES, GT = (
-    "motion.npz", "surface.npz", "meshes", "silhouettes.npz", "gt.npz")
+MOTION, SURFACE, MESHES, SILHOUETTES, GT, TEMPLATE = (
+    "motion.npz", "surface.npz", "meshes", "silhouettes.npz", "gt.npz", "template.npz")
 _MM = 1000.0  # metres to millimetres
 
 
@@ -325,6 +325,43 @@ def _load_motion(pred: Prediction, path: Path, name: str) -> None:
     pred.valid = valid
     pred.has_params = "params" in data
     pred.frame = str(data["frame"]) if "frame" in data else None
+    if pred.has_params:
+        _pose_template(pred, path, data, label)
+
+
+def _pose_template(pred: Prediction, motion: Path, data: dict[str, np.ndarray],
+                   label: str) -> None:
+    """The surface (and joints) of ``params`` on the template ``motion.npz`` refers to.
+
+    ``torchcap fit`` writes that template beside ``motion.npz`` (``template.npz``,
+    named by its ``template`` entry). Missing joints come from its skeleton, and the
+    posed mesh is the surface when the folder has no ``surface.npz`` or ``meshes/``
+    (those take its place in :func:`load_prediction`).
+    """
+    name = str(data["template"]) if "template" in data else TEMPLATE
+    path = motion.parent / name
+    if Path(name).name != name or not path.is_file():
+        return
+    from torchcap.rig.template import Template
+
+    try:
+        template = Template.load_npz(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputFileError(f"pred {path}: not a torchcap template ({one_line(exc)}); "
+                             "write it again with torchcap fit") from None
+    params = _float_array(data, "params", label, (None, template.skeleton.num_params), "(N, 33)")
+    _check_finite(params, "params", label, pred.valid)
+    p = torch.as_tensor(params, dtype=torch.float64)
+    if pred.valid is not None:
+        p[torch.as_tensor(~pred.valid)] = 0.0  # never scored (no detection there)
+    with torch.no_grad():
+        template = template.double()
+        vertices = template.pose(p).numpy()
+        joints = template.skeleton(p).joints.numpy()
+    if pred.joints3d is None:
+        pred.joints3d = joints
+    pred.vertices, pred.faces = vertices, template.faces.numpy()
+    pred.frames[name] = len(params)
 
 
 def _mesh_frame(folder: Path) -> np.ndarray | None:
@@ -361,7 +398,10 @@ def load_prediction(path: str | os.PathLike[str]) -> Prediction:
     """Read a predicted sequence: a folder of ``torchcap fit`` outputs or a ``motion.npz``.
 
     In a folder: ``motion.npz``, ``surface.npz`` (preferred) or ``meshes/frame_*.ply``,
-    and ``silhouettes.npz``, each optional but at least one present.
+    and ``silhouettes.npz``, each optional but at least one present. Beside a
+    ``motion.npz`` with ``params``, the template it refers to (``template.npz``)
+    gives the surface (the template posed) when there is no ``surface.npz`` or
+    ``meshes/``, and the joints when ``motion.npz`` has no ``joints3d``.
 
     Args:
         path: The folder, or a ``motion.npz`` file.
@@ -391,6 +431,10 @@ def load_prediction(path: str | os.PathLike[str]) -> Prediction:
                              f"{SILHOUETTES}; pass the output folder of torchcap fit")
     if (p / MOTION).is_file():
         _load_motion(pred, p / MOTION, MOTION)
+    if (p / SURFACE).is_file() or has_meshes:  # the fitted surface replaces the posed template
+        for name in [n for n in pred.frames if n != MOTION]:
+            del pred.frames[name]
+        pred.vertices, pred.faces = None, None
     if (p / SURFACE).is_file():
         label = f"pred {SURFACE}"
         v, f = _read_surface(_read_npz(p / SURFACE, "pred"), label)

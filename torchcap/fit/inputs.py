@@ -45,16 +45,21 @@ def default_out_dir(video: str | os.PathLike[str] | None = None,
 
 
 def open_reader(video: str | os.PathLike[str] | None,
-                images: str | os.PathLike[str] | None, config: Config) -> FrameReader:
+                images: str | os.PathLike[str] | None, config: Config, *,
+                allow_partial: bool = False,
+                warn: Callable[[str], Any] | None = None) -> FrameReader:
     """The run's one :class:`~torchcap.media.reader.FrameReader` of ``--video`` or ``--images``.
 
-    Its memory budget is ``runtime.frame_cache_mb``.
+    Its memory budget is ``runtime.frame_cache_mb``; ``allow_partial`` and ``warn``
+    are the input rule's (:mod:`torchcap.media.reader`: fewer than half of the
+    promised frames decoding is an error without ``--allow-partial``).
 
     Raises:
         ConfigError: If both or neither is given.
         InputFileError: If the input is missing or unreadable.
     """
-    return FrameReader.open(video, images, budget_mb=config.runtime.frame_cache_mb)
+    return FrameReader.open(video, images, budget_mb=config.runtime.frame_cache_mb,
+                            allow_partial=allow_partial, warn=warn)
 
 
 def check_camera_options(intrinsics: str | os.PathLike[str] | None, fov: float | None) -> None:
@@ -120,5 +125,17 @@ def messenger(log: Callable[[str], Any] | None, quiet: bool) -> Callable[[str], 
     return say
 
 
+def warner(log: Callable[[str], Any] | None) -> Callable[[str], None]:
+    """Where a run's warnings go: ``log``, else stderr, ``--quiet`` or not."""
+
+    def warn(msg: str) -> None:
+        if log is not None:
+            log(msg)
+        else:
+            print(f"torchcap: {msg}", file=sys.stderr)
+
+    return warn
+
+
 __all__ = ["check_camera_options", "default_out_dir", "load_template", "messenger", "open_reader",
-           "resolve_camera"]
+           "resolve_camera", "warner"]

@@ -16,6 +16,9 @@ file                what
                     per-frame energies ``e2d``, ``e3d``, ``ed`` and ``use3d``;
                     with ``refine`` the refined pose, the batch pose beside it
                     (``params_batch``) and ``refine_*`` per frame
+``template.npz``    the template the motion refers to (the default template
+                    as sized for the actor, or ``--template``), torchcap's
+                    own format: ``Template.load`` and ``torchcap eval`` read it
 ``motion.bvh``      :func:`~torchcap.io.bvh.write_bvh` (y-up)
 ``overlay.mp4``     the final pose's template (with ``surface``, the deformed
                     surface) and skeleton over the frames
@@ -78,6 +81,7 @@ from torchcap.fit.inputs import (
     messenger,
     open_reader,
     resolve_camera,
+    warner,
 )
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.refine_stage import SILHOUETTES_BATCH_NAME
@@ -91,14 +95,17 @@ from torchcap.fit.state import (
     OVERLAY_NAME,
     SILHOUETTE_VIDEO_NAME,
     SILHOUETTES_NAME,
+    TEMPLATE_NAME,
     FitState,
 )
 from torchcap.fit.surface_stage import SURFACE_NAME
 from torchcap.report import REPORT_NAME
+from torchcap.threads import using_threads
 
-OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, BVH_NAME, OVERLAY_NAME, SILHOUETTES_NAME,
-                SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME, GLTF_NAME, USD_NAME,
-                MESHES_DIR, CONFIG_NAME, FIT_JSON_NAME, SCORES_NAME, REPORT_NAME, KEY_NAME)
+OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, TEMPLATE_NAME, BVH_NAME, OVERLAY_NAME,
+                SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME,
+                GLTF_NAME, USD_NAME, MESHES_DIR, CONFIG_NAME, FIT_JSON_NAME, SCORES_NAME,
+                REPORT_NAME, KEY_NAME)
 """Every file ``torchcap fit`` writes into its output folder (besides the manifest)."""
 
 
@@ -170,6 +177,8 @@ def run_fit(
     subject: str | None = None,
     mesh_sequence: str | None = None,
     gt: str | os.PathLike[str] | None = None,
+    threads: int | None = None,
+    allow_partial: bool = False,
 ) -> FitSummary:
     """Fit the skeleton motion of one person in a video (or folder of images).
 
@@ -199,6 +208,13 @@ def run_fit(
             ``export.mesh_sequence``).
         gt: ``--gt``: a folder holding ``gt.npz`` (``torchcap synth``); the result is
             scored against it (``scores.json``, the report).
+        threads: ``--threads``: CPU threads of torch and onnxruntime for the run
+            (default ``runtime.threads``; 0: :func:`torchcap.threads.auto_threads`);
+            torch's own setting is restored afterwards.
+        allow_partial: ``--allow-partial``: go on when fewer than half of the
+            input's frames decode (a truncated video, unreadable images). A smaller
+            shortfall is warned about; both counts go into ``fit.json``
+            (``input_frames``).
 
     Returns:
         A :class:`FitSummary`.
@@ -236,58 +252,65 @@ def run_fit(
 
         truth = load_ground_truth(gt)
     check_camera_options(intrinsics, fov)
-    reader = open_reader(video, images, cfg)
-    try:
-        if reader.count is not None and reader.count < MIN_FRAMES:
-            raise InputFileError(f"{reader.name} has {reader.count} frame; torchcap fit needs at "
-                                 f"least {MIN_FRAMES} frames")
-        out_dir = OutputDir.open(out if out is not None else default_out_dir(video, images),
-                                 overwrite=overwrite, outputs=OUTPUT_NAMES)
-        if added:
-            say(f"fit: the {', '.join(asked)} stage needs {', '.join(added)}; running "
-                f"{', '.join(s for s in stage_names if s != 'detect')}")
-        if out_dir.foreign:
-            say(f"fit: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
-                "write; they are left untouched")
-        subject_spec.check(reader.width, reader.height, reader.count)
-        camera = resolve_camera(reader.width, reader.height, intrinsics=intrinsics, fov=fov,
-                                config=cfg)
-        tmpl = load_template(template) if template is not None else None
-        state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say,
-                         quiet=quiet, segmenter=seg_name, subject=subject_spec,
-                         detector=None if detector is None else str(detector),
-                         models_dir=None if models_dir is None else str(models_dir),
-                         fps=reader.fps, template=tmpl)
-        run_stages(state, make_stages(stage_names, cfg))
-        exports = write_exports(state, mesh_format, write_usd)
-        t0 = time.perf_counter()
-        state.files.append(out_dir.write_text(CONFIG_NAME, config_yaml(cfg)))
-        state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
-        scores = None
-        if truth is not None:
-            scores = _score(state, truth)
+    with using_threads(threads if threads is not None else cfg.runtime.threads):
+        loud = warner(log)
+
+        def warn(text: str) -> None:  # said even with --quiet, and kept for fit.json
+            messages.append(text)
+            loud(text)
+
+        reader = open_reader(video, images, cfg, allow_partial=allow_partial, warn=warn)
+        try:
+            if reader.count is not None and reader.count < MIN_FRAMES:
+                raise InputFileError(f"{reader.name} has {reader.count} frame; torchcap fit needs "
+                                     f"at least {MIN_FRAMES} frames")
+            out_dir = OutputDir.open(out if out is not None else default_out_dir(video, images),
+                                     overwrite=overwrite, outputs=OUTPUT_NAMES)
+            if added:
+                say(f"fit: the {', '.join(asked)} stage needs {', '.join(added)}; running "
+                    f"{', '.join(s for s in stage_names if s != 'detect')}")
+            if out_dir.foreign:
+                say(f"fit: {out_dir.path} holds {len(out_dir.foreign)} file(s) torchcap did not "
+                    "write; they are left untouched")
+            subject_spec.check(reader.width, reader.height, reader.count)
+            camera = resolve_camera(reader.width, reader.height, intrinsics=intrinsics, fov=fov,
+                                    config=cfg)
+            tmpl = load_template(template) if template is not None else None
+            state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say,
+                             quiet=quiet, segmenter=seg_name, subject=subject_spec,
+                             detector=None if detector is None else str(detector),
+                             models_dir=None if models_dir is None else str(models_dir),
+                             fps=reader.fps, template=tmpl)
+            run_stages(state, make_stages(stage_names, cfg))
+            exports = write_exports(state, mesh_format, write_usd)
+            t0 = time.perf_counter()
+            state.files.append(out_dir.write_text(CONFIG_NAME, config_yaml(cfg)))
+            state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
+            scores = None
+            if truth is not None:
+                scores = _score(state, truth)
+            state.timings["total"] = time.perf_counter() - t_start
+            info = _report_info(state, video if video is not None else images, stage_names,
+                                exports, messages, scores)
+            state.files.append(out_dir.write_text(FIT_JSON_NAME, info_json(info)))
+            _write_report(state, info)
+            state.drop_finished()  # everything is written: the stages' checkpoints go
+            out_dir.prune()
+        finally:
+            reader.close()
         state.timings["total"] = time.perf_counter() - t_start
-        info = _report_info(state, video if video is not None else images, stage_names,
-                            exports, messages, scores)
-        state.files.append(out_dir.write_text(FIT_JSON_NAME, info_json(info)))
-        _write_report(state, info)
-        state.drop_finished()  # everything is written: the stages' checkpoints go
-        out_dir.prune()
-    finally:
-        reader.close()
-    state.timings["total"] = time.perf_counter() - t_start
-    valid = state.valid if state.valid is not None else (
-        np.asarray(state.detections.valid) if state.detections is not None else np.zeros(0))
-    return FitSummary(out_dir=out_dir.path, files=_ordered(state.files),
-                      num_frames=state.num_frames,
-                      valid_frames=int(np.asarray(valid).sum()), fps=state.fps,
-                      size=(reader.width, reader.height), cache_used=state.cache_used,
-                      cache_reason=state.cache_reason, timings=state.timings,
-                      stages=tuple(s for s in stage_names if s != "detect"),
-                      exports=exports,
-                      scores={} if scores is None else scores.summary,
-                      messages=messages,
-                      rasterised=state.rasterised, decoded_passes=reader.decodes)
+        valid = state.valid if state.valid is not None else (
+            np.asarray(state.detections.valid) if state.detections is not None else np.zeros(0))
+        return FitSummary(out_dir=out_dir.path, files=_ordered(state.files),
+                          num_frames=state.num_frames,
+                          valid_frames=int(np.asarray(valid).sum()), fps=state.fps,
+                          size=(reader.width, reader.height), cache_used=state.cache_used,
+                          cache_reason=state.cache_reason, timings=state.timings,
+                          stages=tuple(s for s in stage_names if s != "detect"),
+                          exports=exports,
+                          scores={} if scores is None else scores.summary,
+                          messages=messages,
+                          rasterised=state.rasterised, decoded_passes=reader.decodes)
 
 
 def _score(state: FitState, truth: Any) -> Any:
@@ -305,6 +328,7 @@ def _report_info(state: FitState, source: Any, stage_names: Sequence[str],
     from torchcap.report import ReportInfo
 
     return ReportInfo(input_name=str(source), size=(state.reader.width, state.reader.height),
+                      input_frames=state.reader.input_frames(),
                       fps=float(state.fps), num_frames=int(state.num_frames),
                       stages=tuple(stage_names), timings=dict(state.timings),
                       template="" if state.template is None else state.template.name,

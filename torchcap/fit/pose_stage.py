@@ -15,7 +15,15 @@ from torchcap.camera.camera import Camera
 from torchcap.config import Config
 from torchcap.detect.result import DetectionResult
 from torchcap.errors import ShapeError
-from torchcap.fit.state import BVH_NAME, ENERGY_KEYS, MOTION_NAME, FitState, FrameConsumer, Stage
+from torchcap.fit.state import (
+    BVH_NAME,
+    ENERGY_KEYS,
+    MOTION_NAME,
+    TEMPLATE_NAME,
+    FitState,
+    FrameConsumer,
+    Stage,
+)
 from torchcap.pose.estimate import MotionEstimate
 from torchcap.progress import Progress
 from torchcap.rig.skeleton import Skeleton
@@ -108,12 +116,19 @@ def estimate_pose(detections: DetectionResult, template: Template, camera: Camer
 
 
 def write_motion(state: FitState, arrays: dict[str, Any]) -> torch.Tensor:
-    """Write ``motion.npz`` (atomically) and ``motion.bvh`` of ``arrays``; their ``params``.
+    """Write ``motion.npz``, ``template.npz`` and ``motion.bvh`` of ``arrays``; their ``params``.
 
-    The files are listed in ``state.files`` once; the time goes to ``timings["write"]``.
+    ``template.npz`` is the template the motion refers to (the default template as
+    sized for this actor, or ``--template`` in torchcap's own format), so that the
+    motion can be turned back into the mesh (``Template.load``, ``torchcap eval``);
+    ``motion.npz`` names it in its ``template`` entry. Every file is written
+    atomically and listed in ``state.files`` once; the time goes to ``timings["write"]``.
     """
     assert state.template is not None
     t0 = time.perf_counter()
+    with state.out.atomic(TEMPLATE_NAME) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **state.template.to_arrays())  # type: ignore[arg-type]
+    arrays = {**arrays, "template": np.asarray(TEMPLATE_NAME)}
     with state.out.atomic(MOTION_NAME) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
     from torchcap.io.bvh import write_bvh
@@ -121,7 +136,7 @@ def write_motion(state: FitState, arrays: dict[str, Any]) -> torch.Tensor:
     params = torch.as_tensor(arrays["params"])
     write_bvh(state.out.claim(BVH_NAME), copy.deepcopy(state.template.skeleton).double(),
               params, state.fps)
-    for name in (MOTION_NAME, BVH_NAME):
+    for name in (MOTION_NAME, TEMPLATE_NAME, BVH_NAME):
         if state.out.file(name) not in state.files:
             state.files.append(state.out.file(name))
     state.timings["write"] = state.timings.get("write", 0.0) + time.perf_counter() - t0
@@ -198,7 +213,7 @@ class PoseStage(Stage):
     requires = ("detect",)
     reads = ("detections", "camera")
     produces = ("template", "motion", "params", "valid")
-    files = (MOTION_NAME, BVH_NAME)
+    files = (MOTION_NAME, TEMPLATE_NAME, BVH_NAME)
 
     def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
         """Size the default template if none was given, fit, check and write the motion."""

@@ -29,6 +29,7 @@ from torchcap.fit.state import (
     MOTION_NAME,
     SILHOUETTE_VIDEO_NAME,
     SILHOUETTES_NAME,
+    TEMPLATE_NAME,
     FitState,
     FrameConsumer,
     Stage,
@@ -116,7 +117,7 @@ class RefineStage(Stage):
     requires = ("silhouette",)
     reads = ("reader", "camera", "template", "motion", "params", "silhouettes")
     produces = ("params", "refinement", "silhouettes")
-    files = (MOTION_NAME, BVH_NAME, SILHOUETTES_BATCH_NAME, SILHOUETTES_NAME,
+    files = (MOTION_NAME, TEMPLATE_NAME, BVH_NAME, SILHOUETTES_BATCH_NAME, SILHOUETTES_NAME,
              SILHOUETTE_VIDEO_NAME)
 
     def key(self, state: FitState) -> str:

@@ -75,7 +75,8 @@ def load_info(path: str | os.PathLike[str]) -> ReportInfo:
                           template=str(data.get("template", "")),
                           exports=dict(data.get("exports", {})),
                           messages=list(data.get("messages", [])),
-                          cache_used=bool(data.get("cache_used", False)))
+                          cache_used=bool(data.get("cache_used", False)),
+                          input_frames=dict(data.get("input_frames", {})))
     except FileNotFoundError:
         raise InputFileError(f"{p} is missing; pass the output folder of torchcap fit") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError,

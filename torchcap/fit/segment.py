@@ -37,6 +37,7 @@ from torchcap.fit.inputs import (
     messenger,
     open_reader,
     resolve_camera,
+    warner,
 )
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.pose_stage import estimate_pose
@@ -44,6 +45,7 @@ from torchcap.fit.silhouette_stage import SilhouetteStage
 from torchcap.fit.stages import run_stages
 from torchcap.fit.state import SILHOUETTE_VIDEO_NAME, SILHOUETTES_NAME, FitState
 from torchcap.silhouette.stage import SilhouetteResult, check_segmenter
+from torchcap.threads import using_threads
 
 SEGMENT_JSON_NAME = "segment.json"
 SEGMENT_DETECTIONS_NAME = "detections.npz"
@@ -174,6 +176,8 @@ def run_segment(
     subject: str | None = None,
     detector: str | os.PathLike[str] | None = None,
     models_dir: str | os.PathLike[str] | None = None,
+    threads: int | None = None,
+    allow_partial: bool = False,
 ) -> SegmentSummary:
     """Extract the person's silhouette in every frame (``torchcap segment``).
 
@@ -182,8 +186,9 @@ def run_segment(
     (its ``params`` and ``K``; the template is ``template``, else the default
     template sized from the detections, else from the motion's ``joints3d``),
     or ``detections`` (the batch pose estimation runs first), or, given none
-    of them and a ``subject``, the subject's detections made here (written as
-    ``detections.npz``; the batch pose estimation runs on them). Person
+    of them, the subject's detections made here (``subject``, default
+    ``auto``; written as ``detections.npz``; the batch pose estimation runs on
+    them, as ``torchcap fit --stages pose,silhouette`` does, and a message says so). Person
     probabilities of the detections are passed to the segmenter when present.
     Like ``torchcap fit``, it checkpoints every
     :data:`~torchcap.silhouette.stage.CHUNK_FRAMES` frames and resumes an
@@ -212,6 +217,9 @@ def run_segment(
             motion or detections given, detect this person first.
         detector: Detector spec YAML for that (default: BlazePose).
         models_dir: Folder of installed models.
+        threads: CPU threads for the run (default ``runtime.threads``; see
+            :func:`~torchcap.fit.run_fit`).
+        allow_partial: Go on when fewer than half of the input's frames decode.
 
     Returns:
         A :class:`SegmentSummary`.
@@ -237,14 +245,19 @@ def run_segment(
                               "--motion, --detections or --model-masks (drop one or the other)")
     if model_masks_path is None and motion is None and detections is None and \
             subject_spec is None:
-        raise ConfigError("pass --motion motion.npz, --detections detections.npz or "
-                          "--model-masks M to give the model masks, or --subject auto to "
-                          "detect the person first")
+        from torchcap.detect.subject import parse_subject
+
+        subject_spec = parse_subject("auto")
+        say("segment: no --motion, --detections or --model-masks; detecting the person "
+            "(--subject auto) and estimating the pose first, as fit --stages pose,silhouette "
+            "does")
     if model_masks_path is not None and motion is not None:
         raise ConfigError("pass --model-masks or --motion, not both (--model-masks replaces "
                           "the model masks of the motion)")
     check_camera_options(intrinsics, fov)
-    with contextlib.closing(open_reader(video, images, cfg)) as reader:
+    with using_threads(threads if threads is not None else cfg.runtime.threads), \
+            contextlib.closing(open_reader(video, images, cfg, allow_partial=allow_partial,
+                                           warn=warner(log))) as reader:
         info = reader.info
         name, width, height, fps = info.name, info.width, info.height, info.fps
         exact = info.count if info.exact_count else None  # a video's count is only an estimate

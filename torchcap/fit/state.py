@@ -43,6 +43,8 @@ if TYPE_CHECKING:
 
 MOTION_NAME = "motion.npz"
 BVH_NAME = "motion.bvh"
+TEMPLATE_NAME = "template.npz"
+"""The template the motion refers to (``Template.load`` reads it; ``motion.npz`` names it)."""
 OVERLAY_NAME = "overlay.mp4"
 CONFIG_NAME = "config.yaml"
 SILHOUETTES_NAME = "silhouettes.npz"

@@ -12,6 +12,13 @@ and decodes it anew (the kept frames are dropped as soon as the budget is
 passed). :attr:`FrameReader.decodes` counts the passes that read the
 file.
 
+The input tells the truth: a video whose container promises more frames than
+decode (truncated, corrupt) and a folder with unreadable images (skipped) are
+checked at the end of the first full pass (:meth:`FrameReader.input_frames`).
+Fewer than half of the promised frames stop the run with an error, unless
+``allow_partial`` (``--allow-partial``); otherwise a shortfall is warned about,
+with both counts, once.
+
 Example:
     >>> import numpy as np
     >>> class Three(FrameSource):
@@ -126,7 +133,8 @@ class FrameReader(FrameSource):
     """
 
     def __init__(self, open_source: Callable[[], FrameSource], *, budget_bytes: int,
-                 fingerprint: dict[str, Any] | None = None, exact_count: bool = False) -> None:
+                 fingerprint: dict[str, Any] | None = None, exact_count: bool = False,
+                 allow_partial: bool = False, warn: Callable[[str], Any] | None = None) -> None:
         if budget_bytes < 0:
             raise ConfigError(f"runtime.frame_cache_mb must be >= 0, got {budget_bytes / MIB:g}")
         self._open = open_source
@@ -142,12 +150,28 @@ class FrameReader(FrameSource):
         """Keep a decoding pass's frames (within the budget) for a later pass."""
         self.decodes = 0
         """Passes that decoded the input from the file (1 while the frames fit the budget)."""
+        self.declared = src.count
+        """Frames the input promised: the container's count, or the image files."""
+        self.decoded: int | None = None
+        """Frames the first full pass decoded (``None`` until one ended)."""
+        self.unreadable: list[str] = []
+        """Names of the images the first full pass skipped (unreadable)."""
+        self.allow_partial = bool(allow_partial)
+        self._warn = warn
 
     @classmethod
     def open(cls, video: str | os.PathLike[str] | None = None,
              images: str | os.PathLike[str] | None = None, *,
-             budget_mb: float = DEFAULT_BUDGET_MB) -> FrameReader:
+             budget_mb: float = DEFAULT_BUDGET_MB, allow_partial: bool = False,
+             warn: Callable[[str], Any] | None = None) -> FrameReader:
         """The reader of ``--video`` or ``--images`` (exactly one), at :data:`DEFAULT_IMAGE_FPS`.
+
+        Args:
+            video: The video file.
+            images: The folder of images.
+            budget_mb: Memory for the decoded frames, MiB.
+            allow_partial: Go on when fewer than half of the promised frames decode.
+            warn: Receives the one-line warning of a shortfall (default: none).
 
         Raises:
             ConfigError: If both or neither is given, or the budget is negative.
@@ -159,7 +183,8 @@ class FrameReader(FrameSource):
         if video is not None:
             v = video
             return cls(lambda: VideoFrames(v), budget_bytes=budget,
-                       fingerprint=video_fingerprint(v))
+                       fingerprint=video_fingerprint(v), allow_partial=allow_partial,
+                       warn=warn)
         assert images is not None
         d = images
         first = ImageFrames(d, fps=DEFAULT_IMAGE_FPS)
@@ -169,7 +194,8 @@ class FrameReader(FrameSource):
             return sources.pop() if sources else ImageFrames(d, fps=DEFAULT_IMAGE_FPS)
 
         return cls(open_images, budget_bytes=budget, exact_count=True,
-                   fingerprint=images_fingerprint(first.name, first.files))
+                   fingerprint=images_fingerprint(first.name, first.files),
+                   allow_partial=allow_partial, warn=warn)
 
     @property
     def cached(self) -> bool:
@@ -186,9 +212,11 @@ class FrameReader(FrameSource):
         self.decodes += 1
         keep: list[np.ndarray] | None = [] if self.budget_bytes > 0 and self.keep else None
         used = 0
+        yielded = 0
         complete = False
         try:
             for frame in source:
+                yielded += 1
                 if keep is not None:
                     used += frame.nbytes
                     if used <= self.budget_bytes:
@@ -200,9 +228,57 @@ class FrameReader(FrameSource):
             complete = True
         finally:
             source.close()
+        if complete and self.decoded is None:
+            self.decoded = yielded
+            self.unreadable = [Path(f).name for f in getattr(source, "unreadable", [])]
+            self._check_decoded()
         if complete and keep is not None:
             self._frames = keep
             self.count = len(keep)
+
+    def input_frames(self) -> dict[str, Any]:
+        """What the input held, for the outputs (``fit.json``'s ``input_frames``).
+
+        ``declared``: frames promised (a video container's count, ``None`` when it
+        gives none; the image files); ``decoded``: frames the first full pass read
+        (``None`` before one); ``unreadable``: the images skipped; ``partial``:
+        fewer frames decoded than were promised.
+
+        Example:
+            >>> class Two(FrameSource):
+            ...     name, width, height, fps, count = "two", 2, 1, 30.0, 2
+            ...     def __iter__(self):
+            ...         return iter(np.zeros((2, 1, 2, 3), np.uint8))
+            >>> r = FrameReader(Two, budget_bytes=0)
+            >>> _ = list(r)
+            >>> r.input_frames()
+            {'declared': 2, 'decoded': 2, 'unreadable': [], 'partial': False}
+        """
+        partial = (self.decoded is not None and self.declared is not None
+                   and self.decoded < self.declared)
+        return {"declared": self.declared, "decoded": self.decoded,
+                "unreadable": list(self.unreadable), "partial": bool(partial)}
+
+    def _check_decoded(self) -> None:
+        """Hold the first full pass to the input rule: error below half, else warn."""
+        n, promised = self.decoded, self.declared
+        if n is None or promised is None or n >= promised:
+            return
+        if self.unreadable:
+            names = ", ".join(self.unreadable[:3]) + (
+                f" and {len(self.unreadable) - 3} more" if len(self.unreadable) > 3 else "")
+            what = (f"{self.name}: {len(self.unreadable)} of {promised} images cannot be read "
+                    f"({names}), {n} can")
+            fix = "replace or remove the unreadable images"
+        else:
+            what = (f"{self.name}: the container says {promised} frames but only {n} decode "
+                    "(truncated or corrupt)")
+            fix = "re-export or re-download the video"
+        if 2 * n < promised and not self.allow_partial:
+            raise InputFileError(f"{what}; fewer than half is not a usable clip: {fix}, or "
+                                 f"pass --allow-partial to use the {n} frames")
+        if self._warn is not None:
+            self._warn(f"warning: {what}; using the {n} frames")
 
     def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
         """From the kept frames, else from the open source (or a freshly opened one)."""

@@ -30,6 +30,11 @@ _CONTAINER_MAGIC = ((4, b"ftyp"), (0, b"\x1a\x45\xdf\xa3"), (0, b"RIFF"), (0, b"
                     (0, b"FLV"), (0, b"\x00\x00\x01\xba"))
 
 
+# FFmpeg's own console messages ("moov atom not found", a damaged frame's macroblocks) would
+# precede ours. OpenCV reads the level once, when it first uses FFmpeg (a reader or a writer).
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+
 def _natural_key(name: str) -> list[Any]:
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
 
@@ -98,8 +103,6 @@ class VideoFrames(FrameSource):
             raise InputFileError(f"{p}: no such video file; check the path")
         if p.is_dir():
             raise InputFileError(f"{p} is a folder; pass a folder of images with --images")
-        # FFmpeg's own console messages ("moov atom not found") would precede ours.
-        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         cap = cv2.VideoCapture(str(p))
         if not cap.isOpened():
             cap.release()
@@ -192,9 +195,14 @@ class ImageFrames(FrameSource):
         stop: Stop before this image.
         step: Yield every ``step``-th image.
 
+    An image OpenCV cannot read is skipped: the frames are the readable images in
+    order (frame ``i`` is the ``i``-th readable one), :attr:`unreadable` lists the
+    skipped files as they are met, and :class:`~torchcap.media.reader.FrameReader`
+    holds the run to the input rule (docs/formats.md, "Input frames").
+
     Raises:
-        InputFileError: If the folder is missing, holds no images, or an image is
-            unreadable or has another size than the first.
+        InputFileError: If the folder is missing, holds no images, none of the
+            first images is readable, or an image has another size than the first.
     """
 
     def __init__(self, folder: str | os.PathLike[str], *, fps: float = DEFAULT_IMAGE_FPS,
@@ -214,28 +222,66 @@ class ImageFrames(FrameSource):
             raise InputFileError(f"{d}: no images in the selected range")
         self.fps = float(fps)
         self.count = len(self.files)
-        first = self._read(self.files[0])
+        self.unreadable: list[Path] = []
+        """Images of the last pass that OpenCV could not read (skipped), in order."""
+        first = None
+        for f in self.files[:FIRST_IMAGE_TRIES]:
+            first = _read_image(f)
+            if first is not None:
+                break
+        if first is None:
+            tried = min(len(self.files), FIRST_IMAGE_TRIES)
+            raise InputFileError(f"{d}: none of the first {tried} images can be read (e.g. "
+                                 f"{self.files[0].name}); check that they are image files")
         self.height, self.width = first.shape[:2]
 
-    def _read(self, f: Path) -> np.ndarray:
-        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-        if img is None:
-            raise InputFileError(f"{f}: cannot read this image")
-        return img
-
     def preview(self, stop: int, step: int = 1) -> Iterator[tuple[int, np.ndarray]] | None:
-        """The selected images read directly (no others are decoded)."""
-        return ((i, self._read(self.files[i]))
-                for i in range(0, min(int(stop), len(self.files)), max(1, int(step))))
+        """Frames ``0, step, ...`` before ``stop``, numbered as the main pass numbers them.
+
+        The images between are only checked for readability (a reduced decode), so
+        that a skipped image shifts the numbers here as it does there.
+        """
+        return self._preview(int(stop), max(1, int(step)))
+
+    def _preview(self, stop: int, step: int) -> Iterator[tuple[int, np.ndarray]]:
+        index = 0
+        for f in self.files:
+            if index >= stop:
+                return
+            if index % step:
+                ok = (_read_image(f, cv2.IMREAD_REDUCED_GRAYSCALE_8) is not None
+                      or _read_image(f) is not None)  # tiny images have no reduced decode
+                index += int(ok)
+                continue
+            img = _read_image(f)
+            if img is not None and img.shape[:2] == (self.height, self.width):
+                yield index, img
+            index += int(img is not None)
 
     def __iter__(self) -> Iterator[np.ndarray]:
-        """Yield ``(H, W, 3)`` BGR uint8 images."""
+        """Yield ``(H, W, 3)`` BGR uint8 images, skipping the unreadable ones."""
+        self.unreadable = []
         for f in self.files:
-            img = self._read(f)
+            img = _read_image(f)
+            if img is None:
+                self.unreadable.append(f)
+                continue
             if img.shape[:2] != (self.height, self.width):
                 raise InputFileError(f"{f}: image is {img.shape[1]}x{img.shape[0]}, the first "
                                      f"was {self.width}x{self.height}; frames need one size")
             yield img
+
+
+FIRST_IMAGE_TRIES = 30
+"""Images tried for the frame size before a folder is called unreadable."""
+
+
+def _read_image(f: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
+    """``cv2.imread``, ``None`` for a file it cannot read (also a folder or a vanished file)."""
+    try:
+        return cv2.imread(str(f), flags)
+    except cv2.error:  # pragma: no cover - OpenCV reports unreadable files as None
+        return None
 
 
 def prefetch(frames: FrameSource, timer: StageTimer | None = None, depth: int = 4

@@ -107,6 +107,10 @@ class ReportInfo:
         exports: Output file name to a one-line note.
         messages: The run's one-line log messages.
         cache_used: The detections came from the cache.
+        input_frames: What the input held: ``declared`` (the container's frame count
+            or the image files), ``decoded``, ``unreadable`` (images skipped) and
+            ``partial`` (fewer decoded than declared;
+            :meth:`~torchcap.media.reader.FrameReader.input_frames`).
     """
 
     input_name: str
@@ -120,6 +124,7 @@ class ReportInfo:
     exports: dict[str, str] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)
     cache_used: bool = False
+    input_frames: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -435,6 +440,12 @@ def _run_section(info: ReportInfo, out: _Outputs) -> str:
             ("frames", str(info.num_frames)), ("template", info.template or DASH),
             ("stages", ", ".join(info.stages) or DASH),
             ("detections", "from the cache" if info.cache_used else "computed in this run")]
+    if info.input_frames.get("partial"):
+        f = info.input_frames
+        skipped = f.get("unreadable") or []
+        rows.insert(5, ("input frames", f"{f.get('decoded')} decoded of {f.get('declared')} "
+                        + (f"({len(skipped)} unreadable images skipped)" if skipped
+                           else "declared by the container (truncated or corrupt)")))
     facts = "".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in rows)
     parts = [f'<table class="facts">{facts}{_valid_count(out)}</table>',
              "<h3>Timings</h3>", _timings_table(info)]

@@ -123,7 +123,8 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
     anchor = t == FG
     if not anchor.any():
         anchor = t == PROB_FG
-    n, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+    n, found = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+    labels = np.asarray(found, dtype=np.int32)
     keep = np.zeros(n, dtype=bool)
     keep[labels[anchor & m]] = True
     keep[0] = False
@@ -131,7 +132,8 @@ def postprocess(mask: np.ndarray, trimap: np.ndarray) -> np.ndarray:
 
     # Holes: background components of the 1-px padded complement not joined to the padding.
     inv = np.pad(~kept, 1, constant_values=True).astype(np.uint8)
-    nb, blabels = cv2.connectedComponents(inv, connectivity=4)
+    nb, bfound = cv2.connectedComponents(inv, connectivity=4)
+    blabels = np.asarray(bfound, dtype=np.int32)
     outside = blabels[0, 0]
     blabels = blabels[1:-1, 1:-1]
     # A hole is filled when it holds no T_b pixel and lies mostly inside M (T_f or T_uf):
