@@ -391,13 +391,37 @@ def _accuracy_text(a: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def _contention(frames: int, write: bool) -> int:
+    import contention
+
+    found = contention.rows("detect", frames)
+    body = (f"Machine: {machine('onnxruntime and torch in a fresh process per row')}.  \n"
+            f"Command: `python tools/bench_detect.py --contention {frames} --write`, "
+            f"{datetime.date.today()}.  \nTracked detection of the first {frames} frames of "
+            "jumping_jacks.mp4 (1920x1080), wall time per frame, alone and beside a process "
+            "spinning on one core (`python -c \"while True: pass\"`). Modes: "
+            "tools/contention.py (before: OpenMP's default wait and onnxruntime's landmark "
+            "session spinning; after: torchcap's passive wait).\n\n"
+            + contention.table(found, "detection"))
+    print(body)
+    if write:
+        write_section("detect_contention", "## Joint detection beside a busy process "
+                      "(`tools/bench_detect.py --contention`)", body)
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
     parser.add_argument("--skip-subject", action="store_true",
                         help="skip the synthetic subject-following clips")
+    parser.add_argument("--contention", type=int, default=None, metavar="FRAMES",
+                        help="only the rows beside a busy process (tools/contention.py), over "
+                        "the first FRAMES frames of jumping_jacks.mp4")
     args = parser.parse_args()
+    if args.contention is not None:
+        return _contention(args.contention, args.write)
     from torchcap.detect import JointDetector
 
     det = JointDetector.from_spec(None, log=lambda m: print(m, file=sys.stderr))

@@ -472,6 +472,25 @@ def report(syn: list[dict[str, Any]], h: dict[str, Any] | None, real: dict[str, 
     return "\n".join(lines)
 
 
+def _contention(frames: int, write: bool) -> int:
+    import contention
+
+    found = contention.rows("fit", frames)
+    body = (f"Machine: {machine('torch and onnxruntime in a fresh process per row')}.  \n"
+            f"Command: `python tools/bench_fit.py --contention {frames} --write`, "
+            f"{datetime.date.today()}.  \n`torchcap fit --stages pose` (detection, batch pose, "
+            f"overlay) of the first {frames} images of DAVIS dance-twirl (854x480), wall time "
+            "per frame, alone and beside a process spinning on one core (`python -c \"while "
+            "True: pass\"`). Modes: tools/contention.py (before: OpenMP's default wait and "
+            "onnxruntime's landmark session spinning; after: torchcap's passive wait).\n\n"
+            + contention.table(found, "fit"))
+    print(body)
+    if write:
+        write_section("fit_contention", "## Fitting beside a busy process "
+                      "(`tools/bench_fit.py --contention`)", body)
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=150)
@@ -481,7 +500,12 @@ def main() -> int:
                         "(--part refine: synthetic,davis,h36m)")
     parser.add_argument("--part", choices=("batch", "refine"), default="batch",
                         help="batch: the batch pose stage; refine: the refine stage")
+    parser.add_argument("--contention", type=int, default=None, metavar="FRAMES",
+                        help="only the rows beside a busy process (tools/contention.py): "
+                        "torchcap fit --stages pose of the first FRAMES DAVIS dance-twirl images")
     args = parser.parse_args()
+    if args.contention is not None:
+        return _contention(args.contention, args.write)
     from torchcap._alloc import keep_large_blocks
     from torchcap.paths import shared_data_dir
 

@@ -41,6 +41,7 @@ CONSUMERS = {
 
 KEY_CONSUMERS = {
     "refine.resegment": "torchcap.fit",  # the refine stage's second silhouette pass
+    "runtime.threads": "torchcap.fit",  # run_fit's thread setting
 }
 """Keys read outside their section's package."""
 
@@ -54,6 +55,7 @@ CHANGED: dict[str, Any] = {
     "pose.dct_k": 6,
     "silhouette.max_crop_px": 100,  # below the clip's crop height, so the reduced path runs
     "runtime.frame_cache_mb": 64.0,
+    "runtime.threads": 1,
     "refine.matcher": "brute",
     "refine.stab_depth": 0.6,  # in [0, 1]
     "refine.inside_weight": 0.7,  # in (0, 1]

@@ -177,13 +177,15 @@ def test_fit_end_to_end_on_synth(tmp_path: Path, real_models: Path,
         shapes = {"params": (n, 33), "joints3d": (n, 16, 3), "joints2d": (n, 16, 2),
                   "K": (3, 3), "joint_names": (16,), "param_names": (33,), "fps": (),
                   "frame": (), "valid": (n,), "e2d": (n,), "e3d": (n,), "ed": (n,),
-                  "use3d": (n,), "detector_joints2d": (n, 16, 2), "sides_swapped": (n, 2)}
+                  "use3d": (n,), "detector_joints2d": (n, 16, 2), "sides_swapped": (n, 2),
+                  "template": ()}
         assert set(z.files) == set(shapes)
         for key, shape in shapes.items():
             assert z[key].shape == shape, key
         for key in ("params", "joints3d", "joints2d", "detector_joints2d", "e2d", "e3d", "ed"):
             assert np.isfinite(z[key]).all(), key
         assert str(z["frame"]) == "camera" and float(z["fps"]) == 30.0
+        assert str(z["template"]) == "template.npz" and (fit / "template.npz").is_file()
         assert z["valid"].dtype == bool and z["use3d"].dtype == bool and z["valid"].all()
         assert list(z["joint_names"]) == list(JOINT_NAMES)
         assert list(z["param_names"]) == list(PARAM_NAMES)

@@ -87,9 +87,7 @@ def test_bad_inputs(tmp_path: Path, shots: tuple[Path, np.ndarray],
     d, truth = shots
     out = ["--out", str(tmp_path / "o")]
     img = ["--images", str(d)]
-    assert "pass --motion motion.npz, --detections detections.npz or --model-masks" in _error(
-        capsys, [*img, *out])
-    assert "or --subject auto to detect the person first" in _error(capsys, [*img, *out])
+    # given only the frames, segment detects the person itself (tests/fit/test_input_truth.py)
     err = _error(capsys, [*img, *out, "--subject", "auto", "--model-masks", str(d)])
     assert "--subject picks the person to detect; it cannot change --motion" in err
     assert "--subject 'x' is not understood" in _error(capsys, [*img, *out, "--subject", "x"])
