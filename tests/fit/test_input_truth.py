@@ -128,3 +128,18 @@ def test_segment_alone_estimates_the_pose_itself(small_capture: tuple[Path, Path
     assert (out / "silhouettes.npz").is_file() and (out / "detections.npz").is_file()
     assert main(["eval", "--pred", str(out), "--gt", str(clip)]) == 0
     assert "iou" in capsys.readouterr().out
+
+
+def test_detect_holds_the_same_rule(small_capture: tuple[Path, Path], tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    clip, _ = small_capture
+    little = truncate_mp4(clip / "video.mp4", tmp_path / "little.mp4", 0.25)
+    out = tmp_path / "det.npz"
+    assert main(["detect", "--video", str(little), "--out", str(out), "--quiet"]) == 2
+    assert "--allow-partial" in _error(capsys) and not out.exists()
+    assert main(["detect", "--video", str(little), "--out", str(out), "--quiet",
+                 "--allow-partial"]) == 0
+    err = capsys.readouterr().err
+    assert f"the container says {SMALL_CAPTURE_FRAMES} frames but only" in err
+    with np.load(out) as z:
+        assert 2 <= len(z["joints2d"]) < SMALL_CAPTURE_FRAMES / 2
