@@ -45,6 +45,9 @@ def add_template_parser(sub: Any) -> None:
     build.add_argument("--frames", default="60", metavar="N",
                        help="frames to reconstruct (default 60)")
     build.add_argument("--quiet", action="store_true", help="no messages")
+    build.add_argument("--allow-partial", action="store_true",
+                       help="go on when fewer than half of the orbit's frames decode (a "
+                       "truncated video, unreadable images); a smaller shortfall only warns")
     build.set_defaults(func=_build)
 
 
@@ -119,6 +122,7 @@ def _build(args: argparse.Namespace) -> int:
     import sys
 
     from torchcap.errors import ConfigError
+    from torchcap.media.reader import FrameReader
     from torchcap.media.sources import FrameSource, ImageFrames, VideoFrames
     from torchcap.scan.build import BuildOptions, build_template
 
@@ -138,8 +142,14 @@ def _build(args: argparse.Namespace) -> int:
     check_height(height)
     if frames_wanted < 8:
         raise ConfigError(f"--frames must be at least 8, got {frames_wanted}")
-    source: FrameSource = (VideoFrames(args.video) if args.video is not None
-                           else ImageFrames(args.images))
+    video, images = args.video, args.images
+
+    def open_source() -> FrameSource:
+        return VideoFrames(video) if video is not None else ImageFrames(images)
+
+    # the input rule of fit (docs/formats.md, "Input frames"): frames that do not decode
+    source = FrameReader(open_source, budget_bytes=0, allow_partial=args.allow_partial,
+                         warn=lambda m: print(f"torchcap: {m}", file=sys.stderr))
     try:
         result = build_template(source, args.out, options,
                                 log=None if args.quiet else (lambda m: print(m, file=sys.stderr)))
