@@ -121,3 +121,22 @@ def test_prune_drops_missing_entries(tmp_path: Path) -> None:
     (folder / "config.yaml").unlink()
     out.prune()
     assert read_manifest(folder) == {"motion.npz"}
+
+
+def test_a_killed_write_leaves_no_foreign_file(tmp_path: Path) -> None:
+    from torchcap.atomic import atomic_path
+
+    out = OutputDir.open(tmp_path / "run", outputs=["motion.npz", "meshes/f.ply"])
+    out.write_text("motion.npz", "x")
+    out.claim("meshes/f.ply")
+    leftovers = []
+    for name in ("motion.npz", "meshes/f.ply"):  # the temporary files a SIGKILL leaves
+        cm = atomic_path(out.file(name))
+        leftovers.append(cm.__enter__())
+        leftovers[-1].write_text("partial")
+    (tmp_path / "run" / ".other.abcdefgh.tmp.npz").write_text("not ours")  # no such output
+    assert foreign_files(tmp_path / "run") == [".other.abcdefgh.tmp.npz"]
+    again = OutputDir.open(tmp_path / "run", overwrite=True, outputs=["motion.npz"])
+    again.prune()
+    assert not any(p.exists() for p in leftovers)
+    assert (tmp_path / "run" / ".other.abcdefgh.tmp.npz").exists()  # never touched

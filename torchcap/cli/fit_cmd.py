@@ -44,6 +44,24 @@ def add_fit_parser(sub: Any) -> None:
                         "--images")
     parser.add_argument("--images", metavar="DIR",
                         help="folder of images, sorted by name (30 fps); this or --video")
+    parser.add_argument("--out", metavar="DIR",
+                        help="output folder (default: <video stem>_torchcap/ beside the video, "
+                        "or <images folder>_torchcap/)")
+    parser.add_argument("--gt", metavar="DIR",
+                        help="ground truth (a torchcap synth folder with gt.npz): score the "
+                        "result against it (scores.json and the report)")
+    add_fit_options(parser)
+    parser.set_defaults(func=_fit)
+
+
+def add_fit_options(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``fit`` besides its input, ``--out`` and ``--gt``.
+
+    ``torchcap batch`` takes the same ones, so both commands share one definition
+    (read them back with :func:`fit_kwargs`).
+    """
+    from torchcap.fit.stages import stage_help
+
     parser.add_argument("--template", metavar="T",
                         help="template: .npz, .glb/.gltf, mesh + .rig.yaml, or a MakeHuman "
                         "folder (default: the built-in template sized from the detections)")
@@ -52,9 +70,6 @@ def add_fit_parser(sub: Any) -> None:
     parser.add_argument("--fov", metavar="DEG",
                         help="horizontal field of view in degrees (default: camera.fov_deg of "
                         "the config); excludes --intrinsics")
-    parser.add_argument("--out", metavar="DIR",
-                        help="output folder (default: <video stem>_torchcap/ beside the video, "
-                        "or <images folder>_torchcap/)")
     add_config_options(parser)
     parser.add_argument("--stages", default="pose", nargs="?", const=None,
                         help="comma list of stages to run, in pipeline order (default pose; "
@@ -63,14 +78,30 @@ def add_fit_parser(sub: Any) -> None:
     parser.add_argument("--mesh-sequence", metavar="FORMAT", default=None,
                         help="also write one mesh per frame into meshes/, world frame: ply, obj "
                         "or none (default: export.mesh_sequence of the config, none)")
-    parser.add_argument("--gt", metavar="DIR",
-                        help="ground truth (a torchcap synth folder with gt.npz): score the "
-                        "result against it (scores.json and the report)")
     add_segmenter_option(parser)
     add_subject_option(parser)
     add_output_options(parser)
     add_runtime_options(parser)
-    parser.set_defaults(func=_fit)
+
+
+def fit_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The keyword arguments of ``run_fit`` that :func:`add_fit_options` added.
+
+    Args:
+        args: The parsed command line.
+
+    Returns:
+        Keyword arguments of :func:`~torchcap.fit.pipeline.run_fit`.
+
+    Raises:
+        ConfigError: If ``--fov`` is not a number.
+    """
+    return {"template": args.template, "intrinsics": args.intrinsics,
+            "fov": parse_fov(args.fov), "config": args.config,
+            "overrides": list(args.overrides), "stages": args.stages,
+            "segmenter": args.segmenter, "overwrite": args.overwrite, "quiet": args.quiet,
+            "subject": args.subject, "mesh_sequence": args.mesh_sequence,
+            "threads": args.threads, "allow_partial": args.allow_partial}
 
 
 def parse_fov(text: str | None) -> float | None:
@@ -90,11 +121,7 @@ def parse_fov(text: str | None) -> float | None:
 def _fit(args: argparse.Namespace) -> int:
     from torchcap.fit.pipeline import run_fit
 
-    s = run_fit(args.video, args.images, template=args.template, intrinsics=args.intrinsics,
-                fov=parse_fov(args.fov), out=args.out, config=args.config, overrides=args.overrides,
-                stages=args.stages, segmenter=args.segmenter, overwrite=args.overwrite,
-                quiet=args.quiet, subject=args.subject, mesh_sequence=args.mesh_sequence,
-                gt=args.gt, threads=args.threads, allow_partial=args.allow_partial)
+    s = run_fit(args.video, args.images, out=args.out, gt=args.gt, **fit_kwargs(args))
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []

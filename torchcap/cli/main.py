@@ -18,6 +18,7 @@ EXIT_USER_ERROR = 2
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
+    from torchcap.cli.batch_cmd import add_batch_parser
     from torchcap.cli.config_cmd import add_config_parser
     from torchcap.cli.demo import add_demo_parser
     from torchcap.cli.detect_cmd import add_detect_parser
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_synth_parser(sub)
     add_eval_parser(sub)
     add_fit_parser(sub)
+    add_batch_parser(sub)
     add_segment_parser(sub)
     return parser
 
@@ -53,7 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: Arguments without the program name (default: ``sys.argv[1:]``).
 
     Returns:
-        0 on success, 2 on a user error.
+        0 on success, 2 on a user error (``batch``: 1 when some clips failed).
     """
     from torchcap._alloc import keep_large_blocks
 

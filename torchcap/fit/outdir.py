@@ -10,7 +10,10 @@ of an output is refused even then.
 
 A name is added to the manifest *before* its file is written, so a run that is
 interrupted between the two leaves no unlisted output behind. All writes are
-atomic (:mod:`torchcap.atomic`).
+atomic (:mod:`torchcap.atomic`); the temporary file of a write that a killed
+process left behind (``.<stem>.XXXXXXXX.tmp<suffixes>`` beside a listed name,
+:func:`is_leftover`) is torchcap's too: it is not foreign, and :meth:`OutputDir.prune`
+(at the end of a run) deletes it.
 
 Example:
     >>> import tempfile
@@ -28,7 +31,7 @@ import json
 import os
 import tempfile
 from collections.abc import Iterable, Iterator
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from torchcap._version import __version__
 from torchcap.atomic import atomic_path, atomic_write_bytes
@@ -64,6 +67,35 @@ def read_manifest(folder: str | os.PathLike[str]) -> set[str]:
     return {f for f in files if isinstance(f, str)}
 
 
+def is_leftover(rel: str, owned: set[str]) -> bool:
+    """Whether ``rel`` is the temporary file of an atomic write of an owned name.
+
+    :func:`torchcap.atomic.atomic_path` writes ``dir/name.ext`` through
+    ``dir/.name.XXXXXXXX.tmp.ext`` and renames it; a process killed in between
+    leaves that file behind.
+
+    Example:
+        >>> is_leftover("a/.motion.k2j_9x0q.tmp.npz", {"a/motion.npz"})
+        True
+        >>> is_leftover(".motion.k2j_9x0q.tmp.npz", {"a/motion.npz"})
+        False
+    """
+    path = PurePosixPath(rel)
+    name = path.name
+    if not name.startswith(".") or ".tmp" not in name:
+        return False
+    for other in owned:
+        o = PurePosixPath(other)
+        if o.parent != path.parent:
+            continue
+        head, tail = f".{o.stem}.", f".tmp{''.join(o.suffixes)}"  # as atomic_path names it
+        middle = name[len(head):len(name) - len(tail)]
+        if (name.startswith(head) and name.endswith(tail) and len(name) > len(head) + len(tail)
+                and "." not in middle):
+            return True
+    return False
+
+
 def _all_files(folder: Path) -> list[str]:
     out: list[str] = []
     for root, dirs, files in os.walk(folder):
@@ -87,7 +119,8 @@ def foreign_files(folder: str | os.PathLike[str]) -> list[str]:
     if not d.is_dir():
         return []
     owned = read_manifest(d)
-    return [f for f in _all_files(d) if f != MANIFEST_NAME and f not in owned]
+    return [f for f in _all_files(d)
+            if f != MANIFEST_NAME and f not in owned and not is_leftover(f, owned)]
 
 
 def check_writable(folder: str | os.PathLike[str]) -> None:
@@ -187,6 +220,22 @@ class OutputDir:
             self._write_manifest()
         return self.path / rel
 
+    def claim_all(self, names: Iterable[str]) -> list[Path]:
+        """Record many names in the manifest at once (one manifest write); their paths.
+
+        Raises:
+            InputFileError: If one of them is a foreign file (nothing is recorded then).
+        """
+        rels = [Path(name).as_posix() for name in names]
+        for rel in rels:
+            if rel in self.foreign or rel == MANIFEST_NAME:
+                raise InputFileError(f"{self.path / rel} was not written by torchcap; refusing "
+                                     "to replace it")
+        if not set(rels) <= self.owned:
+            self.owned.update(rels)
+            self._write_manifest()
+        return [self.path / rel for rel in rels]
+
     def _write_manifest(self) -> None:
         data = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "torchcap": __version__,
                 "files": sorted(self.owned)}
@@ -213,7 +262,15 @@ class OutputDir:
         self.prune()
 
     def prune(self) -> None:
-        """Drop manifest entries whose files no longer exist (rewrites the manifest)."""
+        """Drop manifest entries whose files no longer exist (rewrites the manifest).
+
+        Temporary files that a killed write left beside owned names (:func:`is_leftover`)
+        are deleted.
+        """
+        if self.path.is_dir():
+            for rel in _all_files(self.path):
+                if rel not in self.owned and is_leftover(rel, self.owned):
+                    (self.path / rel).unlink(missing_ok=True)
         self.owned = {f for f in self.owned if (self.path / f).exists()}
         self._write_manifest()
 
