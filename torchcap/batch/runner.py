@@ -257,9 +257,11 @@ def fit_clip(job: dict[str, Any], options: dict[str, Any],
     Returns:
         The clip's :class:`~torchcap.batch.summary.ClipResult` as a dict.
     """
+    from torchcap._alloc import keep_large_blocks
     from torchcap.fit.pipeline import run_fit
     from torchcap.fit.scoring import FIT_JSON_NAME
 
+    keep_large_blocks()  # as the torchcap command sets it (a Ray worker is its own process)
     t0 = time.perf_counter()
     host, pid = socket.gethostname(), os.getpid()
     atomic_write_text(job["task_file"], json.dumps({"pid": pid, "host": host, "started": _now(),
