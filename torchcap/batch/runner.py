@@ -387,6 +387,10 @@ def _ray_error(exc: Exception, retries: int) -> str:
     return f"Ray: {name}: {one_line(text.splitlines()[0]) if text else ''}"
 
 
+WRITE_EVERY_S = 5.0
+"""Least seconds between two rewrites of ``batch.json`` and ``batch.html`` (after 10 clips)."""
+
+
 class _Batch:
     """The state of one run: jobs, records and the summary files."""
 
@@ -400,6 +404,8 @@ class _Batch:
         self.jobs: list[dict[str, Any]] = []
         self.files: list[Path] = []
         self.done_count = 0
+        self.last_write = 0.0  # when the summary was last written (perf_counter)
+        self.write_cost = 0.0  # and how long that took, seconds
         names = [n for c in clips for n in (f"{TASK_DIR}/{c.name}.task.json",
                                             f"{TASK_DIR}/{c.name}.done.json")]
         root.claim_all(names)
@@ -428,10 +434,13 @@ class _Batch:
         self.total = len(self.jobs)
 
     def write(self) -> None:
-        self.info.wall_s = time.perf_counter() - self.t0
+        t0 = time.perf_counter()
+        self.info.wall_s = t0 - self.t0
         self.info.finished = all(r.status != "pending" for r in self.results)
         self.files = [self.root.write_text(BATCH_JSON_NAME, batch_json(self.results, self.info)),
                       self.root.write_text(BATCH_HTML_NAME, batch_html(self.results, self.info))]
+        self.last_write = time.perf_counter()
+        self.write_cost = self.last_write - t0
 
     def finish(self, job: dict[str, Any], record: dict[str, Any] | ClipResult) -> None:
         rec = record if isinstance(record, ClipResult) else ClipResult.from_dict(record)
@@ -444,7 +453,13 @@ class _Batch:
         else:
             what = f"failed: {rec.error}"
         self.say(f"batch: [{self.done_count}/{self.total}] {rec.name}: {what}")
-        self.write()
+        # Rewriting the summary grows with the clips: after the first few, at most every
+        # WRITE_EVERY_S seconds and never more than a tenth of the driver's time (the run's
+        # end and an interruption always write it).
+        now = time.perf_counter()
+        if (self.done_count <= 10 or self.done_count == self.total
+                or now - self.last_write >= max(WRITE_EVERY_S, 10.0 * self.write_cost)):
+            self.write()
 
 
 def _run_local(batch: _Batch, options: dict[str, Any], log: Callable[[str], Any] | None) -> None:
