@@ -17,7 +17,9 @@ stands still in a T-pose or an A-pose while the camera circles them:
    from the views (:mod:`torchcap.scan.colour`);
 7. **scale and axes** -- from ``--height`` or the bone lengths
    (:mod:`torchcap.scan.align`);
-8. **rig** -- the bind pose checked against the joint limits, heat skin weights
+8. **rig** -- the joints moved from the detector's landmarks to the joints' centres
+   (:func:`anatomical_joints`), the bind pose checked against the joint limits, heat
+   skin weights
    (:func:`torchcap.rig.heat_weights.compute_skin_weights`).
 
 It writes ``template.glb`` (:func:`torchcap.io.gltf.save_gltf_template`: loads
@@ -242,6 +244,22 @@ def model_skeleton(detected: np.ndarray, model_joints: np.ndarray | None) -> np.
     return out
 
 
+def anatomical_joints(detected: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+                      ) -> np.ndarray:
+    """The detector's joints ``(16, 3)`` moved to the joints' centres, from the mesh.
+
+    Both in the actor frame (``y`` up, metres). The limbs' joints go onto the limbs'
+    axes measured on the mesh (:func:`torchcap.scan.limbs.centre_limb_joints`: the
+    shoulder landmark on top of the shoulder comes down to the arm's axis) and the
+    ankles to the skeleton's ankle height above the soles
+    (:func:`torchcap.scan.limbs.place_ankles`). The torso's joints follow from these
+    in :func:`model_skeleton`.
+    """
+    from torchcap.scan.limbs import centre_limb_joints, place_ankles
+
+    return place_ankles(centre_limb_joints(detected, vertices, faces), vertices, up=1)
+
+
 def _bounds(joints: np.ndarray) -> np.ndarray:
     """A box around the triangulated joints with room for hands, feet and head."""
     lo, hi = joints.min(0), joints.max(0)
@@ -372,9 +390,11 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
 
     t0 = time.perf_counter()
     frame = actor_frame(tri.joints, height=options.height, surface=verts)
-    verts_body = to_body(frame.apply(verts), "y_up")
-    own = model_skeleton(tri.joints, det.model_joints)
-    joints_body = rig_joints(to_body(frame.apply(own), "y_up"))
+    verts_actor = frame.apply(verts)
+    verts_body = to_body(verts_actor, "y_up")
+    seen = anatomical_joints(frame.apply(tri.joints), verts_actor, faces)
+    own = model_skeleton(seen, det.model_joints)
+    joints_body = rig_joints(to_body(own, "y_up"))
     weights = compute_skin_weights(verts_body, faces, joints_body)
     template = Template.from_bind_pose(torch.as_tensor(verts_body), torch.as_tensor(faces),
                                        torch.as_tensor(joints_body), torch.as_tensor(weights),
@@ -423,4 +443,5 @@ def _contact_sheet(template: Any, path: Path) -> Path:
 
 
 __all__ = ["BUILD_JSON_NAME", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR", "ArrayFrames",
-           "BuildOptions", "BuildResult", "build_template", "frame_silhouette", "skeleton_mask"]
+           "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
+           "frame_silhouette", "skeleton_mask"]
