@@ -395,14 +395,10 @@ def _contention(frames: int, write: bool) -> int:
     import contention
 
     found = contention.rows("detect", frames)
-    body = (f"Machine: {machine('onnxruntime and torch in a fresh process per row')}.  \n"
-            f"Command: `python tools/bench_detect.py --contention {frames} --write`, "
-            f"{datetime.date.today()}.  \nTracked detection of the first {frames} frames of "
-            "jumping_jacks.mp4 (1920x1080), wall time per frame, alone and beside a process "
-            "spinning on one core (`python -c \"while True: pass\"`). Modes: "
-            "tools/contention.py (before: OpenMP's default wait and onnxruntime's landmark "
-            "session spinning; after: torchcap's passive wait).\n\n"
-            + contention.table(found, "detection"))
+    body = contention.report(found, "detection",
+                             f"python tools/bench_detect.py --contention {frames} --write",
+                             f"Tracked detection of the first {frames} frames of "
+                             "jumping_jacks.mp4 (1920x1080)")
     print(body)
     if write:
         write_section("detect_contention", "## Joint detection beside a busy process "

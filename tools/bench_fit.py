@@ -476,14 +476,10 @@ def _contention(frames: int, write: bool) -> int:
     import contention
 
     found = contention.rows("fit", frames)
-    body = (f"Machine: {machine('torch and onnxruntime in a fresh process per row')}.  \n"
-            f"Command: `python tools/bench_fit.py --contention {frames} --write`, "
-            f"{datetime.date.today()}.  \n`torchcap fit --stages pose` (detection, batch pose, "
-            f"overlay) of the first {frames} images of DAVIS dance-twirl (854x480), wall time "
-            "per frame, alone and beside a process spinning on one core (`python -c \"while "
-            "True: pass\"`). Modes: tools/contention.py (before: OpenMP's default wait and "
-            "onnxruntime's landmark session spinning; after: torchcap's passive wait).\n\n"
-            + contention.table(found, "fit"))
+    body = contention.report(found, "fit",
+                             f"python tools/bench_fit.py --contention {frames} --write",
+                             "`torchcap fit --stages pose` (detection, batch pose, overlay) of "
+                             f"the first {frames} images of DAVIS dance-twirl (854x480)")
     print(body)
     if write:
         write_section("fit_contention", "## Fitting beside a busy process "

@@ -86,6 +86,20 @@ def table(found: list[dict[str, Any]], what: str) -> str:
     return "\n".join(lines)
 
 
+def report(found: list[dict[str, Any]], what: str, command: str, task: str) -> str:
+    """The BENCHMARKS.md section body: machine, command, what was timed, :func:`table`."""
+    import datetime
+
+    from benchlib import machine
+
+    return (f"Machine: {machine('torch and onnxruntime in a fresh process per row')}.  \n"
+            f"Command: `{command}`, {datetime.date.today()}.  \n{task}, wall time per frame, "
+            "alone and beside a process spinning on one core (`python -c \"while True: "
+            "pass\"`). Modes: tools/contention.py (before: OpenMP's default wait and "
+            "onnxruntime's landmark session spinning; after: torchcap's passive wait).\n\n"
+            + table(found, what))
+
+
 def _child(task: str, mode: str, frames: int) -> dict[str, Any]:
     if mode == "before":
         import torch  # noqa: F401 (loaded first: torchcap leaves the OpenMP policy alone)

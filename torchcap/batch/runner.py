@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from torchcap._version import __version__
-from torchcap.atomic import atomic_write_text
+from torchcap.atomic import atomic_write_text, file_sha256
 from torchcap.batch.clips import Clip
 from torchcap.batch.summary import (
     BATCH_HTML_NAME,
@@ -108,14 +108,6 @@ def one_line(text: object) -> str:
 
 def _now() -> str:
     return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def normalise_options(options: dict[str, Any]) -> dict[str, Any]:
@@ -281,7 +273,7 @@ def fit_clip(job: dict[str, Any], options: dict[str, Any],
         rec.flagged_frames = count_flagged(s.out_dir)
     rec.wall_s = time.perf_counter() - t0
     if rec.status == "ok":
-        done = {"key": job["key"], "fit_json_sha256": _sha256(Path(job["out"]) / FIT_JSON_NAME),
+        done = {"key": job["key"], "fit_json_sha256": file_sha256(Path(job["out"]) / FIT_JSON_NAME),
                 "finished": _now(), "result": rec.to_dict()}
         atomic_write_text(job["done_file"], json.dumps(done, indent=1) + "\n")
     return rec.to_dict()
@@ -296,7 +288,7 @@ def _done_before(job: dict[str, Any]) -> ClipResult | None:
         fit_json = Path(job["out"]) / FIT_JSON_NAME
         if data.get("key") != job["key"] or not fit_json.is_file():
             return None
-        if data.get("fit_json_sha256") != _sha256(fit_json):
+        if data.get("fit_json_sha256") != file_sha256(fit_json):
             return None
         rec = ClipResult.from_dict(data["result"])
     except (OSError, ValueError, KeyError, TypeError):

@@ -35,6 +35,7 @@ import torch
 import yaml
 
 from torchcap._version import __version__
+from torchcap.atomic import file_sha256
 from torchcap.detect.result import DetectionResult
 from torchcap.detect.spec import default_spec_path
 from torchcap.errors import InputFileError
@@ -48,15 +49,6 @@ KEY_NAME = "detections.key.json"
 
 KEY_FORMAT = "torchcap-detection-cache"
 KEY_VERSION = 1
-
-
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """Hex SHA-256 of a file's contents (read in 1 MiB blocks)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def inputs_digest(meta: dict[str, Any], *parts: Any) -> str:

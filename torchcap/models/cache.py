@@ -13,14 +13,13 @@ A models folder is self-contained: copy it to another machine and point ``--mode
 from __future__ import annotations
 
 import datetime
-import hashlib
 import json
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
-from torchcap.atomic import atomic_write_bytes, atomic_write_text
+from torchcap.atomic import atomic_write_bytes, atomic_write_text, file_sha256
 from torchcap.errors import ConfigError
 from torchcap.models.errors import ModelInstallError
 from torchcap.models.wheel import (
@@ -97,14 +96,6 @@ def _check_name(name: str) -> None:
         raise ConfigError(f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
 
 
-def _sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any]:
     """The manifest of a models folder; an empty one when it is absent or unreadable."""
     path = Path(root) / MANIFEST_NAME
@@ -121,7 +112,7 @@ def _info(root: Path, name: str, manifest: dict[str, Any]) -> ModelInfo:
     path = root / f"{name}.onnx"
     if not path.is_file():
         return ModelInfo(name, path, None, 0, "missing")
-    actual = _sha256_file(path)
+    actual = file_sha256(path)
     entry = manifest["models"].get(name)
     expected = entry.get("sha256") if isinstance(entry, dict) else None
     status: Status = "ok" if actual == expected else "corrupt"
@@ -234,7 +225,7 @@ def install_models(
             data = sources[name]
             tfl_rel = f"{TFLITE_DIR}/{name}.tflite"
             tfl_path = root / tfl_rel
-            if not tfl_path.is_file() or _sha256_file(tfl_path) != sha256_bytes(data):
+            if not tfl_path.is_file() or file_sha256(tfl_path) != sha256_bytes(data):
                 atomic_write_bytes(tfl_path, data)
             log(f"torchcap: converting {name} ({len(data) / 1e6:.1f} MB TFLite) to ONNX")
             model = convert_tflite(
