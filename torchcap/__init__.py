@@ -31,7 +31,7 @@ from torchcap.functional import FKResult, SkinWeights
 from torchcap.rig import LinearBlendSkinning, Skeleton, Template
 from torchcap.rig.joints import DOFS, JOINT_NAMES, PARAM_NAMES, PARENTS
 
-_PACKAGES = ("camera", "deform", "detect", "eval", "export", "fit", "functional", "geometry",
+_PACKAGES = ("batch", "camera", "deform", "detect", "eval", "export", "fit", "functional", "geometry",
              "media", "models", "motion", "pose", "refine", "render", "report", "rig", "scan",
              "silhouette", "solve", "surface", "synth")
 __getattr__ = lazy_getattr(__name__, {name: f"torchcap.{name}" for name in _PACKAGES})

@@ -97,13 +97,13 @@ def test_build_writes_a_rigged_template_close_to_the_actor(orbit: Path,
     v = from_body(template.vertices.detach().double().numpy(), "y_up")
     j = from_body(template.bind_joints.detach().double().numpy(), "y_up")
     assert v[:, 1].max() - v[:, 1].min() == pytest.approx(float(gt["height_m"]), abs=2e-3)
-    # pelvis on pelvis: the template stands like the actor (no rotation fitted here)
+    # the template stands like the actor (no rotation fitted here): the shape is compared
+    # with the meshes' centres on each other, the joints with the pelvis on the pelvis
     gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
-    v = v - j[0] + gj[0]
-    j = j - j[0] + gj[0]
-    d_b, _ = cKDTree(gv).query(v)
-    d_g, _ = cKDTree(v).query(gv)
+    d_b, _ = cKDTree(gv).query(v - v.mean(0) + gv.mean(0))
+    d_g, _ = cKDTree(v - v.mean(0) + gv.mean(0)).query(gv)
     assert 500 * (d_b.mean() + d_g.mean()) < 30.0  # mm, at 640x360 from 24 views
+    j = j - j[0] + gj[0]
     assert 1000 * np.linalg.norm(j - gj, axis=1).mean() < 60.0
     # the template drives: posing it works and stays finite
     import torch
