@@ -31,9 +31,9 @@ from torchcap.functional import FKResult, SkinWeights
 from torchcap.rig import LinearBlendSkinning, Skeleton, Template
 from torchcap.rig.joints import DOFS, JOINT_NAMES, PARAM_NAMES, PARENTS
 
-_PACKAGES = ("batch", "camera", "deform", "detect", "eval", "export", "fit", "functional", "geometry",
-             "media", "models", "motion", "pose", "refine", "render", "report", "rig", "scan",
-             "silhouette", "solve", "surface", "synth")
+_PACKAGES = ("batch", "camera", "deform", "detect", "eval", "export", "fit", "functional",
+             "geometry", "media", "models", "motion", "pose", "refine", "render", "report", "rig",
+             "scan", "silhouette", "solve", "surface", "synth")
 __getattr__ = lazy_getattr(__name__, {name: f"torchcap.{name}" for name in _PACKAGES})
 
 __all__ = [
