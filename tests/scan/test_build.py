@@ -98,10 +98,16 @@ def test_build_writes_a_rigged_template_close_to_the_actor(orbit: Path,
     j = from_body(template.bind_joints.detach().double().numpy(), "y_up")
     assert v[:, 1].max() - v[:, 1].min() == pytest.approx(float(gt["height_m"]), abs=2e-3)
     # the template stands like the actor (no rotation fitted here): the shape is compared
-    # with the meshes' centres on each other, the joints with the pelvis on the pelvis
+    # after the translation that fits it best (point-to-point ICP on the shift alone), the
+    # joints with the pelvis on the pelvis
     gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
-    d_b, _ = cKDTree(gv).query(v - v.mean(0) + gv.mean(0))
-    d_g, _ = cKDTree(v - v.mean(0) + gv.mean(0)).query(gv)
+    tree = cKDTree(gv)
+    shift = gv.mean(0) - v.mean(0)
+    for _ in range(30):
+        _, idx = tree.query(v + shift)
+        shift = (gv[idx] - v).mean(0)
+    d_b, _ = tree.query(v + shift)
+    d_g, _ = cKDTree(v + shift).query(gv)
     assert 500 * (d_b.mean() + d_g.mean()) < 30.0  # mm, at 640x360 from 24 views
     j = j - j[0] + gj[0]
     assert 1000 * np.linalg.norm(j - gj, axis=1).mean() < 60.0
