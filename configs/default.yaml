@@ -114,3 +114,8 @@ runtime:                   # how a run uses the machine
   threads: 0               # CPU threads of torch and onnxruntime (--threads); 0 = the cores this
                            # process may use, at most 4. Idle threads sleep (OMP_WAIT_POLICY=PASSIVE
                            # unless you set it; torchcap/threads.py)
+  chunk_frames: 0          # split one clip into chunks of this many frames, each a task of its
+                           # own (detection, pose windows, silhouettes, surface): 0 = one piece;
+                           # with --ray-address 0 means 300. The same value here and on Ray gives
+                           # the same answer (docs/scaling.md)
+  chunk_overlap: 10        # frames a detection chunk starts before its own, to join the tracks

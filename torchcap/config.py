@@ -177,6 +177,8 @@ class RuntimeConfig:
 
     frame_cache_mb: float = 2048.0
     threads: int = 0
+    chunk_frames: int = 0
+    chunk_overlap: int = 10
 
 
 @dataclass(frozen=True)
@@ -248,6 +250,14 @@ class Config:
                  "runtime.frame_cache_mb must be >= 0 (0 streams the input on every pass)")
         _require(self.runtime.threads >= 0,
                  "runtime.threads must be >= 0 (0: the cores this process may use, at most 4)")
+        _require(self.runtime.chunk_frames == 0 or self.runtime.chunk_frames >= 20,
+                 "runtime.chunk_frames must be 0 (no chunks; 300 with --ray-address) or at "
+                 "least 20 frames")
+        _require(self.runtime.chunk_overlap >= 1, "runtime.chunk_overlap must be >= 1 (frames "
+                 "each detection chunk starts before its own)")
+        _require(self.runtime.chunk_frames == 0
+                 or self.runtime.chunk_overlap < self.runtime.chunk_frames,
+                 "runtime.chunk_overlap must be smaller than runtime.chunk_frames")
         for section in fields(self):
             for f in fields(getattr(self, section.name)):
                 value = getattr(getattr(self, section.name), f.name)

@@ -35,7 +35,6 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
-import logging
 import os
 import socket
 import sys
@@ -58,18 +57,19 @@ from torchcap.batch.summary import (
 )
 from torchcap.errors import ConfigError, InputFileError, TorchcapError
 from torchcap.fit.outdir import MANIFEST_NAME, OutputDir, foreign_files
+from torchcap.parallel import (
+    CONNECT_TIMEOUT,
+    DEFAULT_RETRIES,
+    RAY_HINT,
+    check_reachable,
+    connect_ray,
+    effective_address,
+    import_ray,
+    one_line,
+)
 
 TASK_DIR = ".batch"
 """The folder in the root that holds each clip's ``<name>.task.json`` and ``<name>.done.json``."""
-
-CONNECT_TIMEOUT = 10.0
-"""Seconds to wait for a Ray cluster's address to answer before giving up."""
-
-RAY_HINT = "pip install 'torchcap[cluster]'"
-"""How to install Ray for ``--ray-address``."""
-
-DEFAULT_RETRIES = 3
-"""Times a Ray task is run again when its worker process dies."""
 
 KEY_OPTIONS = ("template", "intrinsics", "fov", "config", "overrides", "stages", "segmenter",
                "subject", "mesh_sequence", "allow_partial")
@@ -99,11 +99,6 @@ class BatchResult:
     def failed(self) -> list[ClipResult]:
         """The clips that did not finish with ``ok``."""
         return [r for r in self.results if r.status != "ok"]
-
-
-def one_line(text: object) -> str:
-    """``text`` on one line (runs of white space, newlines included, become one space)."""
-    return " ".join(str(text).split())
 
 
 def _now() -> str:
@@ -295,79 +290,6 @@ def _done_before(job: dict[str, Any]) -> ClipResult | None:
         return None
     rec.reused = True
     return rec
-
-
-def effective_address(ray_address: str | None) -> str | None:
-    """The Ray address a run uses: ``ray_address``, replaced by ``RAY_ADDRESS`` as Ray does.
-
-    ``RAY_ADDRESS`` (when set and not empty) replaces a missing address and ``auto``;
-    ``None`` means the local backend (no Ray).
-    """
-    env = os.environ.get("RAY_ADDRESS") or None
-    if ray_address is None or ray_address == "auto":
-        return env if env is not None else ray_address
-    return ray_address
-
-
-def check_reachable(address: str, timeout: float = CONNECT_TIMEOUT) -> None:
-    """Raise unless ``HOST:PORT`` (or ``ray://HOST:PORT``) accepts a connection within ``timeout``.
-
-    Raises:
-        ConfigError: On a malformed address or one that does not answer.
-    """
-    hostport = address.split("://", 1)[-1].rstrip("/")
-    host, _, port = hostport.rpartition(":")
-    host = host.strip("[]")
-    if not host or not port.isdigit():
-        raise ConfigError(f"--ray-address expects local, auto or HOST:PORT, got {address!r}")
-    try:
-        socket.create_connection((host, int(port)), timeout=timeout).close()
-    except OSError as exc:
-        reason = "no answer" if isinstance(exc, TimeoutError) else (
-            exc.strerror or type(exc).__name__)
-        raise ConfigError(f"cannot reach a Ray cluster at {address} ({reason}); start one with "
-                          "`ray start --head`, or check --ray-address and RAY_ADDRESS") from None
-
-
-def import_ray() -> Any:
-    """The ``ray`` module.
-
-    Raises:
-        ConfigError: If Ray is not installed (naming ``pip install 'torchcap[cluster]'``).
-    """
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError(f"--ray-address needs Ray, which is not installed: {RAY_HINT}") from None
-    return ray
-
-
-def connect_ray(address: str) -> tuple[Any, bool]:
-    """Start or join Ray for ``address`` (:func:`effective_address`'s value).
-
-    A Ray session already started in this process (``ray.init`` by the caller)
-    is used as it is.
-
-    Returns:
-        ``(ray, started)``: the module and whether this call started the session
-        (then :func:`run_batch` shuts it down at the end).
-
-    Raises:
-        ConfigError: Without Ray, on an unreachable address, or when ``ray.init`` fails.
-    """
-    ray = import_ray()
-    if ray.is_initialized():
-        return ray, False
-    if address not in ("local", "auto"):
-        check_reachable(address)
-    try:
-        ray.init(address=address, logging_level=logging.WARNING)
-    except Exception as exc:  # noqa: BLE001 - Ray raises many types; one line for the user
-        where = "start Ray locally" if address == "local" else f"connect to Ray at {address}"
-        first = one_line(str(exc).strip().splitlines()[0] if str(exc).strip() else exc)
-        raise ConfigError(f"cannot {where} ({type(exc).__name__}: {first}); check --ray-address "
-                          "and RAY_ADDRESS") from None
-    return ray, True
 
 
 def _ray_error(exc: Exception, retries: int) -> str:

@@ -51,6 +51,12 @@ def add_fit_parser(sub: Any) -> None:
                         help="ground truth (a torchcap synth folder with gt.npz): score the "
                         "result against it (scores.json and the report)")
     add_fit_options(parser)
+    parser.add_argument("--ray-address", metavar="local|auto|HOST:PORT", default=None,
+                        help="split the clip into chunks of runtime.chunk_frames frames (300 "
+                        "when 0) and run their detection, pose windows, silhouettes, "
+                        "refinement and surface as Ray tasks: local starts Ray on this machine, "
+                        "auto (RAY_ADDRESS) or HOST:PORT joins a cluster whose workers see the "
+                        "input and the output folder (needs torchcap[cluster])")
     parser.set_defaults(func=_fit)
 
 
@@ -121,7 +127,8 @@ def parse_fov(text: str | None) -> float | None:
 def _fit(args: argparse.Namespace) -> int:
     from torchcap.fit.pipeline import run_fit
 
-    s = run_fit(args.video, args.images, out=args.out, gt=args.gt, **fit_kwargs(args))
+    s = run_fit(args.video, args.images, out=args.out, gt=args.gt,
+                ray_address=args.ray_address, **fit_kwargs(args))
     t = s.timings
     n = max(s.num_frames, 1)
     parts = []

@@ -42,10 +42,14 @@ class DetectStage(Stage):
 
     def _key(self, state: FitState) -> dict[str, Any]:
         from torchcap.detect.subject import options_key, subject_options
+        from torchcap.fit.chunks import can_chunk
 
-        return detection_key(state.reader.info.fingerprint, state.reader.info.count,
-                             state.detector, state.subject.text,
-                             options_key(subject_options(state.config.subject)))
+        key = detection_key(state.reader.info.fingerprint, state.reader.info.count,
+                            state.detector, state.subject.text,
+                            options_key(subject_options(state.config.subject)))
+        if can_chunk(state) and state.subject.auto:
+            key["chunks"] = [state.chunk_frames, state.config.runtime.chunk_overlap]
+        return key
 
     def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
         """Reuse ``detections.npz`` when its key matches, else run the detector (and cache)."""
@@ -60,9 +64,7 @@ class DetectStage(Stage):
                       f"({reason})")
         else:
             state.say(f"detect: running the detector ({reason})")
-            detections = detect_subject(state.reader, state.subject, state.config,
-                                        state.detector, state.models_dir, self.segmentation,
-                                        state.quiet, state.say)
+            detections = self._detect(state)
             save_cache(state.out, detections, key)
         state.cache_reason = reason
         state.files.append(state.out.file(CACHE_NAME))
@@ -78,6 +80,26 @@ class DetectStage(Stage):
             state.fps = float(detections.fps)
         report_flagged(detections, state.say)
         state.detections = detections
+
+
+    def _detect(self, state: FitState) -> DetectionResult:
+        from torchcap.detect.subject import subject_options
+        from torchcap.fit.chunks import can_chunk, detect_chunked
+
+        if not can_chunk(state):
+            return detect_subject(state.reader, state.subject, state.config, state.detector,
+                                  state.models_dir, self.segmentation, state.quiet, state.say)
+        if not state.subject.auto:
+            state.say(f"detect: --subject {state.subject.text} picks the person at one frame; "
+                      "the detection runs as one piece, not in chunks")
+            return detect_subject(state.reader, state.subject, state.config, state.detector,
+                                  state.models_dir, self.segmentation, state.quiet, state.say)
+        bar = Progress(state.reader.count, "detect", enabled=not state.quiet)
+        try:
+            return detect_chunked(state, self.segmentation, subject_options(state.config.subject),
+                                  progress=lambda done: bar.advance_to(done, state.reader.count))
+        finally:
+            bar.close()
 
 
 def detect_subject(reader: FrameReader, subject: SubjectSpec, config: Config,

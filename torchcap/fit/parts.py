@@ -23,17 +23,20 @@ from torchcap.fit.silhouette_stage import drop_parts
 from torchcap.fit.state import FitState
 
 
-def pose_fit_key(state: FitState, sections: Sequence[str]) -> str:
+def pose_fit_key(state: FitState, sections: Sequence[str], *, chunked: bool = False) -> str:
     """The checkpoint key of a stage that fits the current poses to the silhouettes.
 
     A hash of the poses, the valid frames, the silhouettes, the template, the camera,
-    the config ``sections`` named and torchcap's version.
+    the config ``sections`` named and torchcap's version; with ``chunked`` (a stage
+    whose result depends on the chunks), the run's chunk length when it has chunks.
     """
     assert state.params is not None and state.silhouettes is not None
     meta: dict[str, Any] = {name: dataclasses.asdict(getattr(state.config, name))
                             for name in sections}
     meta["torchcap"] = __version__
     meta["size"] = [state.camera.width, state.camera.height]
+    if chunked and state.chunk_frames > 0:
+        meta["chunk_frames"] = state.chunk_frames
     shape = [] if state.template is None else [state.template]
     return inputs_digest(meta, state.params, state.camera.K,
                          None if state.valid is None else np.asarray(state.valid),

@@ -52,6 +52,7 @@ interrupted anywhere resumes without solving a finished stage again.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -99,8 +100,12 @@ from torchcap.fit.state import (
     FitState,
 )
 from torchcap.fit.surface_stage import SURFACE_NAME
+from torchcap.parallel import Executor, import_ray, open_executor
 from torchcap.report import REPORT_NAME
 from torchcap.threads import using_threads
+
+RAY_CHUNK_FRAMES = 300
+"""Frames per chunk on Ray when ``runtime.chunk_frames`` is 0 (a piece runs for seconds)."""
 
 OUTPUT_NAMES = (CACHE_NAME, MOTION_NAME, TEMPLATE_NAME, BVH_NAME, OVERLAY_NAME,
                 SILHOUETTES_NAME, SILHOUETTE_VIDEO_NAME, SILHOUETTES_BATCH_NAME, SURFACE_NAME,
@@ -179,6 +184,7 @@ def run_fit(
     gt: str | os.PathLike[str] | None = None,
     threads: int | None = None,
     allow_partial: bool = False,
+    ray_address: str | None = None,
 ) -> FitSummary:
     """Fit the skeleton motion of one person in a video (or folder of images).
 
@@ -215,6 +221,13 @@ def run_fit(
             input's frames decode (a truncated video, unreadable images). A smaller
             shortfall is warned about; both counts go into ``fit.json``
             (``input_frames``).
+        ray_address: ``--ray-address``: ``local``, ``auto``, ``HOST:PORT`` or
+            ``ray://...`` (``auto`` reads ``RAY_ADDRESS`` as Ray does; ``None``:
+            everything here, whatever ``RAY_ADDRESS`` says). The clip is split into chunks of
+            ``runtime.chunk_frames`` frames (300 when it is 0) and the pieces of
+            detection, the pose windows, the silhouettes, the refinement and the
+            surface run as Ray tasks of one CPU each (docs/scaling.md). The same
+            ``runtime.chunk_frames`` without Ray gives the same result here.
 
     Returns:
         A :class:`FitSummary`.
@@ -259,7 +272,10 @@ def run_fit(
             messages.append(text)
             loud(text)
 
+        if ray_address is not None:
+            import_ray()  # the one-line error before anything is read or written
         reader = open_reader(video, images, cfg, allow_partial=allow_partial, warn=warn)
+        stack = contextlib.ExitStack()
         try:
             if reader.count is not None and reader.count < MIN_FRAMES:
                 raise InputFileError(f"{reader.name} has {reader.count} frame; torchcap fit needs "
@@ -276,11 +292,19 @@ def run_fit(
             camera = resolve_camera(reader.width, reader.height, intrinsics=intrinsics, fov=fov,
                                     config=cfg)
             tmpl = load_template(template) if template is not None else None
+            executor = open_executor(ray_address) if ray_address is not None else Executor()
+            stack.callback(executor.close)
+            chunk_frames = cfg.runtime.chunk_frames or (
+                RAY_CHUNK_FRAMES if executor.name == "ray" else 0)
             state = FitState(reader=reader, camera=camera, config=cfg, out=out_dir, say=say,
                              quiet=quiet, segmenter=seg_name, subject=subject_spec,
                              detector=None if detector is None else str(detector),
                              models_dir=None if models_dir is None else str(models_dir),
-                             fps=reader.fps, template=tmpl)
+                             fps=reader.fps, template=tmpl, chunk_frames=chunk_frames,
+                             executor=executor)
+            if chunk_frames or executor.name != "local":
+                say(f"fit: chunks of {chunk_frames or 'all'} frames (runtime.chunk_frames), "
+                    f"their pieces {executor.describe()}")
             run_stages(state, make_stages(stage_names, cfg))
             exports = write_exports(state, mesh_format, write_usd)
             t0 = time.perf_counter()
@@ -297,6 +321,7 @@ def run_fit(
             state.drop_finished()  # everything is written: the stages' checkpoints go
             out_dir.prune()
         finally:
+            stack.close()
             reader.close()
         state.timings["total"] = time.perf_counter() - t_start
         valid = state.valid if state.valid is not None else (
@@ -351,4 +376,4 @@ def _ordered(files: list[Path]) -> list[Path]:
     return sorted(seen, key=lambda f: rank.get(f.name, len(rank)))
 
 
-__all__ = ["OUTPUT_NAMES", "FitSummary", "config_yaml", "run_fit"]
+__all__ = ["OUTPUT_NAMES", "RAY_CHUNK_FRAMES", "FitSummary", "config_yaml", "run_fit"]

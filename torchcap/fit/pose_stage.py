@@ -24,6 +24,7 @@ from torchcap.fit.state import (
     FrameConsumer,
     Stage,
 )
+from torchcap.parallel import Executor
 from torchcap.pose.estimate import MotionEstimate
 from torchcap.progress import Progress
 from torchcap.rig.skeleton import Skeleton
@@ -90,7 +91,8 @@ def motion_arrays(est: Any, skeleton: Skeleton, camera: Camera, fps: float) -> d
 
 
 def estimate_pose(detections: DetectionResult, template: Template, camera: Camera, cfg: Config,
-                  *, quiet: bool = False) -> MotionEstimate:
+                  *, quiet: bool = False, chunk_frames: int = 0,
+                  executor: Executor | None = None) -> MotionEstimate:
     """The batch pose estimation of ``fit`` and ``segment``, with its progress bar.
 
     Args:
@@ -99,6 +101,8 @@ def estimate_pose(detections: DetectionResult, template: Template, camera: Camer
         camera: The camera.
         cfg: The configuration (``pose`` section; ``solver`` for the LM defaults).
         quiet: No progress bar.
+        chunk_frames: Frames per chunk of windows (0: one chunk).
+        executor: Where the chunks are solved (here when ``None``).
 
     Returns:
         The :class:`~torchcap.pose.MotionEstimate`.
@@ -110,7 +114,8 @@ def estimate_pose(detections: DetectionResult, template: Template, camera: Camer
     try:
         # A copy: the estimator may convert the skeleton it gets (Module.double() is in place).
         return estimate_motion(detections, copy.deepcopy(template.skeleton), camera, cfg.pose,
-                               progress=bar.advance_to, solver=cfg.solver)
+                               progress=bar.advance_to, solver=cfg.solver,
+                               chunk_frames=chunk_frames, executor=executor)
     finally:
         bar.close()
 
@@ -168,6 +173,8 @@ def pose_key(state: FitState) -> str:
                             for name in ("pose", "solver")}
     meta.update(torchcap=__version__, size=[state.camera.width, state.camera.height],
                 names=[str(n) for n in det.joint_names])
+    if state.chunk_frames > 0:
+        meta["chunk_frames"] = state.chunk_frames
     return inputs_digest(meta, det.joints2d, det.conf2d, det.joints3d, det.valid,
                          det.model_joints, state.camera.K, state.template)
 
@@ -232,7 +239,8 @@ class PoseStage(Stage):
             state.defer_drop(POSE_PARTS_DIR)
         else:
             est = estimate_pose(det, state.template, state.camera, state.config,
-                                quiet=state.quiet)
+                                quiet=state.quiet, chunk_frames=state.chunk_frames,
+                                executor=state.executor)
             save_estimate(state, key, est)
         arrays = motion_arrays(est, state.template.skeleton, state.camera, state.fps)
         params = write_motion(state, arrays)

@@ -23,7 +23,7 @@ import torch
 from torchcap.fit.outdir import OutputDir
 from torchcap.fit.parts import Parts, pose_fit_key
 from torchcap.fit.pose_stage import check_finite_frames, motion_arrays, write_motion
-from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage
+from torchcap.fit.silhouette_stage import SilhouetteConsumer, SilhouetteStage, segment_in_chunks
 from torchcap.fit.state import (
     BVH_NAME,
     MOTION_NAME,
@@ -138,7 +138,7 @@ class RefineStage(Stage):
         try:
             result = refine_pose(state.silhouettes, state.template, state.camera, state.params,
                                  state.config, valid=state.valid, progress=bar.advance_to,
-                                 checkpoint=parts)
+                                 checkpoint=parts, executor=state.executor)
         finally:
             bar.close()
         if parts.loaded:
@@ -163,8 +163,9 @@ class RefineStage(Stage):
         state.files = [f for f in state.files if f.name != SILHOUETTES_NAME]
         state.files.append(state.out.file(SILHOUETTES_BATCH_NAME))
         key = SilhouetteStage().key(state)
-        frame_pass(state, [SilhouetteConsumer(state, key, RESEGMENT_PARTS_DIR), *extra],
-                   "resegment")
+        chunked = segment_in_chunks(state, key, RESEGMENT_PARTS_DIR, "resegment")
+        frame_pass(state, [SilhouetteConsumer(state, key, RESEGMENT_PARTS_DIR,
+                                              announce=not chunked), *extra], "resegment")
 
 
 __all__ = ["REFINE_PARTS_DIR", "RESEGMENT_PARTS_DIR", "SILHOUETTES_BATCH_NAME", "RefineParts",

@@ -35,6 +35,7 @@ from torchcap.fit.state import (
     frame_pass,
 )
 from torchcap.io.video import open_video_writer
+from torchcap.progress import Progress
 from torchcap.render.model import ModelView
 from torchcap.rig.template import Template
 from torchcap.silhouette import stage
@@ -52,7 +53,7 @@ from torchcap.silhouette.stage import (
 def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: Camera | None,
                    cfg: Config, segmenter: str, prob: np.ndarray | None, *,
                    template: Template | None = None,
-                   model_masks: np.ndarray | None = None) -> str:
+                   model_masks: np.ndarray | None = None, chunk_frames: int = 0) -> str:
     """The checkpoint key of the silhouette stage: a hash of everything its masks depend on.
 
     Args:
@@ -64,12 +65,15 @@ def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: 
         prob: The person-probability maps, or ``None``.
         template: The posed template (its mesh, rig and skinning shape ``M``).
         model_masks: Given model masks ``(N, H, W)`` replacing the posed template's.
+        chunk_frames: Frames per chunk when the clip is segmented in chunks (0: not).
 
     Returns:
         A hex SHA-256 digest.
     """
     meta = {"source": source, "segmenter": segmenter, "torchcap": __version__,
             "silhouette": dataclasses.asdict(cfg.silhouette)}
+    if chunk_frames > 0:
+        meta["chunk_frames"] = int(chunk_frames)
     shape = [] if template is None else [template]  # the mesh, rig and skinning shape M
     return inputs_digest(meta, params, None if camera is None else camera.K, *shape, prob,
                          model_masks)
@@ -88,20 +92,75 @@ class SilhouetteStage(Stage):
 
     def key(self, state: FitState) -> str | None:
         """:func:`silhouette_key` of the run's input, pose, template, cues and settings."""
+        from torchcap.fit.chunks import can_chunk
+
         prob = state.detections.segmentation if state.detections is not None else None
+        chunks = state.chunk_frames if can_chunk(state) else 0
         if state.model_masks is not None:
             return silhouette_key(state.reader.info.fingerprint, None, None, state.config,
-                                  state.segmenter, prob, model_masks=state.model_masks)
+                                  state.segmenter, prob, model_masks=state.model_masks,
+                                  chunk_frames=chunks)
         return silhouette_key(state.reader.info.fingerprint, state.params, state.camera,
-                              state.config, state.segmenter, prob, template=state.template)
+                              state.config, state.segmenter, prob, template=state.template,
+                              chunk_frames=chunks)
 
     def run(self, state: FitState, extra: Sequence[FrameConsumer] = ()) -> None:
         """Segment every frame in one pass (with ``extra`` consumers), then write the results."""
         if state.model_masks is None and (state.params is None or state.template is None):
             raise ShapeError("the silhouette stage needs the fitted pose and template, or "
                              "given model masks")
-        consumer = SilhouetteConsumer(state, self.key(state))
+        key = self.key(state)
+        chunked = segment_in_chunks(state, key, PARTS_DIR, "silhouette")
+        consumer = SilhouetteConsumer(state, key, announce=not chunked)
         frame_pass(state, [consumer, *extra], "silhouette")
+
+
+def segment_in_chunks(state: FitState, key: str, folder: str, label: str) -> bool:
+    """Segment the clip chunk by chunk into checkpoint parts, when the run has chunks.
+
+    The chunks (:func:`~torchcap.fit.chunks.segment_chunked`) run on the run's
+    executor; each is written as a part ``<folder>/<first frame>.npz`` with ``key``,
+    and parts an earlier run left are reused. The stage's frame pass then finds
+    every frame checkpointed and only draws.
+
+    Returns:
+        Whether the clip was segmented in chunks (``False``: the frame pass segments).
+    """
+    from torchcap.fit.chunks import can_chunk, segment_chunked
+
+    if not can_chunk(state):
+        return False
+    n = state.num_frames
+    done = load_parts(state.out, key, n, folder)
+    first = done.num_frames if done is not None else 0
+    if first:
+        state.say(f"{label}: resuming after {first} frames checkpointed in "
+                  f"{state.out.file(folder)}")
+    if first < n:
+        t0 = time.perf_counter()
+        bar = Progress(n, label, enabled=not state.quiet)
+
+        def save(start: int, part: SilhouetteResult) -> None:
+            save_part(state.out, folder, key, start, part, state.fps)
+
+        try:
+            segment_chunked(state, save, first, progress=lambda k: bar.advance_to(k, n))
+        finally:
+            bar.close()
+        state.say(f"{label}: {n - first} frames segmented in chunks of {state.chunk_frames} "
+                  f"({state.executor.describe()})")
+        state.timings[label] = state.timings.get(label, 0.0) + time.perf_counter() - t0
+    return True
+
+
+def save_part(out: OutputDir, folder: str, key: str | None, start: int,
+              part: SilhouetteResult, fps: float) -> None:
+    """Write the checkpoint part ``<folder>/<start>.npz`` of a run of frames, atomically."""
+    arrays: dict[str, Any] = silhouette_arrays(part, fps)
+    arrays["key"] = np.asarray(str(key))
+    arrays["start"] = np.asarray(start, dtype=np.int64)
+    with out.atomic(f"{folder}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 class SilhouetteConsumer:
@@ -119,20 +178,21 @@ class SilhouetteConsumer:
             person-probability maps, and given model masks if any.
         resume_key: Identifies the inputs for checkpoints; ``None``: no checkpoints.
         folder: The checkpoints' folder in the output folder.
+        announce: Say when checkpointed frames are resumed.
     """
 
     label = "silhouette"
     needs_normals = False
 
     def __init__(self, state: FitState, resume_key: str | None,
-                 folder: str = PARTS_DIR) -> None:
+                 folder: str = PARTS_DIR, *, announce: bool = True) -> None:
         self.state, self.key, self.folder = state, resume_key, folder
         self.out = state.out
         self.n = state.num_frames
         prob = state.detections.segmentation if state.detections is not None else None
         done = (None if resume_key is None
                 else load_parts(self.out, resume_key, self.n, folder))
-        if done is not None:
+        if done is not None and announce:
             state.say(f"silhouette: resuming after {done.num_frames} frames checkpointed in "
                       f"{self.out.file(folder)}")
         self.segmenter = ClipSegmenter(state.config.silhouette, state.segmenter, prob=prob,
@@ -142,11 +202,7 @@ class SilhouetteConsumer:
         self.video_seconds = 0.0
 
     def _save(self, start: int, part: SilhouetteResult) -> None:
-        arrays: dict[str, Any] = silhouette_arrays(part, self.state.fps)
-        arrays["key"] = np.asarray(str(self.key))
-        arrays["start"] = np.asarray(start, dtype=np.int64)
-        with self.out.atomic(f"{self.folder}/{start:07d}.npz") as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        save_part(self.out, self.folder, self.key, start, part, self.state.fps)
 
     def open(self, stack: contextlib.ExitStack) -> None:
         """Open the contour video's writer."""
@@ -235,4 +291,5 @@ def drop_parts(out_dir: OutputDir, folder: str = PARTS_DIR) -> None:
     out_dir.drop_folder(folder)
 
 
-__all__ = ["SilhouetteConsumer", "SilhouetteStage", "drop_parts", "load_parts", "silhouette_key"]
+__all__ = ["SilhouetteConsumer", "SilhouetteStage", "drop_parts", "load_parts", "save_part",
+           "segment_in_chunks", "silhouette_key"]

@@ -31,6 +31,7 @@ from torchcap.detect.result import DetectionResult
 from torchcap.detect.subject import SubjectSpec
 from torchcap.fit.outdir import OutputDir
 from torchcap.media.reader import FrameReader
+from torchcap.parallel import Executor
 from torchcap.pose.estimate import MotionEstimate
 from torchcap.progress import Progress
 from torchcap.render.model import ModelRenderer, ModelView
@@ -90,6 +91,10 @@ class FitState:
         rasterised: Rasterisations of the template by the render service.
         finished_parts: Checkpoint folders of finished stages, deleted at the end
             of the run (:meth:`defer_drop`).
+        chunk_frames: Frames per chunk of the clip (``runtime.chunk_frames``, or
+            300 on Ray when it is 0; 0: one piece).
+        executor: Where the stages' pieces run (here, or Ray tasks with
+            ``--ray-address``; :mod:`torchcap.parallel`).
     """
 
     reader: FrameReader
@@ -118,6 +123,8 @@ class FitState:
     cache_reason: str = ""
     rasterised: int = 0
     finished_parts: list[str] = field(default_factory=list)
+    chunk_frames: int = 0
+    executor: Executor = field(default_factory=Executor)
 
     def defer_drop(self, folder: str) -> None:
         """Keep a finished stage's checkpoint ``folder`` until the run is done.

@@ -36,7 +36,7 @@ def surface_key(state: FitState) -> str:
     The poses, the valid frames, the silhouettes, the template, the camera, the
     ``surface`` and ``solver`` config sections and torchcap's version.
     """
-    return pose_fit_key(state, ("surface", "solver"))
+    return pose_fit_key(state, ("surface", "solver"), chunked=True)
 
 
 class SurfaceParts(Parts):
@@ -111,7 +111,8 @@ class SurfaceStage(Stage):
         try:
             result = refine_surface(state.silhouettes, state.template, state.camera,
                                     state.params, state.config, valid=state.valid,
-                                    progress=bar.advance_to, checkpoint=parts)
+                                    progress=bar.advance_to, checkpoint=parts,
+                                    chunk_frames=state.chunk_frames, executor=state.executor)
         finally:
             bar.close()
         if parts.loaded:

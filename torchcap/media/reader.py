@@ -158,6 +158,9 @@ class FrameReader(FrameSource):
         """Names of the images the first full pass skipped (unreadable)."""
         self.allow_partial = bool(allow_partial)
         self._warn = warn
+        self.origin: tuple[str, str] | None = None
+        """``("video", path)`` or ``("images", folder)`` (:meth:`open`), for pieces that
+        open the input themselves (:mod:`torchcap.fit.chunks`); ``None`` otherwise."""
 
     @classmethod
     def open(cls, video: str | os.PathLike[str] | None = None,
@@ -182,9 +185,11 @@ class FrameReader(FrameSource):
         budget = int(float(budget_mb) * MIB)
         if video is not None:
             v = video
-            return cls(lambda: VideoFrames(v), budget_bytes=budget,
-                       fingerprint=video_fingerprint(v), allow_partial=allow_partial,
-                       warn=warn)
+            reader = cls(lambda: VideoFrames(v), budget_bytes=budget,
+                         fingerprint=video_fingerprint(v), allow_partial=allow_partial,
+                         warn=warn)
+            reader.origin = ("video", str(Path(v).absolute()))
+            return reader
         assert images is not None
         d = images
         first = ImageFrames(d, fps=DEFAULT_IMAGE_FPS)
@@ -193,9 +198,11 @@ class FrameReader(FrameSource):
         def open_images() -> FrameSource:
             return sources.pop() if sources else ImageFrames(d, fps=DEFAULT_IMAGE_FPS)
 
-        return cls(open_images, budget_bytes=budget, exact_count=True,
-                   fingerprint=images_fingerprint(first.name, first.files),
-                   allow_partial=allow_partial, warn=warn)
+        reader = cls(open_images, budget_bytes=budget, exact_count=True,
+                     fingerprint=images_fingerprint(first.name, first.files),
+                     allow_partial=allow_partial, warn=warn)
+        reader.origin = ("images", str(Path(d).absolute()))
+        return reader
 
     @property
     def cached(self) -> bool:

@@ -46,6 +46,7 @@ from torchcap.config import PoseConfig, SolverConfig
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.kinematics_jacobian import joints_jacobian
 from torchcap.motion.retarget import START_POSES, fit_directions, unwrap_axis_angle
+from torchcap.parallel import Executor, Pieces
 from torchcap.pose.alignment import align_joints, e3d_operator
 from torchcap.pose.data import PoseData, bone_lengths_of, prepare, root_translation
 from torchcap.pose.dct import dct_basis, dct_penalty
@@ -272,6 +273,8 @@ def estimate_motion(
     per_frame: bool = False,
     progress: Callable[[int, int], None] | None = None,
     solver: SolverConfig | None = None,
+    chunk_frames: int = 0,
+    executor: Executor | None = None,
 ) -> MotionEstimate:
     """Skeleton motion of a clip from its joint detections.
 
@@ -289,6 +292,12 @@ def estimate_motion(
         progress: Called as ``progress(frames_done, total)`` after each window.
         solver: The LM defaults (``solver`` section; default values when ``None``);
             the iteration cap and ``ftol`` come from ``config``.
+        chunk_frames: Split the windows into chunks of this many frames
+            (``runtime.chunk_frames``; 0: one chunk; :func:`window_chunks`),
+            each a piece of its own: a chunk's first window starts from the
+            per-frame initialisation instead of the window before it.
+        executor: Where the chunks are solved (:class:`~torchcap.parallel.Executor`:
+            here, in order, when ``None``); the same chunks give the same result.
 
     Returns:
         The :class:`MotionEstimate`.
@@ -346,7 +355,8 @@ def estimate_motion(
         weights = torch.eye(n, dtype=torch.float64)
     else:
         spans, weights, params = _solve_windows(data, init, lam, lower, upper, sw2d, sw3d, d3d,
-                                                fn, jac, cfg, lm, progress)
+                                                fn, jac, cfg, lm, progress,
+                                                chunk_frames=chunk_frames, executor=executor)
     t3 = time.perf_counter()
 
     with torch.no_grad():
@@ -371,38 +381,121 @@ def estimate_motion(
                  "total": time.perf_counter() - t0})
 
 
-def _solve_windows(data: PoseData, init: torch.Tensor, lam: torch.Tensor, lower: torch.Tensor,
-                   upper: torch.Tensor, sw2d: torch.Tensor, sw3d: torch.Tensor, d3d: torch.Tensor,
-                   fn: Callable[..., torch.Tensor], jac: Callable[..., torch.Tensor] | None,
-                   cfg: PoseConfig, lm: LMConfig,
-                   progress: Callable[[int, int], None] | None
-                   ) -> tuple[list[tuple[int, int]], torch.Tensor, torch.Tensor]:
-    """Solve the overlapping windows in order (warm-started) and blend them."""
-    n = data.num_frames
-    spans = window_spans(n, cfg.window, cfg.overlap)
+@dataclasses.dataclass
+class WindowSolver:
+    """What every window of :func:`estimate_motion` shares: the residual, bounds and LM settings.
+
+    Shared by the pieces of a clip (:func:`solve_window_chunk`; on Ray, put in the
+    object store once).
+    """
+
+    fn: Callable[..., torch.Tensor]
+    jac: Callable[..., torch.Tensor] | None
+    cfg: PoseConfig
+    lm: LMConfig
+    lam: torch.Tensor
+    lower: torch.Tensor
+    upper: torch.Tensor
+
+
+@dataclasses.dataclass
+class WindowChunk:
+    """A piece of :func:`estimate_motion`: consecutive windows, solved in order.
+
+    Attributes:
+        spans: The windows ``(first, stop)``, clip frames.
+        first: The chunk's first frame (the arrays below start there).
+        joints2d: ``(F, 16, 2)`` the detections.
+        sw2d: ``(F, 16)`` square-root weights of the 2D joints.
+        d3d: ``(F, 16, 3)`` the aligned 3D detections.
+        sw3d: ``(F,)`` square-root weights of the 3D term.
+        init: ``(F, 33)`` the per-frame initialisation.
+    """
+
+    spans: list[tuple[int, int]]
+    first: int
+    joints2d: torch.Tensor
+    sw2d: torch.Tensor
+    d3d: torch.Tensor
+    sw3d: torch.Tensor
+    init: torch.Tensor
+
+
+def solve_window_chunk(chunk: WindowChunk, solver: WindowSolver) -> list[torch.Tensor]:
+    """Solve a chunk's windows in order, each warm-started from the one before (not the first).
+
+    Returns:
+        Each window's poses ``(W, 33)``.
+    """
+    cfg, lam, o = solver.cfg, solver.lam, chunk.first
     solutions: list[torch.Tensor] = []
     prev: torch.Tensor | None = None
-    for i, (a, b) in enumerate(spans):
+    for i, (a, b) in enumerate(chunk.spans):
         m = b - a
-        x0 = init[a:b].clone()
+        x0 = chunk.init[a - o:b - o].clone()
         if prev is not None:
-            pa, pb = spans[i - 1]
+            pa, pb = chunk.spans[i - 1]
             shared = pb - a
             if shared > 0:
                 x0[:shared] = prev[a - pa:]
         per_frame = 1.0 / math.sqrt(m)  # the mean over the window's frames
-        problem = _window_problem(m, cfg.dct_k, cfg, fn, jac)
+        problem = _window_problem(m, cfg.dct_k, cfg, solver.fn, solver.jac)
         result = levenberg_marquardt(
             problem, (x0 * lam).reshape(1, -1),
-            lower=lower.repeat(m), upper=upper.repeat(m),
-            args=(data.joints2d[None, a:b], (sw2d[a:b] * per_frame)[None], d3d[None, a:b],
-                  (sw3d[a:b] * per_frame)[None]),
-            config=lm)
+            lower=solver.lower.repeat(m), upper=solver.upper.repeat(m),
+            args=(chunk.joints2d[None, a - o:b - o], (chunk.sw2d[a - o:b - o] * per_frame)[None],
+                  chunk.d3d[None, a - o:b - o], (chunk.sw3d[a - o:b - o] * per_frame)[None]),
+            config=solver.lm)
         sol = result.x.reshape(m, NUM_PARAMS) / lam
         solutions.append(sol)
         prev = sol
+    return solutions
+
+
+def window_chunks(spans: list[tuple[int, int]], chunk_frames: int = 0
+                  ) -> list[list[tuple[int, int]]]:
+    """The windows grouped into chunks: a window belongs to the chunk of its first frame.
+
+    ``chunk_frames`` 0: one chunk.
+
+    Example:
+        >>> window_chunks([(0, 50), (40, 90), (80, 100)], 60)
+        [[(0, 50), (40, 90)], [(80, 100)]]
+    """
+    if chunk_frames <= 0:
+        return [list(spans)] if spans else []
+    chunks: dict[int, list[tuple[int, int]]] = {}
+    for a, b in spans:
+        chunks.setdefault(a // chunk_frames, []).append((a, b))
+    return list(chunks.values())
+
+
+def _solve_windows(data: PoseData, init: torch.Tensor, lam: torch.Tensor, lower: torch.Tensor,
+                   upper: torch.Tensor, sw2d: torch.Tensor, sw3d: torch.Tensor, d3d: torch.Tensor,
+                   fn: Callable[..., torch.Tensor], jac: Callable[..., torch.Tensor] | None,
+                   cfg: PoseConfig, lm: LMConfig,
+                   progress: Callable[[int, int], None] | None, chunk_frames: int = 0,
+                   executor: Executor | None = None
+                   ) -> tuple[list[tuple[int, int]], torch.Tensor, torch.Tensor]:
+    """Solve the overlapping windows in order (warm-started, chunk by chunk) and blend them."""
+    n = data.num_frames
+    spans = window_spans(n, cfg.window, cfg.overlap)
+    chunks = window_chunks(spans, chunk_frames)
+    solver = WindowSolver(fn, jac, cfg, lm, lam, lower, upper)
+
+    def piece(j: int) -> WindowChunk:
+        a0, b1 = chunks[j][0][0], max(b for _, b in chunks[j])
+        return WindowChunk(spans=chunks[j], first=a0, joints2d=data.joints2d[a0:b1],
+                           sw2d=sw2d[a0:b1], d3d=d3d[a0:b1], sw3d=sw3d[a0:b1],
+                           init=init[a0:b1])
+
+    def finished(j: int, _: list[torch.Tensor]) -> None:
         if progress is not None:
-            progress(b, n)
+            progress(max(b for _, b in chunks[j]), n)
+
+    run = executor if executor is not None else Executor()
+    got = run.map(solve_window_chunk, Pieces(len(chunks), piece), (solver,), on_result=finished)
+    solutions = [sol for chunk in got for sol in chunk]
     weights = torch.from_numpy(blend_weights(spans, n))
     params = torch.zeros(n, NUM_PARAMS, dtype=torch.float64)
     for w, (a, b), sol in zip(weights, spans, solutions, strict=True):

@@ -38,6 +38,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
+from torchcap.parallel import Executor, Pieces
 from torchcap.pose.dct import dct_penalty
 from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
@@ -145,6 +146,7 @@ def refine_pose(
     valid: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
     checkpoint: Checkpoint | None = None,
+    executor: Executor | None = None,
 ) -> RefineResult:
     """Refine the batch poses of a clip against its silhouettes (module doc).
 
@@ -162,6 +164,10 @@ def refine_pose(
         checkpoint: Keeps each finished group of windows and gives back the
             ones a previous run with the same inputs finished (:class:`Checkpoint`);
             a resumed run returns the same result.
+        executor: Where the groups of windows are solved
+            (:class:`~torchcap.parallel.Executor`: here, in order, when ``None``;
+            a :class:`~torchcap.parallel.RayExecutor` solves them as Ray tasks);
+            the groups are independent, so the result is the same.
 
     Returns:
         The :class:`RefineResult`.
@@ -179,27 +185,49 @@ def refine_pose(
     spans = window_spans(n, pcfg.window, pcfg.overlap)
     solutions: list[torch.Tensor] = [batch[a:b] for a, b in spans]
     stats: list[dict[str, np.ndarray]] = [{} for _ in spans]
+    groups = _groups(spans)
+    todo: list[tuple[list[int], np.ndarray]] = []
     done = 0
-    for group in _groups(spans):
-        frames = np.stack([np.arange(*spans[i]) for i in group])  # (G, R)
-        first = int(frames[0, 0])
-        saved = None if checkpoint is None else checkpoint.load(first, frames.shape)
-        timer.lap("other")
-        if saved is not None:
-            x, st = saved
-        else:
-            contours = silhouette_contours(masks.take(frames.reshape(-1)),
-                                           border_px=rcfg.border_px)
-            timer.lap("contours")
-            x, st = solver.solve(batch[torch.from_numpy(frames)], contours, ok[frames], timer)
-            if checkpoint is not None:
-                checkpoint.save(first, (x, st))
+
+    def keep(group: list[int], frames: np.ndarray, x: torch.Tensor,
+             st: dict[str, np.ndarray]) -> None:
+        nonlocal done
         for g, i in enumerate(group):
             solutions[i] = x[g]
             stats[i] = {k: v[g] for k, v in st.items()}
         done = max(done, int(frames.max()) + 1)
         if progress is not None:
             progress(done, n)
+
+    for group in groups:
+        frames = np.stack([np.arange(*spans[i]) for i in group])  # (G, R)
+        saved = None if checkpoint is None else checkpoint.load(int(frames[0, 0]), frames.shape)
+        if saved is not None:
+            keep(group, frames, *saved)
+        else:
+            todo.append((group, frames))
+    timer.lap("other")
+
+    def piece(j: int) -> tuple[torch.Tensor, Contours, np.ndarray]:
+        frames = todo[j][1]
+        t = time.perf_counter()
+        contours = silhouette_contours(masks.take(frames.reshape(-1)), border_px=rcfg.border_px)
+        spent["contours"] = spent.get("contours", 0.0) + time.perf_counter() - t
+        return batch[torch.from_numpy(frames)], contours, ok[frames]
+
+    def finished(j: int, got: tuple[torch.Tensor, dict[str, np.ndarray], dict[str, float]]
+                 ) -> None:
+        group, frames = todo[j]
+        x, st, took = got
+        for k, v in took.items():
+            spent[k] = spent.get(k, 0.0) + v
+        if checkpoint is not None:
+            checkpoint.save(int(frames[0, 0]), (x, st))
+        keep(group, frames, x, st)
+
+    run = executor if executor is not None else Executor()
+    run.map(solve_group, Pieces(len(todo), piece), (solver,), on_result=finished)
+    timer.last = time.perf_counter()  # the pieces' own clocks counted their time
     weights = torch.from_numpy(blend_weights(spans, n))
     refined = torch.zeros_like(batch)
     best = np.full(n, -1.0)
@@ -233,6 +261,25 @@ def refine_pose(
                         cost_batch=out["cost_batch"].astype(np.float64),
                         matches=out["matches"].astype(np.int64), status=status,
                         timings=timings)
+
+
+def solve_group(item: tuple[torch.Tensor, Contours, np.ndarray], solver: _Solver
+                ) -> tuple[torch.Tensor, dict[str, np.ndarray], dict[str, float]]:
+    """One group of windows (a piece of :func:`refine_pose`): poses, figures and seconds.
+
+    Args:
+        item: The group's batch poses ``(G, R, 33)``, its silhouette contours
+            (``G * R`` frames) and valid frames ``(G, R)``.
+        solver: The stage's solver (shared by every group).
+
+    Returns:
+        The refined poses ``(G, R, 33)``, the :data:`FIGURES` ``(G, R)`` each, and
+        the seconds spent per part (``outline``, ``match``, ``solve``, ...).
+    """
+    batch, contours, ok = item
+    spent: dict[str, float] = {}
+    x, st = solver.solve(batch, contours, ok, LapClock(spent))
+    return x, st, spent
 
 
 class _Solver:
@@ -274,7 +321,8 @@ class _Solver:
         sk = self.skeleton
         with torch.no_grad():
             ref = sk(batch).joints  # (G, R, 16, 3)
-        static = ~torch.from_numpy(valid.reshape(-1))
+        # a copy: arrays that come through Ray are read-only
+        static = ~torch.from_numpy(np.array(valid, dtype=bool).reshape(-1))
         status = torch.where(static, STATUS_NO_DETECTION, STATUS_REFINED)
         empty = contours.counts == 0
         status = torch.where(~static & empty, STATUS_NO_SILHOUETTE, status)

@@ -385,6 +385,23 @@ class ClipSegmenter:
         """Whether frame ``i`` is segmented (``False``: reused from ``done``; ``M`` unused)."""
         return i >= self.k_done
 
+    def prime(self, frame: np.ndarray) -> None:
+        """Take ``frame`` as the frame before the first one added (the motion cue's reference).
+
+        A clip segmented in chunks primes each chunk with the frame before it, so the
+        motion cue sees what it sees in one pass (:mod:`torchcap.fit.chunks`).
+
+        Raises:
+            ShapeError: If ``frame`` is not a uint8 BGR image, or frames were added already.
+        """
+        img = np.asarray(frame)
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ShapeError(f"the priming frame must be a uint8 (H, W, 3) BGR image, got "
+                             f"{img.dtype} {img.shape}")
+        if self._out:
+            raise ShapeError("prime the segmenter before the first frame is added")
+        self._prev_image = img
+
     def add(self, frame: np.ndarray, m: np.ndarray | None, r: np.ndarray | None) -> np.ndarray:
         """Segment the next frame; return its silhouette, bool ``(H, W)``.
 

@@ -38,6 +38,7 @@ from torchcap.config import Config, SolverConfig, SurfaceConfig
 from torchcap.deform import DeformationGraph
 from torchcap.errors import ShapeError
 from torchcap.functional.deformation import NODE_DOF, arap_energy, deform_points
+from torchcap.parallel import Executor, Pieces
 from torchcap.refine import (
     clip_inputs,
     height_limit,
@@ -155,6 +156,8 @@ def refine_surface(
     graph: DeformationGraph | None = None,
     progress: Callable[[int, int], None] | None = None,
     checkpoint: Checkpoint | None = None,
+    chunk_frames: int = 0,
+    executor: Executor | None = None,
 ) -> SurfaceResult:
     """The deformed surface of every frame (module doc).
 
@@ -171,6 +174,12 @@ def refine_surface(
         progress: Called as ``progress(frames_done, N)``.
         checkpoint: Keeps each finished window and gives back those a previous run
             with the same inputs finished (:class:`Checkpoint`).
+        chunk_frames: Split the clip into chunks of this many frames
+            (``runtime.chunk_frames``; 0: one chunk), each a piece of its own:
+            a chunk's first window starts from the identity graph instead of the
+            previous window's last frame (:func:`surface_chunks`).
+        executor: Where the chunks are solved (:class:`~torchcap.parallel.Executor`:
+            here, in order, when ``None``); the same chunks give the same result.
 
     Returns:
         The :class:`SurfaceResult`.
@@ -194,34 +203,60 @@ def refine_surface(
     node_params = np.zeros((n, m, NODE_DOF), np.float32)
     vertices = np.zeros((n, template.num_vertices, 3), np.float32)
     figures = {k: np.zeros(n, np.float64) for k in FIGURES}
-    prev: torch.Tensor | None = None  # the last solved frame's graph (none before the first)
+    chunks = surface_chunks(n, cfg.window, chunk_frames)
+    solved: dict[int, WindowResult] = {}
+    todo: list[int] = []
+    for c, spans in enumerate(chunks):
+        saved = {} if checkpoint is None else {
+            a: got for a, b in spans if (got := checkpoint.load(a, b - a)) is not None}
+        solved.update(saved)
+        if len(saved) < len(spans):
+            todo.append(c)
+    timer.lap("other")
+    run = executor if executor is not None else Executor()
+    here = run.name == "local"  # a piece run here checkpoints each window as it ends
+
+    def piece(j: int) -> SurfaceChunk:
+        spans = chunks[todo[j]]
+        a0, b1 = spans[0][0], spans[-1][1]
+        t = time.perf_counter()
+        contours = [silhouette_contours(masks.take(np.arange(a, b)), border_px=cfg.border_px)
+                    for a, b in spans]
+        spent["contours"] = spent.get("contours", 0.0) + time.perf_counter() - t
+        return SurfaceChunk(spans=spans, poses=poses[a0:b1], contours=contours,
+                            valid=ok[a0:b1], saved={a: solved[a] for a, _ in spans
+                                                    if a in solved},
+                            on_window=(checkpoint.save if here and checkpoint is not None
+                                       else None))
+
+    def finished(j: int, got: tuple[dict[int, WindowResult], dict[str, float]]) -> None:
+        results, took = got
+        for k, v in took.items():
+            spent[k] = spent.get(k, 0.0) + v
+        for a, result in results.items():
+            if checkpoint is not None and not here and a not in solved:
+                checkpoint.save(a, result)
+            solved[a] = result
+        if progress is not None:
+            progress(max(b for _, b in chunks[todo[j]]), n)
+
+    run.map(solve_chunk, Pieces(len(todo), piece), (solver, template), on_result=finished)
+    timer.last = time.perf_counter()  # the pieces' own clocks counted their time
     for a in range(0, n, cfg.window):
         b = min(n, a + cfg.window)
-        frames = np.arange(a, b)
+        x, st = solved[a]
         with torch.no_grad():
             canonical = template.pose(poses[a:b].to(template.vertices.dtype)).double()
-        timer.lap("deform")
-        saved = None if checkpoint is None else checkpoint.load(a, b - a)
-        if saved is None:
-            contours = silhouette_contours(masks.take(frames), border_px=cfg.border_px)
-            timer.lap("contours")
-            x, st = solver.solve(canonical, contours, ok[a:b], prev, timer)
-            if checkpoint is not None:
-                checkpoint.save(a, (x, st))
-        else:
-            x, st = saved
-        xt = torch.from_numpy(np.asarray(x, np.float64))
-        with torch.no_grad():
+            xt = torch.from_numpy(np.asarray(x, np.float64))
             deformed = deform_points(canonical, canonical[:, g.node_vertex], xt, g.neighbours,
                                      g.weights)
         node_params[a:b] = np.asarray(x, np.float32)
         vertices[a:b] = deformed.numpy().astype(np.float32)
         for k in FIGURES:
             figures[k][a:b] = st[k]
-        prev = xt[-1:].clone()
         timer.lap("deform")
-        if progress is not None:
-            progress(b, n)
+    if progress is not None:
+        progress(n, n)
     timings = dict(spent)
     timings["total"] = time.perf_counter() - t_start
     return SurfaceResult(vertices=vertices, faces=template.faces.cpu().numpy().astype(np.int64),
@@ -229,6 +264,78 @@ def refine_surface(
                          cost_start=figures["cost_start"], arap=figures["arap"],
                          matches=figures["matches"].astype(np.int64),
                          status=figures["status"].astype(np.int8), graph=g, timings=timings)
+
+
+def surface_chunks(n: int, window: int, chunk_frames: int = 0) -> list[list[tuple[int, int]]]:
+    """The windows ``(first, stop)`` of ``n`` frames, grouped into chunks.
+
+    Windows of ``window`` frames; a window belongs to the chunk of its first
+    frame (``first // chunk_frames``); ``chunk_frames`` 0: one chunk.
+
+    Example:
+        >>> surface_chunks(25, 10, 20)
+        [[(0, 10), (10, 20)], [(20, 25)]]
+    """
+    spans = [(a, min(n, a + window)) for a in range(0, n, window)]
+    if chunk_frames <= 0:
+        return [spans] if spans else []
+    chunks: dict[int, list[tuple[int, int]]] = {}
+    for a, b in spans:
+        chunks.setdefault(a // chunk_frames, []).append((a, b))
+    return list(chunks.values())
+
+
+@dataclasses.dataclass
+class SurfaceChunk:
+    """A piece of :func:`refine_surface`: consecutive windows solved in order.
+
+    Attributes:
+        spans: The windows ``(first, stop)``, clip frames.
+        poses: ``(F, 33)`` the poses of the chunk's frames.
+        contours: The silhouette contours of each window.
+        valid: ``(F,)`` bool, frames with a detection.
+        saved: Windows already solved (checkpoints), by first frame.
+        on_window: Called as ``on_window(first, result)`` after each window
+            solved (in this process only; ``None`` on Ray).
+    """
+
+    spans: list[tuple[int, int]]
+    poses: torch.Tensor
+    contours: list[Any]
+    valid: np.ndarray
+    saved: dict[int, WindowResult]
+    on_window: Callable[[int, WindowResult], None] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "on_window": None}  # a callback stays in its process
+
+
+def solve_chunk(chunk: SurfaceChunk, solver: _Window, template: Template
+                ) -> tuple[dict[int, WindowResult], dict[str, float]]:
+    """Solve a chunk's windows in order, each from the one before (the first from the identity).
+
+    Returns:
+        The windows' results by first frame, and the seconds spent per part.
+    """
+    spent: dict[str, float] = {}
+    timer = LapClock(spent)
+    a0 = chunk.spans[0][0]
+    prev: torch.Tensor | None = None
+    out: dict[int, WindowResult] = {}
+    for k, (a, b) in enumerate(chunk.spans):
+        got = chunk.saved.get(a)
+        if got is None:
+            with torch.no_grad():
+                canonical = template.pose(
+                    chunk.poses[a - a0:b - a0].to(template.vertices.dtype)).double()
+            timer.lap("deform")
+            got = solver.solve(canonical, chunk.contours[k], chunk.valid[a - a0:b - a0], prev,
+                               timer)
+            if chunk.on_window is not None:
+                chunk.on_window(a, got)
+        out[a] = got
+        prev = torch.from_numpy(np.asarray(got[0], np.float64))[-1:].clone()
+    return out, spent
 
 
 class _Window:
@@ -339,5 +446,5 @@ class _Window:
         return out.numpy(), figures
 
 
-__all__ = ["FIGURES", "MAX_ARAP", "STATUS_NAMES", "Checkpoint", "SurfaceResult", "WindowResult",
-           "refine_surface", "template_graph"]
+__all__ = ["FIGURES", "MAX_ARAP", "STATUS_NAMES", "Checkpoint", "SurfaceChunk", "SurfaceResult",
+           "WindowResult", "refine_surface", "solve_chunk", "surface_chunks", "template_graph"]
