@@ -52,17 +52,17 @@ class Pieces(Sequence[Any]):
     """
 
     def __init__(self, count: int, make: Callable[[int], Any]) -> None:
-        self.count, self.make = int(count), make
+        self.size, self.make = int(count), make
 
     def __len__(self) -> int:
-        return self.count
+        return self.size
 
     def __getitem__(self, i: int) -> Any:  # type: ignore[override]
         if not isinstance(i, int):
             raise TypeError("Pieces are indexed by int")
-        if not -self.count <= i < self.count:
+        if not -self.size <= i < self.size:
             raise IndexError(i)
-        return self.make(i % self.count)
+        return self.make(i % self.size)
 
 
 def one_line(text: object) -> str:

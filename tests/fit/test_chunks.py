@@ -257,3 +257,56 @@ def test_dataclass_pieces_pickle_without_their_callbacks() -> None:
     back = pickle.loads(pickle.dumps(chunk))
     assert back.on_window is None and back.spans == [(0, 2)]
     assert dataclasses.is_dataclass(back)
+
+
+def _tiny_video(path: Any) -> Any:
+    import cv2
+
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 48))
+    for k in range(4):
+        w.write(np.full((48, 64, 3), 30 * k, np.uint8))
+    w.release()
+    return path
+
+
+def test_fit_with_an_unreachable_ray_address_is_a_one_line_error(
+        tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    import time
+    from importlib.util import find_spec
+
+    from helpers import skip_unless
+
+    from torchcap.cli.main import main
+
+    skip_unless(find_spec("ray") is not None, "ray is not installed (pip install 'torchcap[dev]')")
+    video = _tiny_video(tmp_path / "v.mp4")
+    t0 = time.monotonic()
+    assert main(["fit", "--video", str(video), "--out", str(tmp_path / "o"), "--quiet",
+                 "--ray-address", "127.0.0.1:9"]) == 2
+    assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("torchcap: error: cannot reach a Ray cluster at 127.0.0.1:9")
+    assert "ray start --head" in err[-1]
+
+
+def test_fit_ray_address_without_ray_names_the_extra(tmp_path: Any,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    import builtins
+
+    from torchcap.cli.main import main
+
+    real = builtins.__import__
+
+    def no_ray(name: str, *args: Any, **kwargs: Any) -> Any:
+        if name == "ray" or name.startswith("ray."):
+            raise ImportError("No module named 'ray'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    video = _tiny_video(tmp_path / "v.mp4")
+    assert main(["fit", "--video", str(video), "--out", str(tmp_path / "o"), "--quiet",
+                 "--ray-address", "local"]) == 2
+    err = capsys.readouterr().err
+    assert "--ray-address needs Ray, which is not installed: pip install 'torchcap[cluster]'" in err
+    assert not (tmp_path / "o").exists()  # refused before anything was written

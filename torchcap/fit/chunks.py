@@ -15,7 +15,9 @@ the image folder: on a cluster, a file system every worker sees).
   chunk that followed someone else is run again, after its neighbour, from the
   point where its neighbour's subject stands at the start of the overlap
   (``person``), so the whole clip follows one person. A ``--subject`` box is a
-  choice at one frame: the detection then runs as one piece.
+  choice at one frame: the detection then runs as one piece. Each finished chunk
+  is checkpointed (``detections.parts/``, named by the cache key's hash), so a
+  stopped run resumes with the chunks it has.
 * **Silhouettes** (:func:`segment_chunked`). Each chunk renders the model of its
   frames and segments them with a fresh :class:`~torchcap.silhouette.stage.ClipSegmenter`
   primed with the frame before its first (the motion cue sees the same previous
@@ -36,7 +38,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import SilhouetteConfig
 from torchcap.detect.result import DetectionResult
-from torchcap.errors import ShapeError
+from torchcap.errors import ShapeError, TorchcapError
 from torchcap.media.sources import DEFAULT_IMAGE_FPS, FrameSource, ImageFrames, VideoFrames
 from torchcap.parallel import Pieces
 from torchcap.rig.template import Template
@@ -72,8 +74,8 @@ def open_range(origin: tuple[str, str], start: int, stop: int) -> FrameSource:
 
 def slice_detections(det: DetectionResult, a: int, b: int) -> DetectionResult:
     """The detections of frames ``a .. b - 1``."""
-    per = {k: (None if getattr(det, k) is None else np.asarray(getattr(det, k))[a:b])
-           for k in PER_FRAME}
+    per: dict[str, Any] = {k: (None if getattr(det, k) is None
+                               else np.asarray(getattr(det, k))[a:b]) for k in PER_FRAME}
     return dataclasses.replace(det, **per)
 
 
@@ -170,8 +172,47 @@ def can_chunk(state: Any) -> bool:
             and int(n) > state.chunk_frames)
 
 
+DETECT_PARTS_DIR = "detections.parts"
+"""Checkpoints of the detection's chunks (``<key hash>-<first frame>.npz`` each)."""
+
+
+class DetectParts:
+    """The detection chunks an interrupted run finished, named by the key's hash.
+
+    Args:
+        out: The output folder.
+        key: The detection cache's key (JSON text); a part of another key has another name.
+    """
+
+    def __init__(self, out: Any, key: str) -> None:
+        import hashlib
+
+        self.out = out
+        self.tag = hashlib.sha256(key.encode("utf-8")).hexdigest()[:16]
+
+    def _name(self, start: int) -> str:
+        return f"{DETECT_PARTS_DIR}/{self.tag}-{start:07d}.npz"
+
+    def load(self, chunk: DetectChunk) -> DetectionResult | None:
+        """The finished chunk's detections, if a readable part of the right length exists."""
+        name = self._name(chunk.start)
+        if name not in self.out.owned or not self.out.file(name).is_file():
+            return None
+        try:
+            got = DetectionResult.load(self.out.file(name))
+        except (OSError, ValueError, KeyError, TorchcapError):
+            return None
+        return got if got.num_frames == chunk.stop - chunk.start else None
+
+    def save(self, chunk: DetectChunk, result: DetectionResult) -> None:
+        """Keep a finished chunk's detections (atomically)."""
+        with self.out.atomic(self._name(chunk.start)) as tmp:
+            result.save(tmp)
+
+
 def detect_chunked(state: Any, segmentation: bool, subject_options: Any,
-                   progress: Callable[[int], None] | None = None) -> DetectionResult:
+                   progress: Callable[[int], None] | None = None,
+                   key: str | None = None) -> DetectionResult:
     """The clip's detections, chunk by chunk, joined across the overlaps (module doc).
 
     Args:
@@ -180,6 +221,8 @@ def detect_chunked(state: Any, segmentation: bool, subject_options: Any,
         segmentation: Store person-probability maps.
         subject_options: The ``subject`` options.
         progress: Called with the frames finished so far.
+        key: The detection cache's key: each finished chunk is checkpointed in
+            ``detections.parts/`` under it, and a rerun reuses the chunks it finds.
 
     Raises:
         ShapeError: If a chunk decodes to another frame count than the reader's.
@@ -195,20 +238,32 @@ def detect_chunked(state: Any, segmentation: bool, subject_options: Any,
                            segmentation=segmentation, subject_options=subject_options,
                            person=person)
 
-    done = 0
+    store = DetectParts(state.out, key) if key is not None else None
+    pieces = [make(a, b) for a, b in spans]
+    results: list[DetectionResult | None] = [
+        None if store is None else store.load(p) for p in pieces]
+    todo = [j for j, r in enumerate(results) if r is None]
+    done = sum(spans[j][1] - spans[j][0] for j in range(len(spans)) if results[j] is not None)
+    if done:
+        state.say(f"detect: resumed {len(spans) - len(todo)} chunk(s) ({done} frames) "
+                  f"checkpointed in {state.out.file(DETECT_PARTS_DIR)}")
 
-    def finished(j: int, _: DetectionResult) -> None:
+    def finished(k: int, result: DetectionResult) -> None:
         nonlocal done
+        j = todo[k]
+        if store is not None:
+            store.save(pieces[j], result)
+        results[j] = result
         done += spans[j][1] - spans[j][0]
         if progress is not None:
             progress(done)
 
-    results = state.executor.map(detect_chunk, Pieces(len(spans), lambda j: make(*spans[j])),
-                                 on_result=finished)
+    state.executor.map(detect_chunk, [pieces[j] for j in todo], on_result=finished)
     parts: list[DetectionResult] = []
     rerun = 0
     for j, (a, b) in enumerate(spans):
         got = results[j]
+        assert got is not None
         lead = a - max(0, a - overlap)
         if j > 0:
             prev = parts[-1]
@@ -222,7 +277,10 @@ def detect_chunked(state: Any, segmentation: bool, subject_options: Any,
                     if point is not None:
                         break
                 if point is not None:
-                    got = state.executor.map(detect_chunk, [make(a, b, point)])[0]
+                    again = make(a, b, point)
+                    got = state.executor.map(detect_chunk, [again])[0]
+                    if store is not None:
+                        store.save(pieces[j], got)  # a rerun finds the joined track
                     rerun += 1
         parts.append(slice_detections(got, lead, got.num_frames))
     state.say(f"detect: {len(spans)} chunk(s) of {state.chunk_frames} frames "
@@ -331,7 +389,7 @@ def segment_chunked(state: Any, save: Callable[[int, SilhouetteResult], None],
                        on_result=finished)
 
 
-__all__ = ["JOIN_TOLERANCE", "DetectChunk", "SilhouetteChunk", "can_chunk", "chunk_spans",
-           "concat_detections", "detect_chunk", "detect_chunked", "open_range",
-           "segment_chunk", "segment_chunked", "slice_detections", "subject_point",
-           "track_distance"]
+__all__ = ["DETECT_PARTS_DIR", "JOIN_TOLERANCE", "DetectChunk", "DetectParts", "SilhouetteChunk",
+           "can_chunk", "chunk_spans", "concat_detections", "detect_chunk", "detect_chunked",
+           "open_range", "segment_chunk", "segment_chunked", "slice_detections",
+           "subject_point", "track_distance"]

@@ -68,6 +68,9 @@ class DetectStage(Stage):
             save_cache(state.out, detections, key)
         state.cache_reason = reason
         state.files.append(state.out.file(CACHE_NAME))
+        from torchcap.fit.chunks import DETECT_PARTS_DIR
+
+        state.defer_drop(DETECT_PARTS_DIR)  # chunks a stopped run left: detections.npz has them
         n = detections.num_frames
         name = state.reader.name
         if n < MIN_FRAMES:
@@ -94,12 +97,16 @@ class DetectStage(Stage):
                       "the detection runs as one piece, not in chunks")
             return detect_subject(state.reader, state.subject, state.config, state.detector,
                                   state.models_dir, self.segmentation, state.quiet, state.say)
-        bar = Progress(state.reader.count, "detect", enabled=not state.quiet)
+        total = int(state.reader.count or 0)  # known: can_chunk checked it
+        bar = Progress(total, "detect", enabled=not state.quiet)
         try:
-            return detect_chunked(state, self.segmentation, subject_options(state.config.subject),
-                                  progress=lambda done: bar.advance_to(done, state.reader.count))
+            found = detect_chunked(state, self.segmentation,
+                                   subject_options(state.config.subject),
+                                   progress=lambda done: bar.advance_to(done, total),
+                                   key=self.key(state))
         finally:
             bar.close()
+        return found
 
 
 def detect_subject(reader: FrameReader, subject: SubjectSpec, config: Config,

@@ -163,6 +163,7 @@ class RefineStage(Stage):
         state.files = [f for f in state.files if f.name != SILHOUETTES_NAME]
         state.files.append(state.out.file(SILHOUETTES_BATCH_NAME))
         key = SilhouetteStage().key(state)
+        assert key is not None
         chunked = segment_in_chunks(state, key, RESEGMENT_PARTS_DIR, "resegment")
         frame_pass(state, [SilhouetteConsumer(state, key, RESEGMENT_PARTS_DIR,
                                               announce=not chunked), *extra], "resegment")

@@ -70,7 +70,7 @@ def silhouette_key(source: dict[str, Any], params: torch.Tensor | None, camera: 
     Returns:
         A hex SHA-256 digest.
     """
-    meta = {"source": source, "segmenter": segmenter, "torchcap": __version__,
+    meta: dict[str, Any] = {"source": source, "segmenter": segmenter, "torchcap": __version__,
             "silhouette": dataclasses.asdict(cfg.silhouette)}
     if chunk_frames > 0:
         meta["chunk_frames"] = int(chunk_frames)
@@ -110,6 +110,7 @@ class SilhouetteStage(Stage):
             raise ShapeError("the silhouette stage needs the fitted pose and template, or "
                              "given model masks")
         key = self.key(state)
+        assert key is not None
         chunked = segment_in_chunks(state, key, PARTS_DIR, "silhouette")
         consumer = SilhouetteConsumer(state, key, announce=not chunked)
         frame_pass(state, [consumer, *extra], "silhouette")
