@@ -8,11 +8,14 @@ skipping when ``CI=true`` (tests/test_skips.py rejects any other skip).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from importlib.util import find_spec
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
-from helpers import TOL, require_shared
+from helpers import TOL, require_shared, skip_unless
 
 __all__ = ["TOL", "require_shared"]
 
@@ -47,3 +50,18 @@ def small_capture(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]
     from helpers import make_small_capture
 
     return make_small_capture(tmp_path_factory.mktemp("small_capture"))
+
+
+@pytest.fixture(scope="module")
+def ray_session() -> Iterator[Any]:
+    """A local Ray of 2 CPUs for one test module (skipped without Ray)."""
+    skip_unless(find_spec("ray") is not None, "ray is not installed (pip install 'torchcap[dev]')")
+    import logging
+
+    import ray
+
+    ray.init(num_cpus=2, logging_level=logging.WARNING)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()

@@ -28,7 +28,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import datetime
 import importlib.metadata
 import json
 import logging
@@ -45,7 +44,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchlib import machine, write_section  # tools/ is on sys.path when run as a script
+from benchlib import run_header, write_section  # tools/ is on sys.path when run as a script
 
 MOTIONS = ("walk", "wave", "jumping_jack")
 """Procedural motions of the clips, in turn."""
@@ -282,13 +281,9 @@ def report(rows: list[dict[str, Any]], ray_row: dict[str, Any], args: argparse.N
            load: tuple[float, float], command: str) -> str:
     base, default = rows[0], rows[1]
     every = [*rows, ray_row]
-    versions = (f"torch {importlib.metadata.version('torch')}, "
-                f"ray {ray_row['ray_version']}")
+    versions = f"torch {importlib.metadata.version('torch')}, ray {ray_row['ray_version']}"
     lines = [
-        f"Machine: {machine(versions)}.  ",
-        f"Command: `{command}`, {datetime.date.today()}.  ",
-        f"Load average (1 min) {load[0]:.1f} before and {load[1]:.1f} after the run "
-        f"({os.cpu_count()} means every core busy with other work).",
+        *run_header(versions, command, load),
         "",
         f"`torchcap batch --stages {args.stages}` of {args.clips} `torchcap synth` clips "
         f"({args.frames} frames each, {SIZE}, cloth none, seeds 0..{args.clips - 1}, motions "

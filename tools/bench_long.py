@@ -27,7 +27,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import datetime
 import importlib.metadata
 import logging
 import os
@@ -43,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from benchlib import machine, write_section  # tools/ is on sys.path when run as a script
+from benchlib import run_header, write_section  # tools/ is on sys.path when run as a script
 
 SIZE = "854x480"
 STAGE_KEYS = ("detect", "pose", "silhouette", "refine", "resegment", "surface", "overlay",
@@ -141,10 +140,7 @@ def report(rows: list[dict[str, Any]], meter: Meter, args: argparse.Namespace,
     base = rows[0]
     versions = f"torch {importlib.metadata.version('torch')}, ray {ray_version}"
     lines = [
-        f"Machine: {machine(versions)}.  ",
-        f"Command: `{command}`, {datetime.date.today()}.  ",
-        f"Load average (1 min) {load[0]:.1f} before and {load[1]:.1f} after the run "
-        f"({os.cpu_count()} means every core busy with other work).",
+        *run_header(versions, command, load),
         "",
         f"One `torchcap synth` clip ({n} frames, {SIZE}, cloth loose, walk, seed 0) fitted with "
         f"`--stages {args.stages}` and `--gt`, four times in one process, each into an empty "

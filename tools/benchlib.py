@@ -37,6 +37,18 @@ def machine(runtime: str) -> str:
     return f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, {runtime}"
 
 
+def run_header(versions: str, command: str, load: tuple[float, float]) -> list[str]:
+    """The first lines of a section: the machine, the command and date, the load average."""
+    import datetime
+
+    return [
+        f"Machine: {machine(versions)}.  ",
+        f"Command: `{command}`, {datetime.date.today()}.  ",
+        f"Load average (1 min) {load[0]:.1f} before and {load[1]:.1f} after the run "
+        f"({os.cpu_count()} means every core busy with other work).",
+    ]
+
+
 def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
     """Median wall time of ``fn()`` in milliseconds over ``repeats`` calls after ``warmup``."""
     for _ in range(warmup):

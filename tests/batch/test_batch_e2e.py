@@ -14,14 +14,12 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
-from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from helpers import require_default_models, skip_unless
+from helpers import require_default_models
 
 from torchcap.cli.main import main
 
@@ -52,20 +50,6 @@ def local_root(clips: list[Path], tmp_path_factory: pytest.TempPathFactory) -> P
     os.environ.pop("RAY_ADDRESS", None)
     assert main(["batch", *map(str, clips), "--out", str(root), "--quiet", "--threads", "1"]) == 1
     return root
-
-
-@pytest.fixture(scope="module")
-def ray_session() -> Iterator[Any]:
-    skip_unless(find_spec("ray") is not None, "ray is not installed (pip install 'torchcap[dev]')")
-    import logging
-
-    import ray
-
-    ray.init(num_cpus=2, logging_level=logging.WARNING)
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
 
 
 def _batch(root: Path) -> dict[str, Any]:

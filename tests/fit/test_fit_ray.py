@@ -17,8 +17,6 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
-from importlib.util import find_spec
 from pathlib import Path
 from typing import Any
 
@@ -53,20 +51,6 @@ def local(clip: Path) -> Path:
     out = clip.parent / "local"
     assert main(_fit_args(clip, out)) == 0
     return out
-
-
-@pytest.fixture(scope="module")
-def ray_session() -> Iterator[Any]:
-    skip_unless(find_spec("ray") is not None, "ray is not installed (pip install 'torchcap[dev]')")
-    import logging
-
-    import ray
-
-    ray.init(num_cpus=2, logging_level=logging.WARNING)
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
 
 
 def _messages(out: Path) -> list[str]:
