@@ -7,9 +7,9 @@ this process, each into an empty folder:
 1. **baseline: one piece, --threads 1**: ``runtime.chunk_frames`` 0, everything here.
 2. **baseline: one piece, default threads** (``runtime.threads`` 0).
 3. **chunks here, --threads 1**: ``runtime.chunk_frames=CHUNK``, the pieces run here in
-   order; the pieces and their results are also pickled (protocol 5) to measure what
-   Ray would move (the pickling time is reported and left out of nothing: it is in
-   this row's wall time).
+   order; the pieces and their results are also pickled (Ray's cloudpickle, protocol 5)
+   to measure what Ray would move (the pickling time is reported; it is in this row's
+   wall time).
 4. **Ray**: ``ray.init(num_cpus=W)`` first (timed apart), then the same chunks with
    ``--ray-address local`` on that session, one CPU per piece.
 
@@ -30,7 +30,6 @@ import argparse
 import importlib.metadata
 import logging
 import os
-import pickle
 import shlex
 import shutil
 import subprocess
@@ -64,7 +63,10 @@ def make_clip(work: Path, frames: int) -> Path:
 
 
 class Meter:
-    """Wraps ``Executor.map`` to count the pieces and the pickled bytes in and out."""
+    """Wraps ``Executor.map`` to count the pieces and the pickled bytes in and out.
+
+    Pickled with Ray's own cloudpickle (what Ray uses for task arguments and results).
+    """
 
     def __init__(self) -> None:
         self.pieces: dict[str, int] = defaultdict(int)
@@ -78,18 +80,20 @@ class Meter:
 
         def map_(self: Any, fn: Callable[..., Any], items: Sequence[Any],
                  shared: Sequence[Any] = (), *, on_result: Any = None) -> list[Any]:
+            from ray import cloudpickle
+
             name = fn.__name__
             t0 = time.perf_counter()
             for s in shared:
                 meter.shared.setdefault(f"{name}: {type(s).__name__}",
-                                        len(pickle.dumps(s, protocol=5)))
+                                        len(cloudpickle.dumps(s, protocol=5)))
             meter.seconds += time.perf_counter() - t0
 
             def counted(i: int, r: Any) -> None:
                 t = time.perf_counter()
                 meter.pieces[name] += 1
-                meter.bytes_in[name] += len(pickle.dumps(items[i], protocol=5))
-                meter.bytes_out[name] += len(pickle.dumps(r, protocol=5))
+                meter.bytes_in[name] += len(cloudpickle.dumps(items[i], protocol=5))
+                meter.bytes_out[name] += len(cloudpickle.dumps(r, protocol=5))
                 meter.seconds += time.perf_counter() - t
                 if on_result is not None:
                     on_result(i, r)
@@ -171,7 +175,7 @@ def report(rows: list[dict[str, Any]], meter: Meter, args: argparse.Namespace,
               "difference over every float array; 1e-6 required): "
               + ", ".join(f"`{k}` {('-' if v is None else f'{v:.1e}')}" for k, v in diffs.items())
               + ".", "",
-              "Pieces and the bytes through the object store (pickled, protocol 5; measured in "
+              "Pieces and the bytes through the object store (cloudpickle, protocol 5; measured in "
               f"the chunks-here row, where pickling took {meter.seconds:.1f} s):", "",
               "| piece | count | in per piece (KB) | out per piece (KB) | in + out per frame "
               "(KB) |",

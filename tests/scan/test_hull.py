@@ -126,6 +126,27 @@ def test_coarse_to_fine_matches_dense() -> None:
     np.testing.assert_allclose(dense.disagreement, fine.disagreement, atol=2e-3)
 
 
+def test_a_limb_thinner_than_a_coarse_cell_survives() -> None:
+    """A ball with a thin rod (an arm, 1/4 of a coarse cell thick) reaching out of it."""
+    rs, ts = orbit(16, 4.0)
+    rod = [(np.array([x, 0.05, 0.02]), 0.045) for x in np.linspace(0.5, 1.35, 40)]
+    masks = sphere_masks(K, rs, ts, [(np.zeros(3), 0.5), *rod])
+    dense = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=64)
+    kept = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8)
+    lost = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8, keep_thin=False)
+
+    def reach(hull: Hull) -> float:  # how far out along x the occupied voxels go
+        c = hull.centres(np.argwhere(hull.occupancy))
+        near_axis = (np.abs(c[:, 1] - 0.05) < 0.15) & (np.abs(c[:, 2] - 0.02) < 0.15)
+        return float(c[near_axis, 0].max())
+
+    assert reach(dense) > 1.3  # the rod is there on the dense grid
+    assert reach(lost) < 1.0  # the band alone loses most of it (cells of 0.375 wide)
+    assert reach(kept) > 1.3
+    differ = int((dense.occupancy != kept.occupancy).sum())
+    assert differ <= 2e-3 * dense.occupancy.sum()
+
+
 def test_chunking_does_not_change_the_result(scene, sphere_hull: Hull) -> None:
     masks, rs, ts = scene
     small = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8, chunk=777)

@@ -21,8 +21,12 @@ over a world box:
    evaluates only the voxels whose parent lies in the *band*: the coarse cells
    whose 3x3x3 neighbourhood holds both inside and outside cells (for the
    requested tolerance or the consensus one); the other voxels inherit their
-   parent's votes. Thin parts narrower than a coarse voxel can be lost, so keep
-   ``coarse`` fine enough for the thinnest limb.
+   parent's votes. A part thinner than a cell can fall between cell centres and be
+   carved away with its whole neighbourhood, so (``keep_thin``, the default) the
+   cells whose centre is carved away are voted again against the silhouettes
+   grown by the cell's projected radius (its circumscribed sphere at the nearest
+   depth of the box, per view): a cell that every view may still see inside is
+   refined too, down to the finest level, where its voxels are voted as usual.
 4. **Disagreement.** The *consensus hull* is carved with ``consensus_tolerance``
    (a few views) from the same votes. Per view, its disagreement is the share of
    the consensus hull's voxels it sees that its silhouette cuts away. Good views
@@ -139,6 +143,7 @@ def carve(
     tolerance: int = 0,
     consensus_tolerance: int | None = None,
     chunk: int | None = None,
+    keep_thin: bool = True,
 ) -> Hull:
     """Carve the visual hull of ``N`` silhouettes inside a world box.
 
@@ -160,6 +165,9 @@ def carve(
             disagreement; default :func:`consensus_tolerance_for` ``(N, tolerance)``.
         chunk: Voxels evaluated at a time (bounds memory); default
             ``DEFAULT_CHUNK_ELEMENTS // N``.
+        keep_thin: Also refine the cells whose centre is carved away but whose cube
+            may still meet every silhouette (step 3), so parts thinner than a coarse
+            cell (forearms, hands) survive; ``False``: only the boundary band.
 
     Returns:
         The :class:`Hull`.
@@ -223,15 +231,28 @@ def carve(
     index = _grid_index(shape)
     outside, inside_any = votes(index, coarse_size)
     outside, inside_any = outside.reshape(shape), inside_any.reshape(shape)
+    # Cells whose centre is carved away but whose whole cube may still meet every
+    # silhouette (votes against masks grown by the cube's projected radius): a limb
+    # thinner than the cell may pass through them, so their children are evaluated.
+    maybe = torch.zeros(shape, dtype=torch.bool)
+    if keep_thin and levels:
+        maybe = _maybe_inside(index, coarse_size, shape, ~(inside_any & (outside <= tol)),
+                              mask_t, k64, r64, t64, lo, hi, centre, local_corner, chunk, tol)
     for level in range(1, levels + 1):
-        band = _band(outside, inside_any, tol) | _band(outside, inside_any, ctol)
+        band = _band(outside, inside_any, tol) | _band(outside, inside_any, ctol) | maybe
         outside, inside_any, band = (_upsample(x) for x in (outside, inside_any, band))
         index = torch.nonzero(band)
         if index.shape[0]:
             o, a = votes(index, size * 2 ** (levels - level))
-            flat = (index[:, 0] * band.shape[1] + index[:, 1]) * band.shape[2] + index[:, 2]
+            flat = _flat(index, band.shape)
             outside.view(-1).index_copy_(0, flat, o)
             inside_any.view(-1).index_copy_(0, flat, a)
+        maybe = torch.zeros_like(band)
+        if keep_thin and level < levels and index.shape[0]:
+            carved = band & ~(inside_any & (outside <= tol))
+            maybe = _maybe_inside(torch.nonzero(carved), size * 2 ** (levels - level),
+                                  tuple(band.shape), None, mask_t, k64, r64, t64, lo, hi,
+                                  centre, local_corner, chunk, tol)
 
     occupancy = inside_any & (outside <= tol)
     consensus = inside_any & (outside <= ctol)
@@ -424,6 +445,71 @@ def _band(outside: torch.Tensor, inside_any: torch.Tensor, tol: int) -> torch.Te
     hi = tnf.max_pool3d(occ, 3, stride=1, padding=1)
     lo = -tnf.max_pool3d(-occ, 3, stride=1, padding=1)
     return (hi != lo)[0, 0]
+
+
+def _flat(index: torch.Tensor, shape: tuple[int, ...] | torch.Size) -> torch.Tensor:
+    """Flat offsets of the cells ``index (M, 3)`` in a C-ordered grid of ``shape``."""
+    return (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2]
+
+
+def _grown_masks(masks: torch.Tensor, radius: np.ndarray) -> torch.Tensor:
+    """Each view's mask grown by a disc of ``radius[i]`` pixels (OpenCV dilation), flat."""
+    import cv2
+
+    out = np.empty(tuple(masks.shape), dtype=bool)
+    src = masks.numpy()
+    for i, r in enumerate(radius):
+        r = int(r)
+        if r <= 0:
+            out[i] = src[i]
+            continue
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        out[i] = cv2.dilate(src[i].view(np.uint8), disc).astype(bool)
+    return torch.from_numpy(out).reshape(-1)
+
+
+def _cell_radius_px(k: np.ndarray, r: np.ndarray, t: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray, cell: float, height: int, width: int) -> np.ndarray:
+    """Per view, the largest projected radius (pixels) of a cell's circumscribed sphere.
+
+    At the box's nearest depth in front of the camera (the box's corners and centre);
+    a view that has the box at or behind its centre gets the image's diagonal.
+    """
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])] + [0.5 * (lo + hi)])
+    depth = np.einsum("nij,mj->nmi", r, corners)[..., 2] + t[:, None, 2]  # (N, 9)
+    near = depth.min(1)
+    focal = np.maximum(np.abs(k[:, 0, 0]), np.abs(k[:, 1, 1]))
+    half = 0.5 * math.sqrt(3.0) * cell
+    # a sphere of radius h at depth d spans at most f h / (d - h) pixels from its centre
+    big = float(math.hypot(height, width))
+    gap = near - half
+    px = np.where(gap > 1e-6, focal * half / np.maximum(gap, 1e-6) + 1.0, big)
+    return np.ceil(np.minimum(px, big)).astype(np.int64)
+
+
+def _maybe_inside(index: torch.Tensor, cell: float, shape: tuple[int, ...],
+                  only: torch.Tensor | None, masks: torch.Tensor, k: np.ndarray,
+                  r: np.ndarray, t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  centre: np.ndarray, local_corner: torch.Tensor, chunk: int, tol: int
+                  ) -> torch.Tensor:
+    """``shape`` bool: the cells ``index`` (where ``only``) that every view may see inside.
+
+    Voted against the masks grown by the cell's projected radius: a cell at most
+    ``tol`` views see wholly outside their silhouette may hold part of the body.
+    """
+    if only is not None:
+        index = index[only.reshape(-1)[_flat(index, shape)]]
+    out = torch.zeros(shape, dtype=torch.bool)
+    if index.shape[0] == 0:
+        return out
+    _, h, w = (int(d) for d in masks.shape)
+    grown = _grown_masks(masks, _cell_radius_px(k, r, t, lo, hi, cell, h, w))
+    proj = _projections(k, r, t, centre)
+    q = local_corner + (index.to(torch.float32) + 0.5) * cell
+    o, a = _votes(q, proj, grown, h, w, chunk)
+    out.view(-1)[_flat(index, shape)] = a & (o <= tol)
+    return out
 
 
 def _upsample(x: torch.Tensor) -> torch.Tensor:

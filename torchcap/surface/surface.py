@@ -247,7 +247,7 @@ def refine_surface(
         x, st = solved[a]
         with torch.no_grad():
             canonical = template.pose(poses[a:b].to(template.vertices.dtype)).double()
-            xt = torch.from_numpy(np.asarray(x, np.float64))
+            xt = torch.from_numpy(np.array(x, np.float64))  # a copy: Ray hands read-only
             deformed = deform_points(canonical, canonical[:, g.node_vertex], xt, g.neighbours,
                                      g.weights)
         node_params[a:b] = np.asarray(x, np.float32)
