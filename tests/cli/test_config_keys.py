@@ -42,6 +42,8 @@ CONSUMERS = {
 KEY_CONSUMERS = {
     "refine.resegment": "torchcap.fit",  # the refine stage's second silhouette pass
     "runtime.threads": "torchcap.fit",  # run_fit's thread setting
+    "runtime.chunk_frames": "torchcap.fit",  # run_fit's chunks
+    "runtime.chunk_overlap": "torchcap.fit",  # the detection's chunks (torchcap.fit.chunks)
 }
 """Keys read outside their section's package."""
 
@@ -50,12 +52,14 @@ SPIED = ("solver",)
 
 CHANGED: dict[str, Any] = {
     "pose.e3d_align": "global",
-    "pose.window": 40,  # the 12-frame clip is one window either way
+    "pose.window": 40,  # the 24-frame clip is one window either way
     "pose.overlap": 8,
     "pose.dct_k": 6,
     "silhouette.max_crop_px": 100,  # below the clip's crop height, so the reduced path runs
     "runtime.frame_cache_mb": 64.0,
     "runtime.threads": 1,
+    "runtime.chunk_frames": 20,  # the 24-frame clip in two chunks
+    "runtime.chunk_overlap": 11,
     "refine.matcher": "brute",
     "refine.stab_depth": 0.6,  # in [0, 1]
     "refine.inside_weight": 0.7,  # in (0, 1]
@@ -102,7 +106,7 @@ def test_every_key_reaches_its_consumer(tmp_path: Path, monkeypatch: pytest.Monk
                                         capsys: pytest.CaptureFixture[str]) -> None:
     require_default_models()
     syn = tmp_path / "S"
-    assert main(["synth", "--out", str(syn), "--frames", "12", "--size", "320x240",
+    assert main(["synth", "--out", str(syn), "--frames", "24", "--size", "320x240",
                  "--motion", "walk", "--quiet"]) == 0
     keys = _keys()
     changed = {(s, k): _changed(s, k, v) for s, k, v in keys}

@@ -72,19 +72,22 @@ def is_leftover(rel: str, owned: set[str]) -> bool:
 
     :func:`torchcap.atomic.atomic_path` writes ``dir/name.ext`` through
     ``dir/.name.XXXXXXXX.tmp.ext`` and renames it; a process killed in between
-    leaves that file behind.
+    leaves that file behind. The manifest itself (:data:`MANIFEST_NAME`) counts as
+    owned: a process killed while it rewrote the manifest leaves its temporary file.
 
     Example:
         >>> is_leftover("a/.motion.k2j_9x0q.tmp.npz", {"a/motion.npz"})
         True
         >>> is_leftover(".motion.k2j_9x0q.tmp.npz", {"a/motion.npz"})
         False
+        >>> is_leftover("..torchcap.jlyd78_8.tmp.json", set())
+        True
     """
     path = PurePosixPath(rel)
     name = path.name
     if not name.startswith(".") or ".tmp" not in name:
         return False
-    for other in owned:
+    for other in (*owned, MANIFEST_NAME):
         o = PurePosixPath(other)
         if o.parent != path.parent:
             continue
