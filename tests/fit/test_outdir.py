@@ -140,3 +140,16 @@ def test_a_killed_write_leaves_no_foreign_file(tmp_path: Path) -> None:
     again.prune()
     assert not any(p.exists() for p in leftovers)
     assert (tmp_path / "run" / ".other.abcdefgh.tmp.npz").exists()  # never touched
+
+
+def test_a_killed_manifest_rewrite_leaves_no_foreign_file(tmp_path: Path) -> None:
+    from torchcap.atomic import atomic_path
+
+    out = OutputDir.open(tmp_path / "run", outputs=["motion.npz"])
+    out.write_text("motion.npz", "x")
+    cm = atomic_path(out.file(MANIFEST_NAME))  # a SIGKILL while the manifest is rewritten
+    tmp = cm.__enter__()
+    tmp.write_text("{partial")
+    assert tmp.name.startswith("..torchcap.") and foreign_files(tmp_path / "run") == []
+    OutputDir.open(tmp_path / "run", outputs=["motion.npz"]).prune()  # no --overwrite needed
+    assert not tmp.exists()
