@@ -132,8 +132,8 @@ def test_a_limb_thinner_than_a_coarse_cell_survives() -> None:
     rod = [(np.array([x, 0.05, 0.02]), 0.045) for x in np.linspace(0.5, 1.35, 40)]
     masks = sphere_masks(K, rs, ts, [(np.zeros(3), 0.5), *rod])
     dense = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=64)
-    kept = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8)
-    lost = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8, keep_thin=False)
+    kept = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8, keep_thin=True)
+    lost = carve(masks, K, rs, ts, BOUNDS, resolution=64, coarse=8)
 
     def reach(hull: Hull) -> float:  # how far out along x the occupied voxels go
         c = hull.centres(np.argwhere(hull.occupancy))

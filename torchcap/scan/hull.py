@@ -22,7 +22,7 @@ over a world box:
    whose 3x3x3 neighbourhood holds both inside and outside cells (for the
    requested tolerance or the consensus one); the other voxels inherit their
    parent's votes. A part thinner than a cell can fall between cell centres and be
-   carved away with its whole neighbourhood, so (``keep_thin``, the default) the
+   carved away with its whole neighbourhood, so (``keep_thin``, off by default) the
    cells whose centre is carved away are voted again against the silhouettes
    grown by the cell's projected radius (its circumscribed sphere at the nearest
    depth of the box, per view): a cell that every view may still see inside is
@@ -143,7 +143,7 @@ def carve(
     tolerance: int = 0,
     consensus_tolerance: int | None = None,
     chunk: int | None = None,
-    keep_thin: bool = True,
+    keep_thin: bool = False,
 ) -> Hull:
     """Carve the visual hull of ``N`` silhouettes inside a world box.
 
@@ -167,7 +167,9 @@ def carve(
             ``DEFAULT_CHUNK_ELEMENTS // N``.
         keep_thin: Also refine the cells whose centre is carved away but whose cube
             may still meet every silhouette (step 3), so parts thinner than a coarse
-            cell (forearms, hands) survive; ``False``: only the boundary band.
+            cell survive; ``False`` (the default): only the boundary band. It costs
+            much more at 1080p (growing 60 masks by a coarse cell's radius, tens of
+            pixels) and gave no measurable gain on the template build's orbits.
 
     Returns:
         The :class:`Hull`.
