@@ -310,3 +310,37 @@ def test_fit_ray_address_without_ray_names_the_extra(tmp_path: Any,
     err = capsys.readouterr().err
     assert "--ray-address needs Ray, which is not installed: pip install 'torchcap[cluster]'" in err
     assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+def test_a_chunk_that_follows_someone_else_is_run_again_from_the_subject(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Any) -> None:
+    """Chunk 2 starts on another person (x 400 instead of 100): it is run again from the point
+    where chunk 1's subject stands, and the joined track follows one person."""
+    import torchcap.fit.chunks as chunks
+    from torchcap.config import Config, RuntimeConfig
+    from torchcap.fit.outdir import OutputDir
+
+    calls: list[tuple[int, Any]] = []
+
+    def fake(chunk: Any) -> DetectionResult:
+        calls.append((chunk.start, chunk.person))
+        x0 = 400.0 if chunk.start > 0 and chunk.person is None else 100.0
+        return _det(chunk.stop - chunk.start, x0)
+
+    monkeypatch.setattr(chunks, "detect_chunk", fake)
+    said: list[str] = []
+    state = types.SimpleNamespace(
+        reader=types.SimpleNamespace(count=50, origin=("video", "clip.mp4")),
+        chunk_frames=20, config=Config(runtime=RuntimeConfig(chunk_frames=20, chunk_overlap=5)),
+        detector=None, models_dir=None, executor=Executor(), say=said.append,
+        out=OutputDir.open(tmp_path / "out"))
+    got = chunks.detect_chunked(state, False, None, key="k")
+    assert [c[0] for c in calls] == [0, 15, 35, 15, 35]  # chunks 2 and 3 again, in order
+    assert calls[3][1] == pytest.approx((115.0, 200.0))  # from chunk 1's subject
+    assert got.num_frames == 50 and (got.joints2d[:, 0, 0] == 100.0).all()
+    assert "2 chunk(s) followed someone else and were run again" in said[-1]
+    # the joined chunks were checkpointed: a rerun detects nothing
+    calls.clear()
+    again = chunks.detect_chunked(state, False, None, key="k")
+    assert calls == [] and (again.joints2d == got.joints2d).all()
+    assert any("resumed 3 chunk(s) (50 frames)" in m for m in said)
