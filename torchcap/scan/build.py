@@ -141,49 +141,12 @@ def skeleton_mask(joints2d: np.ndarray, confidence: np.ndarray, shape: tuple[int
     return out.astype(bool)
 
 
-HAND_LANDMARKS = ((15, (17, 19, 21)), (16, (18, 20, 22)))
-"""BlazePose's wrists and their pinky, index and thumb knuckles (of its 33 landmarks)."""
-
-
-def hand_mask(keypoints: np.ndarray | None, shape: tuple[int, int], width_px: int,
-              min_visibility: float = 0.5) -> np.ndarray:
-    """Strokes from each wrist to its knuckles, where the detector saw them: bool ``(H, W)``.
-
-    The 16-joint skeleton ends at the wrists, so the trimap's certain foreground
-    stops there and GrabCut may cut the hands away (a hand is a few pixels wide in
-    an orbit's frame, and the person probability is coarse). The detector's own
-    hand landmarks (BlazePose's 33: :data:`HAND_LANDMARKS`) mark the palm; other
-    keypoint layouts give an empty mask.
-
-    Args:
-        keypoints: The frame's raw keypoints ``(K, 3)``: x, y pixels and visibility.
-        shape: ``(H, W)`` of the mask.
-        width_px: Stroke width in pixels.
-        min_visibility: Least visibility of both ends of a stroke.
-    """
-    out = np.zeros(shape, dtype=np.uint8)
-    if keypoints is None or np.asarray(keypoints).shape != (33, 3):
-        return out.astype(bool)
-    kp = np.asarray(keypoints, dtype=np.float64)
-    for wrist, knuckles in HAND_LANDMARKS:
-        if not np.isfinite(kp[wrist]).all() or kp[wrist, 2] < min_visibility:
-            continue
-        a = tuple(int(round(v)) for v in kp[wrist, :2])
-        for k in knuckles:
-            if np.isfinite(kp[k]).all() and kp[k, 2] >= min_visibility:
-                b = tuple(int(round(v)) for v in kp[k, :2])
-                cv2.line(out, a, b, 1, thickness=max(1, int(width_px)))
-    return out.astype(bool)
-
-
 def frame_silhouette(image_bgr: np.ndarray, prob: np.ndarray, joints2d: np.ndarray,
-                     confidence: np.ndarray, config: Config,
-                     keypoints: np.ndarray | None = None) -> np.ndarray:
+                     confidence: np.ndarray, config: Config) -> np.ndarray:
     """The person's silhouette in one view: torchcap's GrabCut on a trimap from the cues.
 
     The model mask ``M`` is the person probability above 0.5 and the skeleton
-    mask ``R`` the detected bones (:func:`skeleton_mask`) and hands
-    (:func:`hand_mask`, from the detector's raw ``keypoints``); the trimap and the
+    mask ``R`` the detected bones (:func:`skeleton_mask`); the trimap and the
     cut are the silhouette stage's (:mod:`torchcap.silhouette`).
     """
     from torchcap.silhouette.segment import segment_frame
@@ -194,8 +157,7 @@ def frame_silhouette(image_bgr: np.ndarray, prob: np.ndarray, joints2d: np.ndarr
         return m
     rows = np.flatnonzero(m.any(axis=1))
     height_px = int(rows[-1] - rows[0] + 1)
-    width = max(2, int(BONE_WIDTH_RATIO * height_px))
-    r = skeleton_mask(joints2d, confidence, m.shape, width) | hand_mask(keypoints, m.shape, width)
+    r = skeleton_mask(joints2d, confidence, m.shape, max(2, int(BONE_WIDTH_RATIO * height_px)))
     _, erode, dilate = radii_for(m, config.silhouette)
     trimap = make_trimap(m, r, erode, dilate)
     return segment_frame(image_bgr, trimap, prob=prob, config=config.silhouette)
@@ -377,8 +339,7 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
         if not valid[v] or seg is None:
             continue
         prob = resize_prob(np.asarray(seg[v]), w, h)
-        masks[k] = frame_silhouette(chosen[order[v]], prob, det.joints2d[v], det.conf2d[v], cfg,
-                                    keypoints=det.keypoints2d[v])
+        masks[k] = frame_silhouette(chosen[order[v]], prob, det.joints2d[v], det.conf2d[v], cfg)
     timings["silhouettes"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -481,6 +442,6 @@ def _contact_sheet(template: Any, path: Path) -> Path:
     return save_png(path, contact_sheet(views, 3, ["front", "side", "back"]))
 
 
-__all__ = ["BUILD_JSON_NAME", "HAND_LANDMARKS", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR",
-           "ArrayFrames", "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
-           "frame_silhouette", "hand_mask", "skeleton_mask"]
+__all__ = ["BUILD_JSON_NAME", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR", "ArrayFrames",
+           "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
+           "frame_silhouette", "skeleton_mask"]
