@@ -114,3 +114,28 @@ def test_people_seen_not_to_be_the_subject_are_remembered(tiny_spec: Path):
     assert tracker._someone_else(orange) and not tracker._someone_else(hist((0, 0, 200)))
     tracker._remember([hist((k, 0, 0)) for k in range(20, 220, 20)])
     assert len(tracker._others) == 8  # the latest few
+
+
+def test_a_landmark_torso_like_the_track_and_the_subject_is_trusted(tiny_spec: Path):
+    """The crossing check keeps a pose whose own torso matches both the track's model (as
+    closely as a clean frame) and the identity, whatever the detection near it looks like."""
+    from torchcap.detect.identity import Identity, torso_histogram
+
+    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
+
+    def hist(bgr):
+        img = np.zeros((40, 40, 3), np.uint8)
+        img[:] = bgr
+        return torso_histogram(img, quad)
+
+    tracker = _det(tiny_spec).tracker()
+    red = hist((0, 0, 200))
+    assert not tracker._landmarks_are_subject(red)  # no identity, no track model yet
+    tracker.identity = Identity(red, (0.0, 0.0), 10.0, 0)
+    assert not tracker._landmarks_are_subject(red)  # no track model yet
+    tracker._track_model = red.copy()
+    assert tracker._landmarks_are_subject(red) and tracker._landmarks_are_subject(hist((0, 30, 200)))
+    orange = hist((0, 120, 220))  # looks like the subject, but not as closely as a clean frame
+    assert tracker.identity.looks_like(orange) and not tracker._landmarks_are_subject(orange)
+    assert not tracker._landmarks_are_subject(hist((200, 0, 0))) and \
+        not tracker._landmarks_are_subject(None)

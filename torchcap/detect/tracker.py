@@ -417,8 +417,9 @@ class PoseTracker:
         (landmark torsos, learnt on clean frames). The person detector runs every
         ``check_every`` frames, every frame while another person overlaps the subject, and
         at once when the torso colours jump. Then the tracked person must pass the
-        subject's appearance check (detector torsos); if not, the tracker takes a near
-        person who does, or flags the frame ``occluded``.
+        subject's appearance check (detector torsos), unless the landmark torso itself
+        matches both the track's model (as closely as a clean frame) and the identity; if
+        neither, the tracker takes a near person who does, or flags the frame ``occluded``.
         """
         o = self.options
         ident = self.identity
@@ -465,6 +466,10 @@ class PoseTracker:
             if not crossing:
                 self._learn_track(torso)
             return pose
+        if not own_ok and self._landmarks_are_subject(torso):
+            # The detection near is someone else's, or the subject's seen badly (a body
+            # upside down, half hidden): the landmark torso itself is the subject's.
+            return pose
         if own_ok and own is not None:
             # The subject's own detection is here but the tracked torso changed colour: the
             # landmarks may have slid onto someone in front. Crop afresh from the detection.
@@ -485,6 +490,15 @@ class PoseTracker:
         if switched.valid and self._torso_agrees(frame, switched):
             return switched
         return pose.invalidated(OCCLUDED)
+
+    def _landmarks_are_subject(self, torso: np.ndarray | None) -> bool:
+        """Whether a landmark torso's colours match both the track's model (as closely as a
+        clean frame, :data:`CLEAN_APPEARANCE`) and the subject's identity."""
+        track, ident = self._track_model, self.identity
+        if torso is None or track is None or ident is None:
+            return False
+        return appearance_distance(track, torso) <= \
+            CLEAN_APPEARANCE * ident.options.max_appearance and ident.looks_like(torso)
 
     def _learn_track(self, torso: np.ndarray | None) -> None:
         """Move the track's landmark-torso model towards a clean frame's.
