@@ -139,3 +139,43 @@ def test_a_landmark_torso_like_the_track_and_the_subject_is_trusted(tiny_spec: P
     assert tracker.identity.looks_like(orange) and not tracker._landmarks_are_subject(orange)
     assert not tracker._landmarks_are_subject(hist((200, 0, 0))) and \
         not tracker._landmarks_are_subject(None)
+
+
+def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path):
+    """The last ROI moved to the identity's prediction; the pose there counts only if its
+    torso is clearly the subject's, and only within ``reacquire_after`` frames."""
+    from torchcap.detect.identity import Identity, torso_histogram
+    from torchcap.detect.roi import Roi
+    from torchcap.detect.tracker import FramePose
+
+    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
+
+    def hist(bgr):
+        img = np.zeros((40, 40, 3), np.uint8)
+        img[:] = bgr
+        return torso_histogram(img, quad)
+
+    tracker = _det(tiny_spec).tracker()
+    frame = np.zeros((120, 160, 3), np.uint8)
+    assert tracker._at_prediction(frame, 5) is None  # no identity
+    red, seen = hist((0, 0, 200)), []
+    tracker.identity = Identity(red, (100.0, 50.0), 40.0, 0)
+    tracker._track_model = red.copy()
+    assert tracker._at_prediction(frame, 5) is None  # no ROI seen yet
+    tracker._last_roi = Roi(10.0, 10.0, 40.0, 0.3, 1.0)
+    n = 4
+    pose = FramePose(valid=True, score=0.9, points=np.zeros((n, 2)), z=None,
+                     visibility=np.ones(n), presence=np.ones(n), world=None, roi=None,
+                     segmentation=None, detected=True)
+    colours = {"torso": red}
+    tracker._landmarks = lambda f, roi, detected: seen.append(roi) or pose  # type: ignore[method-assign]
+    tracker._hist = lambda f, det=None, pose=None: colours["torso"]  # type: ignore[method-assign]
+    assert tracker._at_prediction(frame, 5) is pose
+    assert seen[-1] == Roi(100.0, 50.0, 40.0, 0.3, 1.0)  # the last size and turn, moved
+    colours["torso"] = hist((200, 0, 0))  # someone else's torso there
+    assert tracker._at_prediction(frame, 5) is None
+    colours["torso"] = red
+    later = tracker.identity.options.reacquire_after
+    assert tracker._at_prediction(frame, later) is None and len(seen) == 2  # gone too long
+    tracker._landmarks = lambda f, roi, detected: pose.invalidated()  # type: ignore[method-assign]
+    assert tracker._at_prediction(frame, 5) is None  # nobody the model accepts

@@ -16,7 +16,10 @@ The rules (MediaPipe's pose tracking, plus an identity):
   A person found is taken back only if they pass the identity gates
   (:class:`~torchcap.detect.identity.Identity`): their torso colours, and their
   position against the predicted one unless the subject has been gone for
-  ``subject.reacquire_after`` frames. Failing both never passes.
+  ``subject.reacquire_after`` frames. Failing both never passes. When nobody
+  passes and someone covers the predicted place (the subject's own detection
+  missing or merged with theirs), the landmark model also looks at the last ROI
+  moved there; its pose counts only if its torso is clearly the subject's.
 - While tracking, the detector looks for other people every
   ``subject.check_every`` frames, and every frame while one overlaps the
   subject. During such a crossing the tracked person must be the one of the
@@ -213,6 +216,7 @@ class PoseTracker:
     def reset(self) -> None:
         """Forget the track: the next frame starts with a detection."""
         self._roi: Roi | None = None
+        self._last_roi: Roi | None = None  # the latest ROI of a valid pose
         self._last_seen: tuple[float, float] | None = self.person
         self._index = -1
         self._last_check = -(10 ** 9)
@@ -370,6 +374,11 @@ class PoseTracker:
             if not ok:
                 here = ident.predict(i)
                 covered = any(d.contains(here) for d in people)
+                if covered:
+                    guess = self._at_prediction(frame, i)
+                    if guess is not None:
+                        self._crossing = True
+                        return guess
                 status = OCCLUDED if covered else REJECTED
                 return failed.invalidated(status) if failed is not None else self.nobody(status)
             chosen, hist = min(ok, key=lambda dh: ident.distance(dh[1])
@@ -383,6 +392,24 @@ class PoseTracker:
             return pose.invalidated(OCCLUDED)
         self._fresh = hist
         return pose
+
+    def _at_prediction(self, frame: np.ndarray, i: int) -> FramePose | None:
+        """The subject's landmarks in the ROI where the identity predicts them, or ``None``.
+
+        While somebody covers the predicted place and the subject has been gone for fewer
+        than ``reacquire_after`` frames, their detection may be missing or merged with the
+        other person's. The landmark model runs on the last ROI moved to the prediction;
+        its pose counts only if its own torso matches the track's model as closely as a
+        clean frame and passes the identity (:meth:`_landmarks_are_subject`).
+        """
+        ident, last = self.identity, self._last_roi
+        if ident is None or last is None or ident.unseen(i) >= ident.options.reacquire_after:
+            return None
+        here = ident.predict(i)
+        guess = self._landmarks(frame, last._replace(cx=float(here[0]), cy=float(here[1])), True)
+        if not guess.valid or not self._landmarks_are_subject(self._hist(frame, pose=guess)):
+            return None
+        return guess
 
     def _remember(self, hists: Sequence[np.ndarray | None]) -> None:
         """Keep the torso colours of people found not to be the subject (the latest few)."""
@@ -521,6 +548,8 @@ class PoseTracker:
     def _accept(self, frame: np.ndarray, i: int, pose: FramePose) -> None:
         """Follow a valid pose (the next ROI, the identity); drop the ROI otherwise."""
         self._roi = self.next_roi(pose) if pose.valid else None
+        if self._roi is not None:
+            self._last_roi = self._roi
         if pose.valid and self._roi is not None and self.detector is not None:
             roi = self._roi
             if self.identity is None:
