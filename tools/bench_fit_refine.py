@@ -13,7 +13,8 @@ run, each figure beside its baseline:
    ceiling of a pose-only fit, since the cloth is not in the template). Ablations re-run the
    refinement on the same inputs: the paper's E_stab (on the joints as they are, depth
    included), the silhouette beyond the model at half weight, without the robust kernel,
-   without the DCT term, E_stab 10x weaker and stronger, without the distance rejection, and
+   the batch stage's DCT term in place of the acceleration term (the earlier default),
+   without any temporal term, E_stab 10x weaker and stronger, without the distance rejection, and
    the exact brute-force matcher. Two oracles start the refinement from the true pose
    (E_stab then holds the true joints), with the default w_stab and with w_stab 1, to show
    where the silhouette energy itself leads.
@@ -21,7 +22,7 @@ run, each figure beside its baseline:
    mask and of the full chain's silhouettes, batch beside refined (re-extracted).
 3. **Human3.6M frames**: each frame alone (detections, per-frame pose with the default
    template sized from them, silhouettes from the chain without the motion cue, refinement
-   without the DCT term); limb MPJPE before and after.
+   without a temporal term); limb MPJPE before and after.
 4. **Speed** at 854x480 with the 10k-vertex default template (the first sequence): ms per
    frame of each part (contours, posing, outline, matching, solving), beside baselines in
    the same run: the outline from the render service's full-resolution rasterisation one
@@ -49,7 +50,9 @@ ABLATIONS = {
     "inside": ("silhouette beyond the model at half weight (inside_weight 0.5)",
                {"inside_weight": 0.5}),
     "no_kernel": ("no robust kernel (huber_px 1e6)", {"huber_px": 1e6}),
-    "no_dct": ("no DCT term (wd 0)", {"wd": 0.0}),
+    "dct": ("the DCT term instead (wd 100, w_accel 0: the earlier default)",
+            {"wd": 100.0, "w_accel": 0.0}),
+    "no_temporal": ("no temporal term (w_accel 0)", {"w_accel": 0.0}),
     "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
     "strong_stab": ("E_stab 10x stronger (w_stab 1000)", {"w_stab": 1000.0}),
     "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",
@@ -247,7 +250,8 @@ def h36m(data: Path) -> dict[str, Any] | None:
 
     if not (data / "h36m").is_dir():
         return None
-    cfg = load_config(overrides=["refine.wd=0", "silhouette.motion_weight=0"])
+    cfg = load_config(overrides=["refine.wd=0", "refine.w_accel=0",
+                                 "silhouette.motion_weight=0"])
     before, after, refined = [], [], 0
     rr_before, rr_after, hip_before, hip_after = [], [], [], []
     for f in h36m_frames(data, segmentation=True):
@@ -323,7 +327,7 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
                   f"{dv['sil_refined']:.3f} |"]
     if h is not None:
         lines += ["", f"Human3.6M, {h['frames']} frames each alone (per-frame pose, silhouettes "
-                  "from the chain without the motion cue, refinement without the DCT term; "
+                  "from the chain without the motion cue, refinement without a temporal term; "
                   f"{h['refined']} refined), 12 limb joints, camera-space MPJPE: batch "
                   f"{h['before']:.1f} mm, refined {h['after']:.1f} mm. Root-relative: batch "
                   f"{h['rr_before']:.1f} mm, refined {h['rr_after']:.1f} mm. Mean depth error of "

@@ -88,7 +88,8 @@ class RefineConfig:
     max_distance: float = 0.06
     w_stab: float = 100.0
     stab_depth: float = 0.4
-    wd: float = 100.0
+    wd: float = 0.0
+    w_accel: float = 30.0
     huber_px: float = 3.0
     inside_weight: float = 1.0
     min_matches: int = 30

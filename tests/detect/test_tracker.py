@@ -134,7 +134,8 @@ def test_a_landmark_torso_like_the_track_and_the_subject_is_trusted(tiny_spec: P
     tracker.identity = Identity(red, (0.0, 0.0), 10.0, 0)
     assert not tracker._landmarks_are_subject(red)  # no track model yet
     tracker._track_model = red.copy()
-    assert tracker._landmarks_are_subject(red) and tracker._landmarks_are_subject(hist((0, 30, 200)))
+    assert tracker._landmarks_are_subject(red)
+    assert tracker._landmarks_are_subject(hist((0, 30, 200)))
     orange = hist((0, 120, 220))  # looks like the subject, but not as closely as a clean frame
     assert tracker.identity.looks_like(orange) and not tracker._landmarks_are_subject(orange)
     assert not tracker._landmarks_are_subject(hist((200, 0, 0))) and \

@@ -248,3 +248,25 @@ def test_a_checkpointed_run_resumes_with_the_same_result(scene: tuple,
     whole = refine_pose(masks, t, cam, _batch(truth), cfg)
     torch.testing.assert_close(resumed.params, whole.params, rtol=0, atol=0)
     np.testing.assert_array_equal(resumed.status, whole.status)
+
+
+def test_the_acceleration_term_smooths_a_jittery_batch(scene: tuple) -> None:
+    """Batch poses jittered frame to frame: with ``w_accel`` the refined trajectory's
+    acceleration is far smaller than without any temporal term, and nearer the truth."""
+    t, cam, truth, masks = scene
+    g = torch.Generator().manual_seed(0)
+    batch = truth.clone()
+    batch[:, 0] += 0.02 * torch.randn(N, generator=g, dtype=torch.float64)
+    batch[:, 6 + 14] += 0.2 * torch.randn(N, generator=g, dtype=torch.float64)
+    batch = t.skeleton.double().clamp(batch)
+    sk = t.skeleton.double()
+
+    def accel(p: torch.Tensor) -> float:
+        j = sk(p).joints
+        return float((j[2:] - 2 * j[1:-1] + j[:-2]).norm(dim=-1).mean())
+
+    free = refine_pose(masks, t, cam, batch, RefineConfig(wd=0.0, w_accel=0.0))
+    smooth = refine_pose(masks, t, cam, batch, RefineConfig(wd=0.0, w_accel=300.0))
+    assert accel(smooth.params) < 0.5 * accel(free.params)
+    assert accel(smooth.params) < 0.5 * accel(batch)
+    assert _joint_error(t, smooth.params, truth) < _joint_error(t, free.params, truth)

@@ -519,8 +519,11 @@ class PoseTracker:
         return pose.invalidated(OCCLUDED)
 
     def _landmarks_are_subject(self, torso: np.ndarray | None) -> bool:
-        """Whether a landmark torso's colours match both the track's model (as closely as a
-        clean frame, :data:`CLEAN_APPEARANCE`) and the subject's identity."""
+        """Whether a landmark torso's colours are clearly the subject's.
+
+        They must match both the track's model (as closely as a clean frame,
+        :data:`CLEAN_APPEARANCE`) and the subject's identity.
+        """
         track, ident = self._track_model, self.identity
         if torso is None or track is None or ident is None:
             return False

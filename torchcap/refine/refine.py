@@ -8,10 +8,13 @@ solves ``E_con + w_stab E_stab`` (:mod:`torchcap.refine.energy`) with the
 project's LM engine, within the joint limits.
 
 **Temporal coherence.** The frames are refined inside the batch stage's
-windows (``pose.window`` frames overlapping by ``pose.overlap``) with the DCT
-null-space term kept (weight ``refine.wd``, the ``pose.dct_k`` lowest
-frequencies, the same ``Lambda`` scaling), and the windows are blended as in
-the batch stage; so a refined trajectory is as smooth as a batch one. Windows
+windows (``pose.window`` frames overlapping by ``pose.overlap``) with a
+penalty on each parameter's acceleration (:mod:`torchcap.pose.accel`, weight
+``refine.w_accel``, the batch stage's ``Lambda`` scaling), and the windows are
+blended as in the batch stage. The batch stage's DCT null-space term can be
+kept as well (``refine.wd``, the ``pose.dct_k`` lowest frequencies); it is off
+by default: it flattens true motion (refined from the true pose against exact
+silhouettes it costs 26 mm root-relative, the acceleration term 10 mm). Windows
 of equal length are solved together, one LM problem each (at most
 :data:`GROUP_FRAMES` frames at a time); per-window data go to the solver as
 ``args``, so converged windows leave the batch.
@@ -39,6 +42,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
 from torchcap.parallel import Executor, Pieces
+from torchcap.pose.accel import accel_penalty
 from torchcap.pose.dct import dct_penalty
 from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
@@ -49,7 +53,14 @@ from torchcap.refine.outline import Outline, model_outline, outline_mesh
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
-from torchcap.solve import Problem, ResidualBlock, levenberg_marquardt, lm_config
+from torchcap.solve import (
+    Problem,
+    ResidualBlock,
+    SparseLinearResidual,
+    SubspaceResidual,
+    levenberg_marquardt,
+    lm_config,
+)
 from torchcap.timing import LapClock
 
 STATUS_NAMES = ("refined", "no_detection", "no_silhouette", "outside", "few_matches", "diverged")
@@ -336,7 +347,9 @@ class _Solver:
         stab_w = math.sqrt(cfg.w_stab / NUM_JOINTS / r)
         stab, stab_jac = stab_residual(sk, inv, stab_w, depth=cfg.stab_depth)
         rows = torch.arange(r * NUM_PARAMS).reshape(r, NUM_PARAMS)
-        linear = dct_penalty(r, self.pcfg.dct_k, cfg.wd, NUM_PARAMS)
+        linear: list[SubspaceResidual | SparseLinearResidual] = [
+            *dct_penalty(r, self.pcfg.dct_k, cfg.wd, NUM_PARAMS),
+            *accel_penalty(r, cfg.w_accel, NUM_PARAMS)]
         cost_batch = torch.zeros(g * r, dtype=torch.float64)
         counts = torch.zeros(g * r, dtype=torch.int64)
         args: tuple[torch.Tensor, ...] = ()
