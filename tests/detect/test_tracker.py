@@ -14,6 +14,15 @@ def _det(spec: Path) -> JointDetector:
     return JointDetector.from_spec(spec, log=lambda _m: None)
 
 
+def _hist(bgr: tuple[int, int, int]) -> np.ndarray:
+    """The torso histogram of a patch of one colour (BGR)."""
+    from torchcap.detect.identity import torso_histogram
+
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[:] = bgr
+    return torso_histogram(img, np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]]))
+
+
 def test_tracks_dots_and_marks_empty_frames(tiny_spec: Path, dot_video):
     path, centres = dot_video
     timer = StageTimer()
@@ -97,69 +106,48 @@ def test_upright_turn_stands_the_body_up(theta):
 
 
 def test_people_seen_not_to_be_the_subject_are_remembered(tiny_spec: Path):
-    from torchcap.detect.identity import Identity, torso_histogram
-
-    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
-
-    def hist(bgr):
-        img = np.zeros((40, 40, 3), np.uint8)
-        img[:] = bgr
-        return torso_histogram(img, quad)
+    from torchcap.detect.identity import Identity
 
     tracker = _det(tiny_spec).tracker()
-    tracker.identity = Identity(hist((0, 0, 200)), (0.0, 0.0), 10.0, 0)
-    orange = hist((0, 120, 220))  # passes the subject's (red) appearance check ...
+    tracker.identity = Identity(_hist((0, 0, 200)), (0.0, 0.0), 10.0, 0)
+    orange = _hist((0, 120, 220))  # passes the subject's (red) appearance check ...
     assert tracker.identity.looks_like(orange) and not tracker._someone_else(orange)
-    tracker._remember([hist((0, 125, 220)), None])  # ... until someone like it was rejected
-    assert tracker._someone_else(orange) and not tracker._someone_else(hist((0, 0, 200)))
-    tracker._remember([hist((k, 0, 0)) for k in range(20, 220, 20)])
+    tracker._remember([_hist((0, 125, 220)), None])  # ... until someone like it was rejected
+    assert tracker._someone_else(orange) and not tracker._someone_else(_hist((0, 0, 200)))
+    tracker._remember([_hist((k, 0, 0)) for k in range(20, 220, 20)])
     assert len(tracker._others) == 8  # the latest few
 
 
 def test_a_landmark_torso_like_the_track_and_the_subject_is_trusted(tiny_spec: Path):
     """The crossing check keeps a pose whose own torso matches both the track's model (as
     closely as a clean frame) and the identity, whatever the detection near it looks like."""
-    from torchcap.detect.identity import Identity, torso_histogram
-
-    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
-
-    def hist(bgr):
-        img = np.zeros((40, 40, 3), np.uint8)
-        img[:] = bgr
-        return torso_histogram(img, quad)
+    from torchcap.detect.identity import Identity
 
     tracker = _det(tiny_spec).tracker()
-    red = hist((0, 0, 200))
+    red = _hist((0, 0, 200))
     assert not tracker._landmarks_are_subject(red)  # no identity, no track model yet
     tracker.identity = Identity(red, (0.0, 0.0), 10.0, 0)
     assert not tracker._landmarks_are_subject(red)  # no track model yet
     tracker._track_model = red.copy()
     assert tracker._landmarks_are_subject(red)
-    assert tracker._landmarks_are_subject(hist((0, 30, 200)))
-    orange = hist((0, 120, 220))  # looks like the subject, but not as closely as a clean frame
+    assert tracker._landmarks_are_subject(_hist((0, 30, 200)))
+    orange = _hist((0, 120, 220))  # looks like the subject, but not as closely as a clean frame
     assert tracker.identity.looks_like(orange) and not tracker._landmarks_are_subject(orange)
-    assert not tracker._landmarks_are_subject(hist((200, 0, 0))) and \
+    assert not tracker._landmarks_are_subject(_hist((200, 0, 0))) and \
         not tracker._landmarks_are_subject(None)
 
 
 def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path):
     """The last ROI moved to the identity's prediction; the pose there counts only if its
     torso is clearly the subject's, and only within ``reacquire_after`` frames."""
-    from torchcap.detect.identity import Identity, torso_histogram
+    from torchcap.detect.identity import Identity
     from torchcap.detect.roi import Roi
     from torchcap.detect.tracker import FramePose
-
-    quad = np.array([[4.0, 4.0], [35.0, 4.0], [35.0, 35.0], [4.0, 35.0]])
-
-    def hist(bgr):
-        img = np.zeros((40, 40, 3), np.uint8)
-        img[:] = bgr
-        return torso_histogram(img, quad)
 
     tracker = _det(tiny_spec).tracker()
     frame = np.zeros((120, 160, 3), np.uint8)
     assert tracker._at_prediction(frame, 5) is None  # no identity
-    red, seen = hist((0, 0, 200)), []
+    red, seen = _hist((0, 0, 200)), []
     tracker.identity = Identity(red, (100.0, 50.0), 40.0, 0)
     tracker._track_model = red.copy()
     assert tracker._at_prediction(frame, 5) is None  # no ROI seen yet
@@ -173,7 +161,7 @@ def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path)
     tracker._hist = lambda f, det=None, pose=None: colours["torso"]  # type: ignore[method-assign]
     assert tracker._at_prediction(frame, 5) is pose
     assert seen[-1] == Roi(100.0, 50.0, 40.0, 0.3, 1.0)  # the last size and turn, moved
-    colours["torso"] = hist((200, 0, 0))  # someone else's torso there
+    colours["torso"] = _hist((200, 0, 0))  # someone else's torso there
     assert tracker._at_prediction(frame, 5) is None
     colours["torso"] = red
     later = tracker.identity.options.reacquire_after
