@@ -145,12 +145,12 @@ def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path)
     from torchcap.detect.tracker import FramePose
 
     tracker = _det(tiny_spec).tracker()
-    frame = np.zeros((120, 160, 3), np.uint8)
-    assert tracker._at_prediction(frame, 5) is None  # no identity
+    frame, here = np.zeros((120, 160, 3), np.uint8), np.array([100.0, 50.0])
+    assert tracker._at_prediction(frame, 5, here) is None  # no identity
     red, seen = _hist((0, 0, 200)), []
     tracker.identity = Identity(red, (100.0, 50.0), 40.0, 0)
     tracker._track_model = red.copy()
-    assert tracker._at_prediction(frame, 5) is None  # no ROI seen yet
+    assert tracker._at_prediction(frame, 5, here) is None  # no ROI seen yet
     tracker._last_roi = Roi(10.0, 10.0, 40.0, 0.3, 1.0)
     n = 4
     pose = FramePose(valid=True, score=0.9, points=np.zeros((n, 2)), z=None,
@@ -159,12 +159,12 @@ def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path)
     colours = {"torso": red}
     tracker._landmarks = lambda f, roi, detected: seen.append(roi) or pose  # type: ignore[method-assign]
     tracker._hist = lambda f, det=None, pose=None: colours["torso"]  # type: ignore[method-assign]
-    assert tracker._at_prediction(frame, 5) is pose
+    assert tracker._at_prediction(frame, 5, here) is pose
     assert seen[-1] == Roi(100.0, 50.0, 40.0, 0.3, 1.0)  # the last size and turn, moved
     colours["torso"] = _hist((200, 0, 0))  # someone else's torso there
-    assert tracker._at_prediction(frame, 5) is None
+    assert tracker._at_prediction(frame, 5, here) is None
     colours["torso"] = red
     later = tracker.identity.options.reacquire_after
-    assert tracker._at_prediction(frame, later) is None and len(seen) == 2  # gone too long
+    assert tracker._at_prediction(frame, later, here) is None and len(seen) == 2  # gone too long
     tracker._landmarks = lambda f, roi, detected: pose.invalidated()  # type: ignore[method-assign]
-    assert tracker._at_prediction(frame, 5) is None  # nobody the model accepts
+    assert tracker._at_prediction(frame, 5, here) is None  # nobody the model accepts

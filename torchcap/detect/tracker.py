@@ -375,7 +375,7 @@ class PoseTracker:
                 here = ident.predict(i)
                 covered = any(d.contains(here) for d in people)
                 if covered:
-                    guess = self._at_prediction(frame, i)
+                    guess = self._at_prediction(frame, i, here)
                     if guess is not None:
                         self._crossing = True
                         return guess
@@ -393,8 +393,10 @@ class PoseTracker:
         self._fresh = hist
         return pose
 
-    def _at_prediction(self, frame: np.ndarray, i: int) -> FramePose | None:
-        """The subject's landmarks in the ROI where the identity predicts them, or ``None``.
+    def _at_prediction(self, frame: np.ndarray, i: int, here: np.ndarray) -> FramePose | None:
+        """The subject's landmarks in the last ROI moved to ``here``, or ``None``.
+
+        ``here`` is the identity's prediction for frame ``i``.
 
         While somebody covers the predicted place and the subject has been gone for fewer
         than ``reacquire_after`` frames, their detection may be missing or merged with the
@@ -405,7 +407,6 @@ class PoseTracker:
         ident, last = self.identity, self._last_roi
         if ident is None or last is None or ident.unseen(i) >= ident.options.reacquire_after:
             return None
-        here = ident.predict(i)
         guess = self._landmarks(frame, last._replace(cx=float(here[0]), cy=float(here[1])), True)
         if not guess.valid or not self._landmarks_are_subject(self._hist(frame, pose=guess)):
             return None
@@ -524,11 +525,19 @@ class PoseTracker:
         They must match both the track's model (as closely as a clean frame,
         :data:`CLEAN_APPEARANCE`) and the subject's identity.
         """
-        track, ident = self._track_model, self.identity
-        if torso is None or track is None or ident is None:
+        ident = self.identity
+        if torso is None or ident is None:
             return False
-        return appearance_distance(track, torso) <= \
-            CLEAN_APPEARANCE * ident.options.max_appearance and ident.looks_like(torso)
+        return self._like_clean_track(torso) and ident.looks_like(torso)
+
+    def _like_clean_track(self, torso: np.ndarray) -> bool:
+        """Whether a torso lies as near the track's model as a clean frame does.
+
+        Within :data:`CLEAN_APPEARANCE` of the appearance check; never without a model.
+        """
+        return self._track_model is not None and \
+            appearance_distance(self._track_model, torso) <= \
+            CLEAN_APPEARANCE * self.options.identity.max_appearance
 
     def _learn_track(self, torso: np.ndarray | None) -> None:
         """Move the track's landmark-torso model towards a clean frame's.
@@ -541,8 +550,7 @@ class PoseTracker:
         if self._track_model is None:
             self._track_model = torso.copy()
             return
-        if appearance_distance(self._track_model, torso) > \
-                CLEAN_APPEARANCE * self.options.identity.max_appearance:
+        if not self._like_clean_track(torso):
             return
         a = self.options.identity.appearance_rate
         m = (1.0 - a) * self._track_model + a * torso
