@@ -11,6 +11,7 @@ from torchcap.refine.energy import (
     con_residual,
     dense_bags,
     skinning_table,
+    skinning_table_jacobian,
     stab_residual,
 )
 from torchcap.rig.skeleton import Skeleton
@@ -65,6 +66,23 @@ def test_con_gradcheck_and_chain_rule_jacobian() -> None:
     jac = con_jacobian(sk, inv_rest, cam, inv)
     assert jac is not None
     torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+
+
+def test_skinning_table_jacobian_equals_forward_mode_autograd() -> None:
+    t, sk, _, y, _, _ = _setup(2, 3)
+    inv_rest = t.skinning.inv_rest_transforms
+    y = y.clone()
+    y[0, 0, 3:6] = 0.0  # the root's axis-angle at the identity
+
+    def table(s: torch.Tensor) -> torch.Tensor:
+        return skinning_table(sk.forward_kinematics(s, check=False).transforms,
+                              inv_rest).flatten(-2)
+
+    tab, auto = block_jacobian(table, y, "forward")
+    ours_tab, ours = skinning_table_jacobian(sk, y, inv_rest)
+    assert ours.shape == (2, 3, 192, 33)
+    torch.testing.assert_close(ours_tab.flatten(-2), tab, rtol=0, atol=1e-12)
+    torch.testing.assert_close(ours, auto, rtol=1e-10, atol=1e-10)
 
 
 def test_distorted_camera_falls_back_to_autograd() -> None:

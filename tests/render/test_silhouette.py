@@ -5,8 +5,14 @@ import trimesh
 
 from torchcap import PARENTS, Camera, Template
 from torchcap.errors import ShapeError
+from torchcap.geometry.mesh import face_normals, face_normals_and_corners
 from torchcap.render import rasterize
-from torchcap.render.silhouette import boundary_vertices, contour_generator, skeleton_mask
+from torchcap.render.silhouette import (
+    boundary_vertices,
+    contour_generator,
+    front_facing,
+    skeleton_mask,
+)
 
 CAM = Camera.from_fov(128, 96, 50.0)
 
@@ -26,6 +32,28 @@ def test_contour_generator_of_a_sphere_is_its_limb():
     cos = (n * ray).sum(-1).abs()
     assert int(on.sum()) > 20
     assert float(cos[on].max()) < 0.15 and float(cos[~on].min()) < 0.5
+
+
+def test_front_facing_and_face_normals_agree_with_trimesh():
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    s.apply_translation([0.2, -0.1, 2.0])
+    v = torch.tensor(np.stack([s.vertices, s.vertices + [0.0, 0.0, 1.0]]), dtype=torch.float64)
+    f = torch.tensor(s.faces, dtype=torch.long)
+    normals, corners = face_normals_and_corners(v, f)
+    torch.testing.assert_close(normals, face_normals(v, f))
+    torch.testing.assert_close(corners, v[:, f[:, 0]])
+    unit = torch.nn.functional.normalize(normals, dim=-1)
+    torch.testing.assert_close(unit[0], torch.tensor(s.face_normals, dtype=torch.float64))
+    torch.testing.assert_close(normals.norm(dim=-1)[0] / 2,
+                               torch.tensor(s.area_faces, dtype=torch.float64))
+    # trimesh's normals against the ray to each face's centre
+    expect = (np.einsum("fi,fi->f", s.face_normals, s.triangles_center) < 0)
+    front = front_facing(v, f)
+    assert front.shape == (2, len(f))
+    assert front[0].numpy().tolist() == expect.tolist()
+    torch.testing.assert_close(front, front_facing(v, f, normals=normals), rtol=0, atol=0)
+    # the precomputed facing gives the same contour generator
+    torch.testing.assert_close(contour_generator(v, f, front=front), contour_generator(v, f))
 
 
 def test_sphere_boundary_on_the_mask_edge_with_outward_normals():

@@ -12,6 +12,8 @@ For ``x_k`` the world position of joint ``k`` (:func:`forward_kinematics`):
 
 One pass over the joints, no autograd: about ten times cheaper than
 forward-mode differentiation of the FK for the pose stage's per-frame blocks.
+:func:`joint_twists` gives the same derivatives for the joints' whole frames
+(rotations too), as one world twist per parameter.
 """
 
 from __future__ import annotations
@@ -107,3 +109,68 @@ def joints_jacobian(
     # (..., D, J, 3) -> (..., J, 3, D)
     jac[..., NUM_ROOT_PARAMS:] = (cross * mask).permute(*range(len(lead)), -2, -1, -3)
     return x, jac
+
+
+def joint_twists(
+    params: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents: Sequence[int],
+    dof_axes: torch.Tensor,
+    dof_joint: Sequence[int],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """World transforms and, per pose parameter, the world twist it moves them by.
+
+    Each parameter ``p`` moves every joint frame it affects by one infinitesimal
+    rigid motion of the world, ``dT_k / dp = [[ [w_p]x, v_p ], [0, 0]] T_k``:
+
+    * root translation: ``w = 0``, ``v = e_p``;
+    * root axis-angle: ``w`` the column of ``J_l(a)``, ``v = -w x t`` (a turn about
+      the root);
+    * hinge ``d`` of joint ``j``: ``w = w_d`` its world axis, ``v = -w_d x x_j``,
+      for joint ``j`` itself (its frame turns) and every joint below it.
+
+    The same twist moves anything rigidly attached to those frames, such as
+    the skinning matrices ``T_k M_k``: ``d(T_k M_k) = Xi_p T_k M_k``.
+
+    Args:
+        params: ``(..., 6 + D)`` pose parameters.
+        rest_joints: ``(J, 3)``.
+        parents: Parent per joint (``-1`` for the root).
+        dof_axes: ``(D, 3)`` hinge axes.
+        dof_joint: Joint of each hinge.
+
+    Returns:
+        ``(transforms (..., J, 4, 4), w (..., 6 + D, 3), v (..., 6 + D, 3),
+        moves (6 + D, J) bool)``: ``moves[p, k]`` when parameter ``p`` moves joint ``k``'s frame.
+    """
+    fk = forward_kinematics(params, rest_joints, parents, dof_axes, dof_joint, check=False)
+    x = fk.joints
+    rot = fk.transforms[..., :3, :3]
+    num_j = x.shape[-2]
+    num_p = params.shape[-1]
+    lead = params.shape[:-1]
+    eye = torch.eye(3, dtype=x.dtype, device=x.device)
+    root_w = so3_left_jacobian(params[..., 3:6]).transpose(-1, -2)  # rows: the columns of J_l
+    angles = params[..., NUM_ROOT_PARAMS:]
+    axes = dof_axes.to(x)
+    hinge = axis_rotation_matrix(axes, angles)  # (..., D, 3, 3)
+    prefix: dict[int, torch.Tensor] = {}
+    cols = []
+    for d, j in enumerate(dof_joint):
+        p = parents[j]
+        base = rot[..., p, :, :] if p >= 0 else axis_angle_to_matrix(params[..., 3:6])
+        before = prefix.get(j)
+        frame = base if before is None else base @ before
+        cols.append(frame @ axes[d])
+        prefix[j] = hinge[..., d, :, :] if before is None else before @ hinge[..., d, :, :]
+    jidx = torch.tensor(list(dof_joint), device=x.device, dtype=torch.long)
+    hinge_w = torch.stack(cols, -2) if cols else x.new_zeros(*lead, 0, 3)  # (..., D, 3)
+    w = torch.cat([x.new_zeros(*lead, 3, 3), root_w, hinge_w], -2)  # (..., P, 3)
+    origin = torch.cat([x[..., :1, :].expand(*lead, 6, 3), x[..., jidx, :]], -2)
+    v = -torch.linalg.cross(w, origin, dim=-1)
+    v[..., 0:3, :] = eye
+    below = descendants(parents).to(x.device)
+    own = below | torch.eye(num_j, dtype=torch.bool, device=x.device)
+    moves = torch.cat([torch.ones(6, num_j, dtype=torch.bool, device=x.device), own[jidx]], 0)
+    assert moves.shape[0] == num_p
+    return fk.transforms, w, v, moves

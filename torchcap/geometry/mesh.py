@@ -30,11 +30,22 @@ def face_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     Returns:
         Normals, shape ``(..., F, 3)``.
     """
+    return face_normals_and_corners(vertices, faces)[0]
+
+
+def face_normals_and_corners(vertices: torch.Tensor, faces: torch.Tensor
+                             ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`face_normals` and each face's first corner, ``(..., F, 3)`` each.
+
+    The corners are gathered once (``index_select`` over the vertex dimension,
+    faster than three advanced-indexing gathers on large batches), so a caller
+    that needs a point of each face's plane (a facing test) does not gather again.
+    """
     check_last_dims(vertices, (3,), "vertices")
-    a = vertices[..., faces[:, 0], :]
-    b = vertices[..., faces[:, 1], :]
-    c = vertices[..., faces[:, 2], :]
-    return torch.linalg.cross(b - a, c - a)
+    corners = vertices.index_select(-2, faces.reshape(-1)).reshape(
+        *vertices.shape[:-2], faces.shape[0], 3, 3)
+    a = corners[..., 0, :]
+    return torch.linalg.cross(corners[..., 1, :] - a, corners[..., 2, :] - a), a
 
 
 def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:

@@ -26,11 +26,10 @@ from collections.abc import Callable
 import torch
 
 from torchcap.camera.camera import Camera
-from torchcap.functional.kinematics_jacobian import joints_jacobian
+from torchcap.functional.kinematics_jacobian import joint_twists, joints_jacobian
 from torchcap.rig.joints import NUM_JOINTS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
-from torchcap.solve.jacobians import block_jacobian
 
 
 def dense_bags(template: Template, dtype: torch.dtype = torch.float64) -> torch.Tensor:
@@ -49,6 +48,32 @@ def skinning_table(transforms: torch.Tensor, inv_rest: torch.Tensor) -> torch.Te
     """``(..., 16, 4, 4)`` posed transforms to the ``(..., 64, 3)`` table of :func:`dense_bags`."""
     a = (transforms @ inv_rest.to(transforms))[..., :3, :]  # (..., 16, 3, 4)
     return a.transpose(-1, -2).reshape(*a.shape[:-3], 4 * NUM_JOINTS, 3)
+
+
+def skinning_table_jacobian(skeleton: Skeleton, params: torch.Tensor, inv_rest: torch.Tensor
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The :func:`skinning_table` at ``params (..., 33)`` and its Jacobian, in closed form.
+
+    Parameter ``p`` moves joint ``k``'s skinning matrix ``A_k = (T_k M_k)[:3]`` by its
+    world twist (:func:`~torchcap.functional.kinematics_jacobian.joint_twists`):
+    ``dA_k / dp = [w_p]x A_k + v_p e_4^T`` where it moves the joint, else 0.
+
+    Returns:
+        ``(table (..., 64, 3), jacobian (..., 192, 33))``, the table's rows flattened
+        as ``table.flatten(-2)``.
+    """
+    transforms, w, v, moves = joint_twists(params, skeleton.rest_joints.to(params),
+                                           skeleton._parents, skeleton.dof_axes,
+                                           skeleton._dof_joint)
+    table = skinning_table(transforms, inv_rest)  # (..., 64, 3)
+    lead = params.shape[:-1]
+    cols = table.reshape(*lead, NUM_JOINTS, 4, 1, 3)  # column c of A_k
+    num_p = params.shape[-1]
+    d = torch.linalg.cross(w[..., None, None, :, :].expand(*lead, NUM_JOINTS, 4, num_p, 3),
+                           cols.expand(*lead, NUM_JOINTS, 4, num_p, 3), dim=-1)
+    d[..., 3, :, :] += v[..., None, :, :]  # the translation column
+    d = d * moves.T.to(d.dtype)[:, None, :, None]  # (..., 16, 4, P, 3)
+    return table, d.transpose(-1, -2).reshape(*lead, 4 * NUM_JOINTS * 3, num_p)
 
 
 def con_residual(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
@@ -82,12 +107,11 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
                  ) -> Callable[..., torch.Tensor] | None:
     """The Jacobian ``(B, R, M, 33)`` of :func:`con_residual`, by the chain rule through LBS.
 
-    Autograd (forward mode) differentiates the ``(64, 3)`` skinning table of each
-    frame, the one part that depends non-linearly on the pose; each vertex is
-    linear in that table (``bags @ A``), and the pinhole projection and the
-    point-to-line distance are differentiated in closed form. This costs one
-    forward-mode pass over the 16 joints per frame instead of one over every
-    matched vertex. ``None`` for a camera with lens distortion (autograd then
+    The ``(64, 3)`` skinning table of each frame, the one part that depends
+    non-linearly on the pose, is differentiated in closed form
+    (:func:`skinning_table_jacobian`); each vertex is linear in that table
+    (``bags @ A``), and the pinhole projection and the point-to-line distance are
+    differentiated in closed form too. ``None`` for a camera with lens distortion (autograd then
     differentiates :func:`con_residual` whole).
     """
     if camera.has_distortion:
@@ -95,16 +119,12 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
     k = camera.K.double()
     fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
 
-    def table(s: torch.Tensor) -> torch.Tensor:
-        transforms = skeleton.forward_kinematics(s, check=False).transforms
-        return skinning_table(transforms, inv_rest).flatten(-2)  # (B, R, 192)
-
     def jac(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
             weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         inv = inv_scale.to(y)
-        tab, dtab = block_jacobian(table, y * inv, "forward")  # (B, R, 192), (B, R, 192, 33)
+        tab, dtab = skinning_table_jacobian(skeleton, y * inv, inv_rest)
         b, r = dtab.shape[:2]
-        verts = bags @ tab.reshape(b, r, 4 * NUM_JOINTS, 3)  # (B, R, M, 3)
+        verts = bags @ tab  # (B, R, M, 3)
         x, yy, z = verts.unbind(-1)
         # d e / d v = (fx n_u / z, fy n_v / z, -(fx n_u x + fy n_v y) / z^2), times the weight
         iz = weight / z
@@ -159,4 +179,5 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     return fn, jac
 
 
-__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table", "stab_residual"]
+__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table",
+           "skinning_table_jacobian", "stab_residual"]

@@ -35,7 +35,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
-from torchcap.geometry.mesh import face_normals
+from torchcap.geometry.mesh import face_normals_and_corners
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
 from torchcap.render.silhouette import contour_generator, edge_face_pairs, projection_normals
 
@@ -202,8 +202,9 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     v = vertices.detach()
     b, nv = v.shape[:2]
     faces = mesh.faces
-    fn = face_normals(v, faces)  # (B, F, 3), for the outline's normals too
-    gen = contour_generator(v, faces, pairs=(mesh.edges, mesh.edge_faces), normals=fn)
+    fn, corner = face_normals_and_corners(v, faces)  # (B, F, 3), for the outline's normals too
+    gen = contour_generator(v, faces, pairs=(mesh.edges, mesh.edge_faces),
+                            front=(fn * corner).sum(-1) < 0)
 
     small = scaled_camera(camera, float(scale))
     # the front faces of a closed mesh cover its whole projection, and are the visible ones

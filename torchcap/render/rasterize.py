@@ -167,9 +167,9 @@ def coverage_depth(
     dev = vertices_cam.device
     depth = torch.full((b * h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
     if b and faces.shape[0]:
-        tri = vertices_cam.detach().to(_INTERNAL_DTYPE)[:, faces].reshape(-1, 3, 3)
-        u, v, z, ids, _ = _projected(tri, camera, float(near), cull_backfaces)
-        pix, frag_z, frag_tri, _ = _scan(u, v, z, h, w, max_candidates)
+        tri = vertices_cam.detach().to(_INTERNAL_DTYPE).index_select(1, faces.reshape(-1))
+        u, v, z, ids, _ = _projected(tri.reshape(-1, 3, 3), camera, float(near), cull_backfaces)
+        pix, frag_z, frag_tri, _ = _scan(u, v, z, h, w, max_candidates, bary=False)
         image = torch.div(ids.index_select(0, frag_tri), faces.shape[0], rounding_mode="floor")
         depth.scatter_reduce_(0, image * (h * w) + pix, frag_z, reduce="amin")
     depth = depth.view(b, h, w)
@@ -341,11 +341,12 @@ def _scan(
     h: int,
     w: int,
     max_candidates: int,
+    bary: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Covered pixels of projected triangles ``(T, 3)``.
 
     Returns, per fragment: flat pixel index, depth, triangle index (into ``T``)
-    and perspective-correct barycentrics ``(M, 3)``.
+    and perspective-correct barycentrics ``(M, 3)`` (``(0, 3)`` when not ``bary``).
     """
     dev = u.device
     empty = (torch.empty(0, dtype=torch.long, device=dev),
@@ -412,12 +413,14 @@ def _scan(
         q2 = w2.mul_(inv_z[2].index_select(0, f_hit))
         depth = (q0 + q1 + q2).reciprocal_()
         out_z.append(depth)
-        out_bary.append(torch.stack([q0, q1, q2], -1).mul_(depth[:, None]))
+        if bary:
+            out_bary.append(torch.stack([q0, q1, q2], -1).mul_(depth[:, None]))
         out_pix.append(base.index_select(0, f_hit) + row.index_select(0, hit) * w
                        + col.index_select(0, hit))
         out_face.append(sel.index_select(0, f_hit))
         start = end
-    return torch.cat(out_pix), torch.cat(out_z), torch.cat(out_face), torch.cat(out_bary)
+    return (torch.cat(out_pix), torch.cat(out_z), torch.cat(out_face),
+            torch.cat(out_bary) if bary else empty[3])
 
 
 def _ray_triangle(

@@ -22,7 +22,7 @@ import torch
 from torchcap._checks import check_last_dims
 from torchcap.camera import Camera
 from torchcap.errors import ShapeError
-from torchcap.geometry.mesh import face_normals, vertex_normals
+from torchcap.geometry.mesh import face_normals_and_corners, vertex_normals
 from torchcap.render.rasterize import Fragments, rasterize
 from torchcap.rig.joints import PARENTS
 
@@ -75,9 +75,26 @@ def edge_face_pairs(faces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return edges[1:][same], torch.stack([owner[:-1][same], owner[1:][same]], -1)
 
 
+def front_facing(vertices: torch.Tensor, faces: torch.Tensor, *,
+                 normals: torch.Tensor | None = None) -> torch.Tensor:
+    """Faces whose normal points back at the camera centre, ``(..., F)`` bool.
+
+    Args:
+        vertices: Camera-frame vertices, ``(..., V, 3)``.
+        faces: ``(F, 3)``, counter-clockwise from outside.
+        normals: Their :func:`~torchcap.geometry.mesh.face_normals`, when computed already.
+    """
+    if normals is None:
+        normals, corner = face_normals_and_corners(vertices, faces)
+    else:
+        corner = vertices.index_select(-2, faces[:, 0])
+    return (normals * corner).sum(-1) < 0  # any point of the face's plane
+
+
 def contour_generator(vertices: torch.Tensor, faces: torch.Tensor, *,
                       pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
-                      normals: torch.Tensor | None = None) -> torch.Tensor:
+                      normals: torch.Tensor | None = None,
+                      front: torch.Tensor | None = None) -> torch.Tensor:
     """Vertices on mesh edges between a front-facing and a back-facing face.
 
     Facing is seen from the camera centre (the origin of the camera frame): a
@@ -89,14 +106,16 @@ def contour_generator(vertices: torch.Tensor, faces: torch.Tensor, *,
         pairs: :func:`edge_face_pairs` of ``faces``, when computed already.
         normals: :func:`~torchcap.geometry.mesh.face_normals` of ``vertices``,
             ``(..., F, 3)``, when computed already.
+        front: Which faces are front-facing, ``(..., F)`` bool, when computed
+            already (:func:`front_facing`); ``normals`` is then not used.
 
     Returns:
         Boolean mask over vertices, shape ``(..., V)``.
     """
     check_last_dims(vertices, (3,), "vertices")
     edges, owners = pairs if pairs is not None else edge_face_pairs(faces)
-    fn = normals if normals is not None else face_normals(vertices, faces)
-    front = (fn * vertices[..., faces[:, 0], :]).sum(-1) < 0  # any point of the face's plane
+    if front is None:
+        front = front_facing(vertices, faces, normals=normals)
     flip = front[..., owners[:, 0]] != front[..., owners[:, 1]]  # (..., E)
     lead = flip.shape[:-1]
     flat = flip.reshape(-1, flip.shape[-1])

@@ -530,6 +530,51 @@ class SparseLinearResidual(_Term):
         """No low-rank form: ``None``."""
         return None
 
+    def band_width(self, block_size: int) -> int:
+        """Blocks of ``block_size`` variables spanned by one row, minus one: ``J^T J``'s band.
+
+        Block ``(i, j)`` of ``J^T J`` is zero for ``|i - j|`` above it (``2`` for the
+        second differences of per-frame variables).
+        """
+        d = block_size
+        (row, col) = self.matrix.indices()
+        if row.numel() == 0:
+            return 0
+        part = col // d
+        m = int(self.matrix.shape[0])
+        hi = torch.full((m,), -1, dtype=part.dtype).scatter_reduce(0, row, part, "amax")
+        lo = torch.full((m,), part.max().item() + 1, dtype=part.dtype).scatter_reduce(
+            0, row, part, "amin")
+        used = hi >= 0
+        return int((hi - lo)[used].max()) if bool(used.any()) else 0
+
+    def gram_band(self, like: torch.Tensor, block_size: int) -> torch.Tensor:
+        """``J^T J`` as its lower block band ``(P, w + 1, d, d)``, ``w`` = :meth:`band_width`.
+
+        Entry ``[i, o]`` is the block ``(i, i - o)`` (the layout of
+        :mod:`torchcap.solve.linear.banded`); formed from the pairs of entries of each
+        row of ``A``, never densely.
+        """
+        d, n = block_size, self.num_variables
+        p, w = n // d, self.band_width(block_size)
+        row, col, val = self._entries(like)
+        out = like.new_zeros(p * (w + 1) * d * d)
+        if row.numel():
+            m = int(self.matrix.shape[0])
+            counts = torch.bincount(row, minlength=m)
+            start = torch.cumsum(counts, 0) - counts
+            slot = torch.arange(row.numel(), device=row.device) - start[row]  # rows are sorted
+            k = int(counts.max())
+            cols = torch.full((m, k), -1, dtype=col.dtype, device=col.device)
+            vals = like.new_zeros(m, k)
+            cols[row, slot], vals[row, slot] = col, val
+            ci, cj = cols[:, :, None].expand(m, k, k), cols[:, None, :].expand(m, k, k)
+            bi, bj = ci.div(d, rounding_mode="floor"), cj.div(d, rounding_mode="floor")
+            keep = (ci >= 0) & (cj >= 0) & (bi >= bj)
+            flat = (((bi * (w + 1) + (bi - bj)) * d + ci % d) * d + cj % d)[keep]
+            out.index_add_(0, flat, (vals[:, :, None] * vals[:, None, :])[keep])
+        return (self.sqrt_weight**2) * out.reshape(p, w + 1, d, d)
+
 
 LinearTerm = LinearResidual | SubspaceResidual | SparseLinearResidual
 

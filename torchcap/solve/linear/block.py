@@ -27,13 +27,17 @@ than the dense ``(r x N) (N x r)`` product (:class:`_Separable`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from torchcap.errors import ConfigError
 from torchcap.solve.config import LMConfig
+from torchcap.solve.linear.banded import band_cholesky, band_solve, regroup_band
 from torchcap.solve.linear.base import LinearSolution, LinearSolver, factor_with_retry, masked_rhs
 from torchcap.solve.linear.cholesky import CholeskySolver
 from torchcap.solve.linearization import Evaluator, Linearization
+from torchcap.solve.problem import SparseLinearResidual
 
 
 class BlockSolver(LinearSolver):
@@ -62,18 +66,30 @@ class BlockSolver(LinearSolver):
                     f"blocks of size {d}; use 'cholesky' or 'pcg'"
                 )
         like = torch.empty(0, dtype=evaluator.dtype, device=evaluator.device)
-        structures = [term.gram_structure(like) for term in evaluator.linear]
         self._dense: CholeskySolver | None = None
-        if any(s is None for s in structures):
-            self._dense = CholeskySolver(evaluator, config)
-            return
-        self.identity = float(sum(s[0] for s in structures if s is not None))
-        us = [s[1] for s in structures if s is not None]
-        ss = [s[2] for s in structures if s is not None]
-        n = evaluator.n
-        self.u = torch.cat(us, dim=1) if us else like.new_zeros(n, 0)
-        self.s = torch.block_diag(*ss) if ss else like.new_zeros(0, 0)
-        self._separable = _Separable.detect(self.u, self.s, d)
+        n, p = evaluator.n, evaluator.n // d
+        low: list[tuple[float, torch.Tensor, torch.Tensor]] = []
+        banded: list[torch.Tensor] = []
+        for term in evaluator.linear:
+            structure = term.gram_structure(like)
+            if structure is not None:
+                low.append(structure)
+                continue
+            if not isinstance(term, SparseLinearResidual) or 2 * term.band_width(d) > p or n % d:
+                self._dense = CholeskySolver(evaluator, config)
+                return
+            banded.append(term.gram_band(like, d))
+        self.identity = float(sum(s[0] for s in low))
+        self.u = torch.cat([s[1] for s in low], dim=1) if low else like.new_zeros(n, 0)
+        self.s = torch.block_diag(*[s[2] for s in low]) if low else like.new_zeros(0, 0)
+        self.band: torch.Tensor | None = None  # the banded terms' J^T J, (P, w + 1, d, d)
+        if banded:
+            w = max(b.shape[1] for b in banded) - 1
+            self.band = like.new_zeros(p, w + 1, d, d)
+            for b in banded:
+                self.band[:, : b.shape[1]] += b
+        # the Woodbury correction needs A^-1 U: per block when A is block-diagonal
+        self._separable = None if self.band is not None else _Separable.detect(self.u, self.s, d)
 
     def solve(
         self,
@@ -90,6 +106,8 @@ class BlockSolver(LinearSolver):
         hb = lin.block_diagonal(d, include_linear=False)  # (B, P, d, d)
         fr = None if free is None else free.reshape(b, p, d)
         sc = scale.reshape(b, p, d)
+        if self.band is not None:
+            return self._solve_banded(lin, hb, fr, sc, damping, free)
         a_id = self.identity
 
         def factor(
@@ -110,24 +128,81 @@ class BlockSolver(LinearSolver):
         chol, used, ok = factor_with_retry(factor, damping)
         rhs = masked_rhs(lin, free).reshape(b, p, d, 1)
         z = torch.cholesky_solve(rhs, chol)[..., 0]  # A^-1 b, (B, P, d)
-        r = self.u.shape[1]
         if self._separable is not None:  # only ever found for r > 0
             z, ok_w = self._separable.correct(z, chol, fr)
             ok = ok & ok_w
-        elif r:
-            u = self.u.reshape(1, p, d, r)
-            if fr is not None:
-                u = torch.where(fr[..., None], u, torch.zeros((), dtype=u.dtype, device=u.device))
-            u = u.expand(b, p, d, r)
-            y = torch.cholesky_solve(u, chol)  # A^-1 U, (B, P, d, r)
-            uty = torch.einsum("bpdr,bpds->brs", u, y)
-            utz = torch.einsum("bpdr,bpd->br", u, z)
-            eye = torch.eye(r, dtype=uty.dtype, device=uty.device)
-            cap = eye + self.s @ uty
-            t, info = solve_each(cap, (utz @ self.s.T)[..., None])
-            ok = ok & (info == 0)
-            z = z - torch.einsum("bpdr,br->bpd", y, t[..., 0])
-        step = z.reshape(b, n)
+        elif self.u.shape[1]:
+            z, ok_w = self._woodbury(z, lambda rhs: torch.cholesky_solve(rhs, chol), fr)
+            ok = ok & ok_w
+        return self._finish(z, used, ok, free)
+
+    def _woodbury(self, z: torch.Tensor, solve: Callable[[torch.Tensor], torch.Tensor],
+                  fr: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``z - A^-1 U (I + S U^T A^-1 U)^-1 S U^T z``; ``solve(rhs)`` gives ``A^-1 rhs``."""
+        b, p, d = z.shape
+        r = self.u.shape[1]
+        u = self.u.reshape(1, p, d, r)
+        if fr is not None:
+            u = torch.where(fr[..., None], u, torch.zeros((), dtype=u.dtype, device=u.device))
+        u = u.expand(b, p, d, r)
+        y = solve(u)  # A^-1 U, (B, P, d, r)
+        uty = torch.einsum("bpdr,bpds->brs", u, y)
+        utz = torch.einsum("bpdr,bpd->br", u, z)
+        eye = torch.eye(r, dtype=uty.dtype, device=uty.device)
+        cap = eye + self.s @ uty
+        t, info = solve_each(cap, (utz @ self.s.T)[..., None])
+        return z - torch.einsum("bpdr,br->bpd", y, t[..., 0]), info == 0
+
+    def _solve_banded(self, lin: Linearization, hb: torch.Tensor, fr: torch.Tensor | None,
+                      sc: torch.Tensor, damping: torch.Tensor, free: torch.Tensor | None
+                      ) -> LinearSolution:
+        """The damped system when linear terms couple frames at most ``w`` apart (module doc)."""
+        const = self.band
+        assert const is not None
+        b, p, d = sc.shape
+        w = const.shape[1] - 1
+        group = max(w, 1)  # blocks of w frames: block-tridiagonal
+        q = -(-p // group)
+        a_id = self.identity
+
+        def factor(
+            lam: torch.Tensor, index: torch.Tensor | None
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+            h = hb if index is None else hb[index]
+            s = sc if index is None else sc[index]
+            f = fr if (fr is None or index is None) else fr[index]
+            diag = a_id + lam[:, None, None] * s
+            band = const.expand(h.shape[0], *const.shape)
+            band = torch.cat([(band[:, :, 0] + h)[:, :, None], band[:, :, 1:]], 2)
+            if f is not None:
+                zero = torch.zeros((), dtype=h.dtype, device=h.device)
+                cols = torch.stack([torch.roll(f, o, 1) for o in range(w + 1)], 2)
+                band = torch.where(f[:, :, None, :, None] & cols[..., None, :], band, zero)
+                diag = torch.where(f, diag, torch.ones_like(diag))
+            band[:, :, 0] += torch.diag_embed(diag)
+            chol, info = band_cholesky(regroup_band(band, group))
+            ok = (info == 0) & torch.isfinite(chol).flatten(1).all(-1)
+            return chol, ok
+
+        chol, used, ok = factor_with_retry(factor, damping)
+
+        def solve(rhs: torch.Tensor) -> torch.Tensor:
+            c = rhs.shape[-1]
+            if q * group > p:
+                rhs = torch.cat([rhs, rhs.new_zeros(b, q * group - p, d, c)], 1)
+            x = band_solve(chol, rhs.reshape(b, q, group, d, c).reshape(b, q, group * d, c))
+            return x.reshape(b, q * group, d, c)[:, :p]
+
+        z = solve(masked_rhs(lin, free).reshape(b, p, d, 1))[..., 0]
+        if self.u.shape[1]:
+            z, ok_w = self._woodbury(z, solve, fr)
+            ok = ok & ok_w
+        return self._finish(z, used, ok, free)
+
+    @staticmethod
+    def _finish(z: torch.Tensor, used: torch.Tensor, ok: torch.Tensor,
+                free: torch.Tensor | None) -> LinearSolution:
+        step = z.reshape(z.shape[0], -1)
         ok = ok & torch.isfinite(step).all(-1)
         step = torch.where(ok[:, None], step, torch.zeros_like(step))
         if free is not None:
