@@ -9,6 +9,7 @@ import torch
 
 from torchcap.errors import ShapeError
 from torchcap.refine import Contours, Outline, match_outline
+from torchcap.refine.match import ContourIndex
 
 
 def _outline(pixels: torch.Tensor, normals: torch.Tensor) -> Outline:
@@ -34,6 +35,35 @@ def test_kdtree_agrees_with_brute_force() -> None:
     assert bool(brute.matched.all()) and bool(tree.matched.all())
     torch.testing.assert_close(tree.targets, brute.targets)
     torch.testing.assert_close(tree.distance, brute.distance)
+
+
+def test_one_index_for_every_frame_and_round_never_mixes_frames() -> None:
+    # frame 0: a full contour; frame 1: 3 points only (fewer than the tree's 8
+    # candidates, the others would come from frame 0); frame 2: none at all
+    p, n = _circle(40, 30.0, b=3)
+    q, qn = _circle(300, 31.0, b=3, phase=0.003)  # no ties between two points
+    valid = torch.zeros(3, 300, dtype=torch.bool)
+    valid[0] = True
+    valid[1, [0, 100, 200]] = True
+    contours = Contours(q, qn, valid)
+    index = ContourIndex(contours)
+    brute = match_outline(_outline(p, n), contours, max_distance_px=100.0)
+    for _ in range(2):  # an ICP round each: the index is reused
+        tree = match_outline(_outline(p, n), contours, max_distance_px=100.0,
+                             method="kdtree", index=index)
+        torch.testing.assert_close(tree.targets[0], brute.targets[0])
+        assert bool(tree.matched[0].all()) and not bool(tree.matched[2].any())
+        on1 = tree.targets[1][tree.matched[1]]
+        allowed = q[1, valid[1]]
+        assert bool(((on1[:, None] - allowed[None]).abs().sum(-1) == 0).any(-1).all())
+        torch.testing.assert_close(tree.matched, brute.matched)
+    with pytest.raises(ShapeError, match="index has 3 frames"):
+        match_outline(_outline(p[:1], n[:1]), Contours(q[:1], qn[:1], valid[:1]),
+                      method="kdtree", index=index)
+    empty = ContourIndex(Contours(q, qn, torch.zeros(3, 300, dtype=torch.bool)))
+    m = match_outline(_outline(p, n), contours._replace(valid=torch.zeros_like(valid)),
+                      method="kdtree", index=empty)
+    assert not bool(m.matched.any())
 
 
 def test_normal_gate_skips_a_nearer_point_facing_away() -> None:

@@ -11,8 +11,8 @@ Two searches answer it. ``"brute"`` is exact: padded ``(B, M, C)`` distance
 tables, in chunks of frames that bound the table's size (an outline has a few
 hundred vertices and a contour a few thousand points). ``"kdtree"`` (the
 ``refine.matcher`` default) queries scipy's cKDTree over ``(u, v, a n_u, a n_v)``
-frame by frame and applies the angle gate to the :data:`KDTREE_NEIGHBOURS`
-nearest; it misses a match only when all of those fail the gate, and
+(all frames in one tree, :class:`ContourIndex`) and applies the angle gate to the
+:data:`KDTREE_NEIGHBOURS` nearest; it misses a match only when all of those fail the gate, and
 ``tools/bench_fit.py --part refine`` measures it at about half the brute
 force's time with the same accuracy.
 """
@@ -78,7 +78,7 @@ def height_limit(outline: Outline, fraction: float) -> torch.Tensor:
 def match_outline(outline: Outline, contours: Contours, *,
                   normal_angle_deg: float = DEFAULT_NORMAL_ANGLE_DEG,
                   max_distance_px: float | torch.Tensor = DEFAULT_MAX_DISTANCE_PX,
-                  method: str = "brute") -> Matches:
+                  method: str = "brute", index: ContourIndex | None = None) -> Matches:
     """Match every outline vertex to its silhouette point (module doc).
 
     Args:
@@ -91,6 +91,8 @@ def match_outline(outline: Outline, contours: Contours, *,
             over ``(u, v, a n)`` per frame, :data:`KDTREE_NEIGHBOURS`
             candidates, the angle gate applied to them; it can miss a match
             whose nearer points all fail the gate).
+        index: The ``kdtree`` method's :class:`ContourIndex` of ``contours``,
+            when built already (ICP rounds reuse it); built here when ``None``.
 
     Returns:
         :class:`Matches`.
@@ -125,7 +127,7 @@ def match_outline(outline: Outline, contours: Contours, *,
         raise ShapeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     cos_gate = math.cos(math.radians(float(normal_angle_deg))) - 1e-12
     if method == "kdtree":
-        targets, normals, dist = _kdtree(outline, contours, cos_gate)
+        targets, normals, dist = _kdtree(outline, contours, cos_gate, index)
     else:
         targets, normals, dist = _brute(outline, contours, cos_gate)
     matched = torch.isfinite(dist) & (dist <= limit)
@@ -157,38 +159,74 @@ def _brute(outline: Outline, contours: Contours, cos_gate: float
     return targets, normals, dist
 
 
-def _kdtree(outline: Outline, contours: Contours, cos_gate: float
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    from scipy.spatial import cKDTree
+class ContourIndex:
+    """A KD-tree over the contour points of all ``B`` frames at once, built once per clip piece.
 
+    The 5D points are ``(u, v, a n_u, a n_v, S f)`` with ``f`` the frame and ``S``
+    (:data:`FRAME_SPACING_PX`) far larger than any distance in an image, so a
+    query's nearest points are in its own frame; candidates from another frame
+    (a frame with fewer than :data:`KDTREE_NEIGHBOURS` points) are discarded.
+    The contours do not change between ICP rounds, so
+    :func:`match_outline` can reuse the index (``index=``); every round's
+    queries go to scipy in one call, on torch's threads.
+
+    Args:
+        contours: The frames' contours.
+    """
+
+    def __init__(self, contours: Contours) -> None:
+        from scipy.spatial import cKDTree
+
+        valid = contours.valid.numpy()
+        frame, slot = np.nonzero(valid)
+        self.num_frames = int(valid.shape[0])
+        self.points = contours.points.double().numpy()[frame, slot]  # (P, 2)
+        self.normals = contours.normals.double().numpy()[frame, slot]
+        self.frame = frame
+        self.tree = cKDTree(_keys(self.points, self.normals, frame)) if len(frame) else None
+
+
+FRAME_SPACING_PX = 1.0e6
+"""Offset between frames along the :class:`ContourIndex`'s fifth axis, pixels."""
+
+
+def _keys(points: np.ndarray, normals: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    return np.concatenate([points, KDTREE_NORMAL_PX * normals,
+                           FRAME_SPACING_PX * frame[:, None].astype(np.float64)], 1)
+
+
+def _kdtree(outline: Outline, contours: Contours, cos_gate: float,
+            index: ContourIndex | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     b, m = outline.pixels.shape[:2]
+    if index is None:
+        index = ContourIndex(contours)
+    elif index.num_frames != b:
+        raise ShapeError(f"index has {index.num_frames} frames but the outline has {b}")
     targets = np.zeros((b, m, 2))
     normals = np.zeros((b, m, 2))
     dist = np.full((b, m), math.inf)
-    a = KDTREE_NORMAL_PX
-    for f in range(b):
-        cv = contours.valid[f].numpy()
-        ov = outline.valid[f].numpy()
-        if not cv.any() or not ov.any():
-            continue
-        q, qn = contours.points[f].numpy()[cv], contours.normals[f].numpy()[cv]
-        p, pn = outline.pixels[f].double().numpy()[ov], outline.normals[f].double().numpy()[ov]
-        tree = cKDTree(np.concatenate([q, a * qn], 1))
-        k = min(KDTREE_NEIGHBOURS, len(q))
-        _, at = tree.query(np.concatenate([p, a * pn], 1), k=k)
+    ov = outline.valid.numpy()
+    frame, slot = np.nonzero(ov)
+    if index.tree is not None and len(frame):
+        p = outline.pixels.double().numpy()[frame, slot]
+        pn = outline.normals.double().numpy()[frame, slot]
+        k = min(KDTREE_NEIGHBOURS, len(index.frame))
+        # as many threads as torch may use here (the stage's budget, torchcap.threads)
+        _, at = index.tree.query(_keys(p, pn, frame), k=k, workers=torch.get_num_threads())
         at = at.reshape(len(p), k)
-        d = np.linalg.norm(q[at] - p[:, None], axis=-1)
-        ok = (qn[at] * pn[:, None]).sum(-1) >= cos_gate
+        q, qn = index.points[at], index.normals[at]  # (N, k, 2)
+        d = np.linalg.norm(q - p[:, None], axis=-1)
+        ok = ((qn * pn[:, None]).sum(-1) >= cos_gate) & (index.frame[at] == frame[:, None])
         d = np.where(ok, d, math.inf)
         pick = d.argmin(1)
-        rows = np.flatnonzero(ov)
-        chosen = at[np.arange(len(p)), pick]
-        targets[f, rows], normals[f, rows] = q[chosen], qn[chosen]
-        dist[f, rows] = d[np.arange(len(p)), pick]
+        rows = np.arange(len(p))
+        targets[frame, slot] = q[rows, pick]
+        normals[frame, slot] = qn[rows, pick]
+        dist[frame, slot] = d[rows, pick]
     dt = outline.pixels.dtype
     return (torch.from_numpy(targets).to(dt), torch.from_numpy(normals).to(dt),
             torch.from_numpy(dist).to(dt))
 
 
-__all__ = ["DEFAULT_MAX_DISTANCE_PX", "DEFAULT_NORMAL_ANGLE_DEG", "METHODS", "Matches",
-           "height_limit", "match_outline"]
+__all__ = ["DEFAULT_MAX_DISTANCE_PX", "DEFAULT_NORMAL_ANGLE_DEG", "FRAME_SPACING_PX", "METHODS",
+           "ContourIndex", "Matches", "height_limit", "match_outline"]

@@ -48,7 +48,7 @@ from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.refine.contour import Contours, clip_inputs, silhouette_contours
 from torchcap.refine.energy import con_jacobian, con_residual, dense_bags, stab_residual
-from torchcap.refine.match import Matches, height_limit, match_outline
+from torchcap.refine.match import ContourIndex, Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, model_outline, outline_mesh
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
 from torchcap.rig.skeleton import Skeleton
@@ -317,10 +317,11 @@ class _Solver:
         timer.lap("outline")
         return out
 
-    def _match(self, outline: Outline, contours: Contours, timer: LapClock) -> Matches:
+    def _match(self, outline: Outline, contours: Contours, index: ContourIndex | None,
+               timer: LapClock) -> Matches:
         m = match_outline(outline, contours, normal_angle_deg=self.cfg.normal_angle_deg,
                           max_distance_px=height_limit(outline, self.cfg.max_distance),
-                          method=self.cfg.matcher)
+                          method=self.cfg.matcher, index=index)
         timer.lap("match")
         return m
 
@@ -354,9 +355,12 @@ class _Solver:
         counts = torch.zeros(g * r, dtype=torch.int64)
         args: tuple[torch.Tensor, ...] = ()
         matches: Matches | None = None
+        index: ContourIndex | None = None
         for round_ in range(cfg.icp_iterations):
             outline = self._outline(x, timer)
-            matches = self._match(outline, contours, timer)
+            if index is None and cfg.matcher == "kdtree":
+                index = ContourIndex(contours)  # the contours stay: one tree for every round
+            matches = self._match(outline, contours, index, timer)
             counts = matches.counts
             s = status.clone()
             s = torch.where((s == STATUS_REFINED) & ~outline.covered, STATUS_OUTSIDE, s)
