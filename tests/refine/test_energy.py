@@ -80,9 +80,10 @@ def test_skinning_table_jacobian_equals_forward_mode_autograd() -> None:
 
     tab, auto = block_jacobian(table, y, "forward")
     ours_tab, ours = skinning_table_jacobian(sk, y, inv_rest)
-    assert ours.shape == (2, 3, 192, 33)
+    assert ours.shape == (2, 3, 64, 33, 3)
     torch.testing.assert_close(ours_tab.flatten(-2), tab, rtol=0, atol=1e-12)
-    torch.testing.assert_close(ours, auto, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(ours.transpose(-1, -2).flatten(-3, -2), auto, rtol=1e-10,
+                               atol=1e-10)
 
 
 def test_distorted_camera_falls_back_to_autograd() -> None:

@@ -27,6 +27,7 @@ import torch
 
 from torchcap.camera.camera import Camera
 from torchcap.functional.kinematics_jacobian import joint_twists, joints_jacobian
+from torchcap.geometry.rotations import skew
 from torchcap.rig.joints import NUM_JOINTS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
@@ -56,24 +57,24 @@ def skinning_table_jacobian(skeleton: Skeleton, params: torch.Tensor, inv_rest: 
 
     Parameter ``p`` moves joint ``k``'s skinning matrix ``A_k = (T_k M_k)[:3]`` by its
     world twist (:func:`~torchcap.functional.kinematics_jacobian.joint_twists`):
-    ``dA_k / dp = [w_p]x A_k + v_p e_4^T`` where it moves the joint, else 0.
+    ``dA_k / dp = [w_p]x A_k + v_p e_4^T`` where it moves the joint, else 0. The
+    cross products of all 33 parameters are one product with the stacked
+    ``[w_p]x^T`` (``(64, 3) @ (3, 99)`` per frame).
 
     Returns:
-        ``(table (..., 64, 3), jacobian (..., 192, 33))``, the table's rows flattened
-        as ``table.flatten(-2)``.
+        ``(table (..., 64, 3), jacobian (..., 64, 33, 3))`` with
+        ``jacobian[..., q, p, :] = d table[..., q, :] / d params[..., p]``.
     """
     transforms, w, v, moves = joint_twists(params, skeleton.rest_joints.to(params),
                                            skeleton._parents, skeleton.dof_axes,
                                            skeleton._dof_joint)
-    table = skinning_table(transforms, inv_rest)  # (..., 64, 3)
-    lead = params.shape[:-1]
-    cols = table.reshape(*lead, NUM_JOINTS, 4, 1, 3)  # column c of A_k
-    num_p = params.shape[-1]
-    d = torch.linalg.cross(w[..., None, None, :, :].expand(*lead, NUM_JOINTS, 4, num_p, 3),
-                           cols.expand(*lead, NUM_JOINTS, 4, num_p, 3), dim=-1)
+    table = skinning_table(transforms, inv_rest)  # (..., 64, 3): row 4 k + c is column c of A_k
+    lead, num_p = params.shape[:-1], params.shape[-1]
+    stacked = skew(w).transpose(-1, -2).transpose(-3, -2).reshape(*lead, 3, num_p * 3)
+    d = (table @ stacked).reshape(*lead, NUM_JOINTS, 4, num_p, 3)
     d[..., 3, :, :] += v[..., None, :, :]  # the translation column
-    d = d * moves.T.to(d.dtype)[:, None, :, None]  # (..., 16, 4, P, 3)
-    return table, d.transpose(-1, -2).reshape(*lead, 4 * NUM_JOINTS * 3, num_p)
+    d = d * moves.T.to(d.dtype)[:, None, :, None]
+    return table, d.reshape(*lead, 4 * NUM_JOINTS, num_p, 3)
 
 
 def con_residual(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
@@ -107,12 +108,11 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
                  ) -> Callable[..., torch.Tensor] | None:
     """The Jacobian ``(B, R, M, 33)`` of :func:`con_residual`, by the chain rule through LBS.
 
-    The ``(64, 3)`` skinning table of each frame, the one part that depends
-    non-linearly on the pose, is differentiated in closed form
-    (:func:`skinning_table_jacobian`); each vertex is linear in that table
-    (``bags @ A``), and the pinhole projection and the point-to-line distance are
-    differentiated in closed form too. ``None`` for a camera with lens distortion (autograd then
-    differentiates :func:`con_residual` whole).
+    Everything is in closed form: each parameter moves the joints' skinning
+    matrices by one world twist (:func:`skinning_table_jacobian`), each vertex
+    is linear in those matrices (``bags @ A``), and the pinhole projection and
+    the point-to-line distance have simple derivatives. ``None`` for a camera
+    with lens distortion (autograd then differentiates :func:`con_residual` whole).
     """
     if camera.has_distortion:
         return None
@@ -123,7 +123,6 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
             weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         inv = inv_scale.to(y)
         tab, dtab = skinning_table_jacobian(skeleton, y * inv, inv_rest)
-        b, r = dtab.shape[:2]
         verts = bags @ tab  # (B, R, M, 3)
         x, yy, z = verts.unbind(-1)
         # d e / d v = (fx n_u / z, fy n_v / z, -(fx n_u x + fy n_v y) / z^2), times the weight
@@ -135,9 +134,9 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
         au = fx * normals[..., 0] * iz
         av = fy * normals[..., 1] * iz
         a = torch.stack([au, av, -(au * x + av * yy) / z], -1)  # (B, R, M, 3)
-        # e is linear in the table: d e / d table[q, c] = bags[q] a[c]
-        g = (bags[..., :, None] * a[..., None, :]).flatten(-2)  # (B, R, M, 192)
-        return (g @ dtab) * inv
+        # e is linear in the table (v = bags @ table): d e / d p = a . (bags @ d table / d p)
+        moved = bags @ dtab.flatten(-2)  # (B, R, M, 33 * 3)
+        return (moved.reshape(*moved.shape[:-1], -1, 3) @ a[..., None])[..., 0] * inv
 
     return jac
 

@@ -167,8 +167,13 @@ def coverage_depth(
     dev = vertices_cam.device
     depth = torch.full((b * h * w,), torch.inf, dtype=_INTERNAL_DTYPE, device=dev)
     if b and faces.shape[0]:
-        tri = vertices_cam.detach().to(_INTERNAL_DTYPE).index_select(1, faces.reshape(-1))
-        u, v, z, ids, _ = _projected(tri.reshape(-1, 3, 3), camera, float(near), cull_backfaces)
+        verts = vertices_cam.detach().to(_INTERNAL_DTYPE)
+        corner_z = verts[..., 2].index_select(1, faces.reshape(-1)).reshape(-1, 3)
+        if bool((corner_z > near).all()):  # nothing to clip: project the vertices, not corners
+            u, v, z, ids = _projected_vertices(verts, faces, corner_z, camera, cull_backfaces)
+        else:
+            tri = verts.index_select(1, faces.reshape(-1)).reshape(-1, 3, 3)
+            u, v, z, ids, _ = _projected(tri, camera, float(near), cull_backfaces)
         pix, frag_z, frag_tri, _ = _scan(u, v, z, h, w, max_candidates, bary=False)
         image = torch.div(ids.index_select(0, frag_tri), faces.shape[0], rounding_mode="floor")
         depth.scatter_reduce_(0, image * (h * w) + pix, frag_z, reduce="amin")
@@ -289,6 +294,31 @@ def _projected(tri: torch.Tensor, camera: Camera, near: float, cull_backfaces: b
     u = float(k[0, 0]) * tri[..., 0] / z + float(k[0, 2])
     v = float(k[1, 1]) * tri[..., 1] / z + float(k[1, 2])
     return u, v, z, ids, num_whole
+
+
+def _projected_vertices(verts: torch.Tensor, faces: torch.Tensor, corner_z: torch.Tensor,
+                        camera: Camera, cull_backfaces: bool
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_projected` of ``B`` meshes wholly in front of the near plane, ``(B, V, 3)``.
+
+    Each vertex is projected once and its corners gathered, and back faces are
+    culled in the image: with every corner at ``z > 0`` the projected doubled area
+    is ``fx fy det[a, b, c] / (z_a z_b z_c)``, so it is negative exactly when the
+    face's normal points back at the camera (``n . a = det[a, b, c] < 0``).
+    Returns ``u, v, z`` ``(T, 3)`` and each triangle's index into the ``B F`` faces.
+    """
+    k = camera.K.detach().to(device=verts.device, dtype=_INTERNAL_DTYPE)
+    z = verts[..., 2]
+    flat = faces.reshape(-1)
+    u = (float(k[0, 0]) * verts[..., 0] / z + float(k[0, 2])).index_select(1, flat).reshape(-1, 3)
+    v = (float(k[1, 1]) * verts[..., 1] / z + float(k[1, 2])).index_select(1, flat).reshape(-1, 3)
+    ids = torch.arange(u.shape[0], device=u.device)
+    if cull_backfaces:
+        area = ((u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0])
+                - (v[:, 1] - v[:, 0]) * (u[:, 2] - u[:, 0]))
+        front = torch.nonzero(area * math.copysign(1.0, float(k[0, 0] * k[1, 1])) < 0).squeeze(1)
+        return u[front], v[front], corner_z[front], front
+    return u, v, corner_z, ids
 
 
 def _clip_near(
