@@ -284,12 +284,17 @@ def test_coverage_depth_equals_rasterize_per_image(cull: bool) -> None:
     params[:, 2] = torch.tensor([3.0, 4.0, 0.4])  # the last is cut by the near plane
     params[1, 3:6] = torch.tensor([0.3, 1.0, 0.0])
     verts = t.pose(params)
-    mask, depth = coverage_depth(verts, t.faces, cam, cull_backfaces=cull, max_candidates=5000)
-    for b in range(3):
-        ref = rasterize(verts[b], t.faces, cam, cull_backfaces=cull)
-        assert torch.equal(mask[b], ref.mask)
-        torch.testing.assert_close(depth[b][ref.mask], ref.depth[ref.mask], rtol=0, atol=1e-9)
-        assert bool(torch.isinf(depth[b][~ref.mask]).all())
+    # all three: the near-plane clipping path; the first two alone: nothing to clip, the
+    # vertices are projected once and back faces culled by their projected area
+    for frames in (3, 2):
+        mask, depth = coverage_depth(verts[:frames], t.faces, cam, cull_backfaces=cull,
+                                     max_candidates=5000)
+        for b in range(frames):
+            ref = rasterize(verts[b], t.faces, cam, cull_backfaces=cull)
+            assert torch.equal(mask[b], ref.mask)
+            torch.testing.assert_close(depth[b][ref.mask], ref.depth[ref.mask], rtol=0,
+                                       atol=1e-9)
+            assert bool(torch.isinf(depth[b][~ref.mask]).all())
 
 
 def test_coverage_depth_bad_inputs() -> None:
