@@ -10,7 +10,10 @@ damping; the damping actually used is returned so that the outer loop keeps it.
 * ``block``: block-diagonal ``J^T J`` (``block_size`` variables per block, e.g. one
   frame) plus the constant ``J^T J`` of linear terms; Woodbury / Schur complement
   when those are a scaled identity plus a low-rank matrix
-  (:class:`~torchcap.solve.problem.SubspaceResidual`), dense Cholesky otherwise.
+  (:class:`~torchcap.solve.problem.SubspaceResidual`), a block-banded Cholesky
+  (:mod:`~torchcap.solve.linear.banded`) when they couple nearby blocks only
+  (a :class:`~torchcap.solve.problem.SparseLinearResidual` such as second
+  differences between frames), dense Cholesky otherwise.
 * ``pcg``: matrix-free preconditioned conjugate gradients.
 """
 
