@@ -54,6 +54,38 @@ def descendants(parents: Sequence[int]) -> torch.Tensor:
     return below
 
 
+def hinge_world_axes(
+    params: torch.Tensor,
+    rotations: torch.Tensor,
+    parents: Sequence[int],
+    dof_axes: torch.Tensor,
+    dof_joint: Sequence[int],
+) -> torch.Tensor:
+    """World axis of every hinge, ``(..., D, 3)``: ``R_parent(j) H_1 .. H_{i-1} a_d``.
+
+    Args:
+        params: ``(..., 6 + D)`` pose parameters.
+        rotations: The posed joints' world rotations ``(..., J, 3, 3)``.
+        parents: Parent per joint (``-1`` for the root).
+        dof_axes: ``(D, 3)`` hinge axes in their joint frames.
+        dof_joint: Joint of each hinge; a joint's hinges compose in order.
+    """
+    axes = dof_axes.to(rotations)
+    hinge = axis_rotation_matrix(axes, params[..., NUM_ROOT_PARAMS:])  # (..., D, 3, 3)
+    prefix: dict[int, torch.Tensor] = {}
+    cols = []
+    for d, j in enumerate(dof_joint):
+        p = parents[j]
+        base = rotations[..., p, :, :] if p >= 0 else axis_angle_to_matrix(params[..., 3:6])
+        before = prefix.get(j)
+        frame = base if before is None else base @ before
+        cols.append(frame @ axes[d])
+        prefix[j] = hinge[..., d, :, :] if before is None else before @ hinge[..., d, :, :]
+    if not cols:
+        return rotations.new_zeros(*params.shape[:-1], 0, 3)
+    return torch.stack(cols, -2)
+
+
 def joints_jacobian(
     params: torch.Tensor,
     rest_joints: torch.Tensor,
@@ -87,20 +119,8 @@ def joints_jacobian(
     # d x_k = (J_l da) x r_k = -[r_k]x J_l da
     jac[..., 3:6] = -skew(rel_root) @ jl[..., None, :, :]
     # hinge world axes: parent rotation times the earlier hinges of the same joint
-    angles = params[..., NUM_ROOT_PARAMS:]
-    axes = dof_axes.to(x)
-    hinge = axis_rotation_matrix(axes, angles)  # (..., D, 3, 3)
     below = descendants(parents).to(x.device)
-    prefix: dict[int, torch.Tensor] = {}
-    cols = []
-    for d, j in enumerate(dof_joint):
-        p = parents[j]
-        base = rot[..., p, :, :] if p >= 0 else axis_angle_to_matrix(params[..., 3:6])
-        before = prefix.get(j)
-        frame = base if before is None else base @ before
-        cols.append(frame @ axes[d])
-        prefix[j] = hinge[..., d, :, :] if before is None else before @ hinge[..., d, :, :]
-    world_axes = torch.stack(cols, -2)  # (..., D, 3)
+    world_axes = hinge_world_axes(params, rot, parents, dof_axes, dof_joint)  # (..., D, 3)
     jidx = torch.tensor(list(dof_joint), device=x.device)
     origin = x[..., jidx, :]  # (..., D, 3): the joint each hinge turns about
     lever = x[..., None, :, :] - origin[..., :, None, :]  # (..., D, J, 3)
@@ -151,20 +171,8 @@ def joint_twists(
     lead = params.shape[:-1]
     eye = torch.eye(3, dtype=x.dtype, device=x.device)
     root_w = so3_left_jacobian(params[..., 3:6]).transpose(-1, -2)  # rows: the columns of J_l
-    angles = params[..., NUM_ROOT_PARAMS:]
-    axes = dof_axes.to(x)
-    hinge = axis_rotation_matrix(axes, angles)  # (..., D, 3, 3)
-    prefix: dict[int, torch.Tensor] = {}
-    cols = []
-    for d, j in enumerate(dof_joint):
-        p = parents[j]
-        base = rot[..., p, :, :] if p >= 0 else axis_angle_to_matrix(params[..., 3:6])
-        before = prefix.get(j)
-        frame = base if before is None else base @ before
-        cols.append(frame @ axes[d])
-        prefix[j] = hinge[..., d, :, :] if before is None else before @ hinge[..., d, :, :]
     jidx = torch.tensor(list(dof_joint), device=x.device, dtype=torch.long)
-    hinge_w = torch.stack(cols, -2) if cols else x.new_zeros(*lead, 0, 3)  # (..., D, 3)
+    hinge_w = hinge_world_axes(params, rot, parents, dof_axes, dof_joint)  # (..., D, 3)
     w = torch.cat([x.new_zeros(*lead, 3, 3), root_w, hinge_w], -2)  # (..., P, 3)
     origin = torch.cat([x[..., :1, :].expand(*lead, 6, 3), x[..., jidx, :]], -2)
     v = -torch.linalg.cross(w, origin, dim=-1)

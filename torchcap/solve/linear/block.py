@@ -113,9 +113,7 @@ class BlockSolver(LinearSolver):
         def factor(
             lam: torch.Tensor, index: torch.Tensor | None
         ) -> tuple[torch.Tensor, torch.Tensor]:
-            h = hb if index is None else hb[index]
-            s = sc if index is None else sc[index]
-            f = fr if (fr is None or index is None) else fr[index]
+            h, s, f = _rows(index, hb, sc, fr)
             diag = a_id + lam[:, None, None] * s
             if f is not None:
                 keep = f[..., :, None] & f[..., None, :]
@@ -168,9 +166,7 @@ class BlockSolver(LinearSolver):
         def factor(
             lam: torch.Tensor, index: torch.Tensor | None
         ) -> tuple[torch.Tensor, torch.Tensor]:
-            h = hb if index is None else hb[index]
-            s = sc if index is None else sc[index]
-            f = fr if (fr is None or index is None) else fr[index]
+            h, s, f = _rows(index, hb, sc, fr)
             diag = a_id + lam[:, None, None] * s
             band = const.expand(h.shape[0], *const.shape)
             band = torch.cat([(band[:, :, 0] + h)[:, :, None], band[:, :, 1:]], 2)
@@ -208,6 +204,14 @@ class BlockSolver(LinearSolver):
         if free is not None:
             step = torch.where(free, step, torch.zeros_like(step))
         return LinearSolution(step, used, ok)
+
+
+def _rows(index: torch.Tensor | None, h: torch.Tensor, s: torch.Tensor, f: torch.Tensor | None
+          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The problems ``index`` (all when ``None``) of the blocks, scales and free mask."""
+    if index is None:
+        return h, s, f
+    return h[index], s[index], None if f is None else f[index]
 
 
 def solve_each(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
