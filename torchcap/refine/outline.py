@@ -37,7 +37,12 @@ from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 from torchcap.geometry.mesh import face_normals_and_corners
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
-from torchcap.render.silhouette import contour_generator, edge_face_pairs, projection_normals
+from torchcap.render.silhouette import (
+    contour_generator,
+    edge_face_pairs,
+    front_facing,
+    projection_normals,
+)
 
 DEFAULT_SCALE = 0.5
 """Resolution of the coverage used to pick the outline, relative to the camera's."""
@@ -204,7 +209,7 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     faces = mesh.faces
     fn, corner = face_normals_and_corners(v, faces)  # (B, F, 3), for the outline's normals too
     gen = contour_generator(v, faces, pairs=(mesh.edges, mesh.edge_faces),
-                            front=(fn * corner).sum(-1) < 0)
+                            front=front_facing(v, faces, normals=fn, corners=corner))
 
     small = scaled_camera(camera, float(scale))
     # the front faces of a closed mesh cover its whole projection, and are the visible ones

@@ -355,11 +355,12 @@ class _Solver:
         counts = torch.zeros(g * r, dtype=torch.int64)
         args: tuple[torch.Tensor, ...] = ()
         matches: Matches | None = None
-        index: ContourIndex | None = None
+        timer.lap("other")
+        # the contours stay: one KD-tree serves every round (timed with the matching)
+        index = ContourIndex(contours) if cfg.matcher == "kdtree" else None
+        timer.lap("match")
         for round_ in range(cfg.icp_iterations):
             outline = self._outline(x, timer)
-            if index is None and cfg.matcher == "kdtree":
-                index = ContourIndex(contours)  # the contours stay: one tree for every round
             matches = self._match(outline, contours, index, timer)
             counts = matches.counts
             s = status.clone()

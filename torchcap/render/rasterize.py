@@ -312,13 +312,12 @@ def _projected_vertices(verts: torch.Tensor, faces: torch.Tensor, corner_z: torc
     flat = faces.reshape(-1)
     u = (float(k[0, 0]) * verts[..., 0] / z + float(k[0, 2])).index_select(1, flat).reshape(-1, 3)
     v = (float(k[1, 1]) * verts[..., 1] / z + float(k[1, 2])).index_select(1, flat).reshape(-1, 3)
-    ids = torch.arange(u.shape[0], device=u.device)
     if cull_backfaces:
         area = ((u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0])
                 - (v[:, 1] - v[:, 0]) * (u[:, 2] - u[:, 0]))
         front = torch.nonzero(area * math.copysign(1.0, float(k[0, 0] * k[1, 1])) < 0).squeeze(1)
         return u[front], v[front], corner_z[front], front
-    return u, v, corner_z, ids
+    return u, v, corner_z, torch.arange(u.shape[0], device=u.device)
 
 
 def _clip_near(

@@ -76,19 +76,22 @@ def edge_face_pairs(faces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def front_facing(vertices: torch.Tensor, faces: torch.Tensor, *,
-                 normals: torch.Tensor | None = None) -> torch.Tensor:
+                 normals: torch.Tensor | None = None,
+                 corners: torch.Tensor | None = None) -> torch.Tensor:
     """Faces whose normal points back at the camera centre, ``(..., F)`` bool.
 
     Args:
         vertices: Camera-frame vertices, ``(..., V, 3)``.
         faces: ``(F, 3)``, counter-clockwise from outside.
         normals: Their :func:`~torchcap.geometry.mesh.face_normals`, when computed already.
+        corners: Each face's first corner ``(..., F, 3)``, when gathered already
+            (:func:`~torchcap.geometry.mesh.face_normals_and_corners`, with ``normals``).
     """
     if normals is None:
-        normals, corner = face_normals_and_corners(vertices, faces)
-    else:
-        corner = vertices.index_select(-2, faces[:, 0])
-    return (normals * corner).sum(-1) < 0  # any point of the face's plane
+        normals, corners = face_normals_and_corners(vertices, faces)
+    elif corners is None:
+        corners = vertices.index_select(-2, faces[:, 0])
+    return (normals * corners).sum(-1) < 0  # any point of the face's plane
 
 
 def contour_generator(vertices: torch.Tensor, faces: torch.Tensor, *,
