@@ -4,7 +4,10 @@
 before ``fit`` became a sequence of stages with one reader and one render pass: the fitted
 pose of every frame, each silhouette's foreground pixel count and the SHA-256 of the
 bit-packed silhouettes, and the mean colour of every overlay frame. A change that alters
-what ``fit`` computes fails here; a deliberate one rewrites the file and says so.
+what ``fit`` computes fails here; a deliberate one rewrites the file and says so. The poses
+are compared to 1e-4 (radians, metres) and the overlay colours to 1e-2: the detector's
+floats differ in their last digits between CPU generations (4e-6 in the poses and 1.3e-3
+in one overlay mean between two AMD EPYC hosts), far below any change of method.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ def test_fit_on_ten_davis_frames_is_pinned(tmp_path: Path,
                  str(out), "--quiet"]) == 0, capsys.readouterr().err
     pin = json.loads(PIN.read_text(encoding="utf-8"))
     with np.load(out / "motion.npz") as z:
-        np.testing.assert_allclose(z["params"], np.asarray(pin["params"]), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(z["params"], np.asarray(pin["params"]), rtol=0, atol=1e-4)
     with np.load(out / "silhouettes.npz") as z:
         packed, shape, status = z["masks"], z["masks_shape"], z["status"]
     masks = np.unpackbits(packed, axis=-1, count=int(shape[2])).astype(bool)
@@ -49,4 +52,4 @@ def test_fit_on_ten_davis_frames_is_pinned(tmp_path: Path,
     means = [f.astype(np.float64).mean(axis=(0, 1)) for f in
              read_video_frames(out / "overlay.mp4")]
     np.testing.assert_allclose(np.asarray(means), np.asarray(pin["overlay_mean_bgr"]),
-                               rtol=0, atol=1e-3)
+                               rtol=0, atol=1e-2)

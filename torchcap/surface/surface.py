@@ -47,6 +47,7 @@ from torchcap.refine import (
     outline_mesh,
     silhouette_contours,
 )
+from torchcap.refine.match import ContourIndex
 from torchcap.rig.template import Template
 from torchcap.solve import levenberg_marquardt, lm_config
 from torchcap.surface.energy import ConData, Weights, window_problem
@@ -372,6 +373,8 @@ class _Window:
         round_status = status.copy()
         final: tuple[torch.Tensor, ...] | None = None
         broken = torch.zeros(w, dtype=torch.bool)
+        index = ContourIndex(contours)  # the contours stay; every round queries one tree
+        timer.lap("match")
         for round_ in range(cfg.icp_iterations):
             with torch.no_grad():
                 deformed = deform_points(canonical, nodes, x.reshape(w, m, NODE_DOF),
@@ -382,7 +385,7 @@ class _Window:
             timer.lap("outline")
             matches = match_outline(outline, contours, normal_angle_deg=cfg.normal_angle_deg,
                                     max_distance_px=height_limit(outline, cfg.max_distance),
-                                    method="kdtree")
+                                    method="kdtree", index=index)
             timer.lap("match")
             counts = matches.counts.numpy()
             s = status.copy()
