@@ -77,6 +77,8 @@ def test_bad_values(tmp_path):
                          ("refine.matcher=octree", "refine.matcher must be kdtree or brute"),
                          ("refine.max_distance=0", "refine.max_distance must be positive"),
                          ("refine.stab_depth=2", "refine.stab_depth must be in"),
+                         ("refine.stab_relative_depth=0",
+                          "refine.stab_relative_depth must be positive"),
                          ("refine.huber_px=0", "refine.huber_px must be positive"),
                          ("refine.inside_weight=0", "refine.inside_weight must be in"),
                          ("refine.min_matches=0", "refine.min_matches must be at least 1"),

@@ -14,8 +14,9 @@ run, each figure beside its baseline:
    refinement on the same inputs: the paper's E_stab (on the joints as they are, depth
    included), the silhouette beyond the model at half weight, without the robust kernel,
    the batch stage's DCT term in place of the acceleration term (the earlier default),
-   without any temporal term, E_stab 10x weaker and stronger, without the distance rejection, and
-   the exact brute-force matcher. Two oracles start the refinement from the true pose
+   without any temporal term, E_stab 10x weaker and stronger, E_stab on each joint's depth
+   relative to the root 10x stronger, without the distance rejection, and the exact
+   brute-force matcher. Two oracles start the refinement from the true pose
    (E_stab then holds the true joints), with the default w_stab and with w_stab 1, to show
    where the silhouette energy itself leads.
 2. **DAVIS dance-twirl** (90 real frames): the IoU against the annotations of the model
@@ -61,6 +62,8 @@ ABLATIONS = {
             {"wd": 100.0, "w_accel": 0.0}),
     "no_temporal": ("no temporal term (w_accel 0)", {"w_accel": 0.0}),
     "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
+    "hold_depth": ("E_stab on the joints' depths 10x stronger (stab_relative_depth 10)",
+                   {"stab_relative_depth": 10.0}),
     "strong_stab": ("E_stab 10x stronger (w_stab 1000)", {"w_stab": 1000.0}),
     "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",
                   {"max_distance": 1.0}),
@@ -88,7 +91,10 @@ def _scores(template: Any, params: Any, truth: torch.Tensor, camera: Any,
     from torchcap.eval import acceleration_error, mpjpe, root_relative_mpjpe
 
     j = template.skeleton.double()(torch.as_tensor(params)).joints
+    d = (j - j[..., :1, :]) - (truth - truth[..., :1, :])  # root-relative, camera axes
     return {"rr": 1000 * float(root_relative_mpjpe(j, truth).mean()),
+            "rr_plane": 1000 * float(d[..., :2].norm(dim=-1).mean()),
+            "rr_depth": 1000 * float(d[..., 2].abs().mean()),
             "cam": 1000 * float(mpjpe(j, truth).mean()),
             "accel": 1000 * float(acceleration_error(j, truth).mean()),
             "iou": _iou(_model_masks(template, camera, params), gt_masks)}
@@ -312,8 +318,12 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
         "template lacks). Targets: root-relative <= 45 mm, camera space <= 100 mm, model "
         "IoU >= 0.93, acceleration error at most 10 % above the batch stage's.",
         "",
-        "| sequence | pose | root-relative | camera space | accel | model IoU |",
-        "|---|---|---|---|---|---|",
+        "The root-relative error is split into its part in the image plane (camera x, y) "
+        "and its part in depth (camera z), both mean per joint, the root's zero included.",
+        "",
+        "| sequence | pose | root-relative | in the image plane | in depth | camera space "
+        "| accel | model IoU |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in syn:
         for key, label in (("batch", "batch stage (baseline)"),
@@ -323,6 +333,7 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
                            ("oracle_free", "oracle: from the true pose, w_stab 1")):
             s = row[key]
             lines.append(f"| {row['name']} ({row['frames']} frames) | {label} | {s['rr']:.1f} | "
+                         f"{s['rr_plane']:.1f} | {s['rr_depth']:.1f} | "
                          f"{s['cam']:.1f} | {s['accel']:.2f} | {s['iou']:.3f} |")
     if syn:
         lines += ["", "Silhouettes against the ground-truth masks (mean IoU), extracted from "

@@ -113,6 +113,26 @@ def test_stab_jacobian_and_depth_discount() -> None:
     assert gradcheck(lambda z: fn0(z, *args), (y[:1, :1].clone().requires_grad_(),))
 
 
+def test_stab_relative_depth_weighs_each_joints_depth_about_the_root() -> None:
+    _, sk, _, y, args, inv = _setup()
+    for depth, rel in ((1.0, 3.0), (0.4, 0.5), (0.0, 10.0)):
+        fn, jac = stab_residual(sk, inv, 2.0, depth=depth, relative_depth=rel)
+        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
+        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+    ref = args[-1]
+    d = sk(y * inv).joints - ref
+    z = d[..., 2]
+    fn, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0)
+    r = fn(y, *args).unflatten(-1, (-1, 3))
+    torch.testing.assert_close(r[..., :2], d[..., :2])  # the image-plane rows as they are
+    torch.testing.assert_close(r[..., 2], 3.0 * (z - z[..., :1]) + 0.4 * z[..., :1])
+    # relative_depth 1 is the plain depth discount, bit for bit
+    plain, _ = stab_residual(sk, inv, 1.0, depth=0.4)
+    same, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=1.0)
+    assert torch.equal(plain(y, *args), same(y, *args))
+
+
 def test_inside_weight_scales_the_distances_inside_the_silhouette() -> None:
     t, sk, cam, y, args, inv = _setup()
     inv_rest = t.skinning.inv_rest_transforms

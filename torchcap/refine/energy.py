@@ -142,7 +142,7 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
 
 
 def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torch.Tensor | float,
-                  depth: float = 1.0
+                  depth: float = 1.0, relative_depth: float = 1.0
                   ) -> tuple[Callable[..., torch.Tensor], Callable[..., torch.Tensor]]:
     """The ``E_stab`` rows ``(B, R, 48)`` and their analytic Jacobian ``(B, R, 48, 33)``.
 
@@ -153,16 +153,17 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     silhouette's size can correct the batch stage's depth while the joints'
     depths relative to the root (which a silhouette cannot see) stay held.
     """
-    keep = 1.0 - float(depth)
+    rel, common = float(relative_depth), float(depth)
+    plain = rel == 1.0 and common == 1.0
 
     def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
            weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         joints = skeleton.forward_kinematics(y * inv_scale.to(y), check=False).joints
         d = joints - ref
-        if keep:
-            shift = torch.zeros_like(d)
-            shift[..., 2] = d[..., :1, 2]
-            d = d - keep * shift
+        if not plain:
+            z = d[..., 2]
+            d = torch.cat([d[..., :2], (rel * (z - z[..., :1]) + common * z[..., :1])[..., None]],
+                          -1)
         return (d * sqrt_weight).flatten(-2)
 
     def jac(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
@@ -170,9 +171,10 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
         inv = inv_scale.to(y)
         _, dj = joints_jacobian(y * inv, skeleton.rest_joints.to(y), skeleton._parents,
                                 skeleton.dof_axes, skeleton._dof_joint)  # (B, R, 16, 3, 33)
-        if keep:
-            dj = dj.clone()
-            dj[..., 2, :] = dj[..., 2, :] - keep * dj[..., :1, 2, :]
+        if not plain:
+            dz = dj[..., 2, :]
+            dz = rel * (dz - dz[..., :1, :]) + common * dz[..., :1, :]
+            dj = torch.cat([dj[..., :2, :], dz[..., None, :]], -2)
         return dj.flatten(-3, -2) * (inv * sqrt_weight)
 
     return fn, jac
