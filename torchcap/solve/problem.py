@@ -548,15 +548,17 @@ class SparseLinearResidual(_Term):
         used = hi >= 0
         return int((hi - lo)[used].max()) if bool(used.any()) else 0
 
-    def gram_band(self, like: torch.Tensor, block_size: int) -> torch.Tensor:
+    def gram_band(self, like: torch.Tensor, block_size: int, width: int | None = None
+                  ) -> torch.Tensor:
         """``J^T J`` as its lower block band ``(P, w + 1, d, d)``, ``w`` = :meth:`band_width`.
 
         Entry ``[i, o]`` is the block ``(i, i - o)`` (the layout of
         :mod:`torchcap.solve.linear.banded`); formed from the pairs of entries of each
-        row of ``A``, never densely.
+        row of ``A``, never densely. ``width``: :meth:`band_width`, when known already.
         """
         d, n = block_size, self.num_variables
-        p, w = n // d, self.band_width(block_size)
+        p = n // d
+        w = self.band_width(block_size) if width is None else int(width)
         row, col, val = self._entries(like)
         out = like.new_zeros(p * (w + 1) * d * d)
         if row.numel():

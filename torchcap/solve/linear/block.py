@@ -75,10 +75,12 @@ class BlockSolver(LinearSolver):
             if structure is not None:
                 low.append(structure)
                 continue
-            if not isinstance(term, SparseLinearResidual) or 2 * term.band_width(d) > p or n % d:
+            width = term.band_width(d) if isinstance(term, SparseLinearResidual) else p
+            if 2 * width > p or n % d:
                 self._dense = CholeskySolver(evaluator, config)
                 return
-            banded.append(term.gram_band(like, d))
+            assert isinstance(term, SparseLinearResidual)
+            banded.append(term.gram_band(like, d, width))
         self.identity = float(sum(s[0] for s in low))
         self.u = torch.cat([s[1] for s in low], dim=1) if low else like.new_zeros(n, 0)
         self.s = torch.block_diag(*[s[2] for s in low]) if low else like.new_zeros(0, 0)
