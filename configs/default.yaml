@@ -71,7 +71,8 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices
   max_outline: 300         # outline vertices per frame, thinned evenly (0 = all)
-  max_shift_m: 0.3         # a frame whose joints move more than this (mean, metres) keeps its batch pose
+  max_shift_m: 0.3         # a frame whose joints move more than this (mean, metres; the depth shift aside) keeps its batch pose
+  max_depth_change: 0.25   # ... as does a frame whose depth changes by more than this fraction
   resegment: true          # extract the silhouettes again from the refined pose (paper)
 
 surface:                   # non-rigid surface refinement (stage 6, --stages ...,surface)

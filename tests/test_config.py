@@ -86,6 +86,7 @@ def test_bad_values(tmp_path):
                          ("refine.render_scale=0", "refine.render_scale must be in"),
                          ("refine.max_outline=-1", "refine.max_outline must be >= 0"),
                          ("refine.max_shift_m=0", "refine.max_shift_m must be positive"),
+                         ("refine.max_depth_change=1", "refine.max_depth_change must be in"),
                          ("refine.w_stab=-1", "refine.w_stab must be non-negative"),
                          ("refine.resegment=3", "refine.resegment must be"),
                          ("surface.num_nodes=0", "surface.num_nodes must be at least 1"),

@@ -98,6 +98,7 @@ class RefineConfig:
     render_scale: float = 0.35
     max_outline: int = 300
     max_shift_m: float = 0.3
+    max_depth_change: float = 0.25
     resegment: bool = True
 
 
@@ -231,6 +232,7 @@ class Config:
         _require(r.stab_relative_depth > 0.0, "refine.stab_relative_depth must be positive")
         _require(0.0 < r.inside_weight <= 1.0, "refine.inside_weight must be in (0, 1]")
         _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")
+        _require(0.0 < r.max_depth_change < 1.0, "refine.max_depth_change must be in (0, 1)")
         sf = self.surface
         _check_icp("surface", sf)
         _require(sf.num_nodes >= 1, "surface.num_nodes must be at least 1")

@@ -131,6 +131,44 @@ def test_a_diverging_frame_is_set_back(scene: tuple) -> None:
     assert np.isfinite(res.cost).all()
 
 
+def test_a_depth_correction_is_no_divergence(scene: tuple) -> None:
+    # the batch pose 0.4 m too far (10 %): refinement brings the body nearer, every joint by
+    # more than max_shift_m, and keeps it; a depth change above max_depth_change is set back
+    t, cam, truth, masks = scene
+    far = truth.clone()
+    far[:, 2] += 0.4
+    cfg = RefineConfig(max_shift_m=0.05)
+    res = refine_pose(masks, t, cam, far, cfg)
+    assert (res.status == STATUS_REFINED).all()
+    moved = (res.joints3d - t.skeleton.double()(far).joints).norm(dim=-1).mean(-1)
+    assert float(moved.min()) > cfg.max_shift_m
+    assert float((res.params[:, 2] - truth[:, 2]).abs().max()) < 0.35
+    tight = refine_pose(masks, t, cam, far, dataclasses.replace(cfg, max_depth_change=0.01))
+    assert (tight.status == STATUS_DIVERGED).all()
+    torch.testing.assert_close(tight.params, far, rtol=0, atol=0)
+
+
+def test_divergence_takes_the_depth_shift_out() -> None:
+    from torchcap.refine.refine import divergence
+
+    g = torch.Generator().manual_seed(0)
+    batch = torch.randn(3, 16, 3, generator=g, dtype=torch.float64) * 0.3
+    batch[..., 2] += 4.0
+    moved = batch.clone()
+    moved[..., 2] += torch.tensor([0.5, -0.2, 0.0], dtype=torch.float64)[:, None]
+    shift, depth = divergence(moved, batch)
+    torch.testing.assert_close(shift, torch.zeros(3, dtype=torch.float64))
+    torch.testing.assert_close(depth, torch.tensor([0.5, 0.2, 0.0], dtype=torch.float64)
+                               / batch[:, 0, 2])
+    sideways = batch.clone()
+    sideways[..., 0] += 0.1
+    sideways[:, 5] += torch.tensor([0.0, 0.0, 0.3], dtype=torch.float64)  # one joint in depth
+    shift, depth = divergence(sideways, batch)
+    expected = (15 * 0.1 + (0.1 ** 2 + 0.3 ** 2) ** 0.5) / 16  # joint 5 moved in depth as well
+    torch.testing.assert_close(shift, torch.full((3,), expected, dtype=torch.float64))
+    assert bool((depth == 0).all())
+
+
 def test_border_silhouette_does_not_pull_the_model(scene: tuple) -> None:
     t, cam, truth, whole = scene
     # from the true pose, exact silhouettes leave about a pixel of error (17 mm here)

@@ -24,8 +24,12 @@ empty silhouette, whose model covers no pixel of the image, or with fewer than
 ``refine.min_matches`` matches has its variables fixed to the batch pose
 (equal bounds), so its neighbours move smoothly around it. A refined frame
 whose joints move more than ``refine.max_shift_m`` (mean, metres) from the
-batch pose, or that is not finite, is set back to it. :attr:`RefineResult.status`
-records which (:data:`STATUS_NAMES`).
+batch pose once the whole body's shift in depth is taken out, whose depth changes
+by more than ``refine.max_depth_change`` of the batch pose's, or that is not
+finite, is set back to it (:func:`divergence`): the silhouette's size is meant to
+correct the batch stage's depth (``refine.stab_depth``), and a frame 5 m away whose
+batch depth is 0.5 m off must move every joint by that much.
+:attr:`RefineResult.status` records which (:data:`STATUS_NAMES`).
 """
 
 from __future__ import annotations
@@ -254,8 +258,9 @@ def refine_pose(
     with torch.no_grad():
         j_ref = sk(refined).joints
         j_batch = sk(batch).joints
-    shift = (j_ref - j_batch).norm(dim=-1).mean(-1)
-    bad = ~torch.isfinite(refined).all(1) | ~torch.isfinite(shift) | (shift > rcfg.max_shift_m)
+    shift, depth = divergence(j_ref, j_batch)
+    bad = ~torch.isfinite(refined).all(1) | ~torch.isfinite(shift) | ~torch.isfinite(depth) \
+        | (shift > rcfg.max_shift_m) | (depth > rcfg.max_depth_change)
     bad_np = bad.numpy() & (status == STATUS_REFINED)
     if bad_np.any():
         refined[torch.from_numpy(bad_np)] = batch[torch.from_numpy(bad_np)]
@@ -412,6 +417,25 @@ class _Solver:
         return x, out
 
 
+def divergence(joints: torch.Tensor, batch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """How far refined joints moved from the batch pose's, per frame (the divergence test).
+
+    Args:
+        joints: ``(N, 16, 3)`` refined joints, camera frame, metres.
+        batch: ``(N, 16, 3)`` the batch pose's joints.
+
+    Returns:
+        ``(shift (N,), depth (N,))``: the joints' mean move in metres once the root's move
+        along the camera's ``z`` is taken out of every joint, and that move of the root as a
+        fraction of the batch root's depth.
+    """
+    d = joints - batch
+    dz = d[..., :1, 2]  # (N, 1): the root's move in depth
+    flat = torch.cat([d[..., :2], (d[..., 2] - dz)[..., None]], -1)
+    depth = dz[..., 0].abs() / batch[..., 0, 2].abs().clamp_min(1e-9)
+    return flat.norm(dim=-1).mean(-1), depth
+
+
 def _mean_sq(con: Callable[..., torch.Tensor], y: torch.Tensor, args: tuple[torch.Tensor, ...],
              use: torch.Tensor, r: int) -> torch.Tensor:
     """Mean squared point-to-line distance ``(G R,)`` of the matches ``use`` at ``y (G, R, 33)``."""
@@ -425,4 +449,4 @@ def _mean_sq(con: Callable[..., torch.Tensor], y: torch.Tensor, args: tuple[torc
 
 
 __all__ = ["FIGURES", "GROUP_FRAMES", "STATUS_NAMES", "Checkpoint", "GroupResult", "RefineResult",
-           "refine_pose"]
+           "divergence", "refine_pose"]
