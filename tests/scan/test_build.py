@@ -140,6 +140,23 @@ def test_an_actor_who_moves_is_reported(orbit: Path, tmp_path: Path) -> None:
     assert info["quality"]["scale_from"] == "bones"
 
 
+def test_the_same_frames_give_the_same_cameras(orbit: Path, tmp_path: Path) -> None:
+    # COLMAP's matching draws its RANSAC samples per thread: run on several, the cameras
+    # (and whether a borderline orbit registers) varied from run to run
+    _need_tools()
+    from torchcap.scan.sfm import reconstruct
+
+    frames = _frames(orbit / "video.mp4")
+    chosen = {i: frames[i] for i in range(0, len(frames), 2)}
+    a = reconstruct(chosen, tmp_path / "a")
+    b = reconstruct(chosen, tmp_path / "b")
+    assert a.frames == b.frames and len(a.frames) == len(chosen)
+    np.testing.assert_allclose(a.R, b.R, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(a.t, b.t, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(a.K, b.K, rtol=0, atol=1e-6)
+    assert abs(a.reprojection_px - b.reprojection_px) < 1e-6
+
+
 def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert err and err[-1].startswith("torchcap: error: "), err

@@ -10,6 +10,14 @@ folder and runs COLMAP's pipeline through pycolmap:
    orbit closes), geometrically verified;
 3. incremental mapping; the largest reconstruction is kept.
 
+The same frames give the same cameras: COLMAP's random generator is seeded
+(:data:`SEED`) and, by default, every step runs on one thread. With several, the
+RANSAC samples of the matching's verification come from per-thread generators
+and the work reaches the threads in a different order from run to run: a 24-frame
+test orbit's reprojection error varied 0.350-0.361 px between identical runs, two
+runs in one process came out in different world frames, and one CI run failed its
+build. ``threads`` above 1 is faster and gives up that.
+
 The result (:class:`SfmResult`) holds, per registered frame, the camera in
 OpenCV's convention (``p_cam = R p_world + t``; pycolmap's ``cam_from_world``)
 and the shared intrinsics, the sparse points and the mean reprojection error.
@@ -38,6 +46,9 @@ MAX_FEATURES = 6000
 
 OVERLAP = 6
 """Neighbours in time (each side, around the circle) each frame is matched with."""
+
+SEED = 0
+"""Seed of COLMAP's random generator (:func:`reconstruct`)."""
 
 MIN_REGISTERED = 0.5
 """The share of the frames that must register."""
@@ -117,7 +128,7 @@ def _write_images(frames: dict[int, np.ndarray], folder: Path) -> list[str]:
 
 def reconstruct(frames: dict[int, np.ndarray], work: str | os.PathLike[str], *,
                 overlap: int = OVERLAP, max_image_size: int = MAX_IMAGE_SIZE,
-                max_features: int = MAX_FEATURES, threads: int = -1) -> SfmResult:
+                max_features: int = MAX_FEATURES, threads: int = 1) -> SfmResult:
     """Structure from motion of the chosen frames (module doc).
 
     Args:
@@ -127,7 +138,8 @@ def reconstruct(frames: dict[int, np.ndarray], work: str | os.PathLike[str], *,
         overlap: Neighbours matched on each side.
         max_image_size: Longest side for the features.
         max_features: SIFT features per image.
-        threads: CPU threads (``-1``: all).
+        threads: CPU threads of every step (``-1``: all); 1 gives the same cameras
+            for the same frames (module doc).
 
     Returns:
         The :class:`SfmResult` of the largest reconstruction.
@@ -143,6 +155,7 @@ def reconstruct(frames: dict[int, np.ndarray], work: str | os.PathLike[str], *,
 
     pycolmap.logging.minloglevel = 2  # COLMAP's progress lines would flood the terminal
     pycolmap.logging.stderrthreshold = 2
+    pycolmap.set_random_seed(SEED)
     root = Path(work)
     images = root / "images"
     names = _write_images(frames, images)
