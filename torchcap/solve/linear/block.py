@@ -75,11 +75,10 @@ class BlockSolver(LinearSolver):
             if structure is not None:
                 low.append(structure)
                 continue
-            width = term.band_width(d) if isinstance(term, SparseLinearResidual) else p
-            if 2 * width > p or n % d:
+            width = term.band_width(d) if isinstance(term, SparseLinearResidual) else 0
+            if not isinstance(term, SparseLinearResidual) or 2 * width > p or n % d:
                 self._dense = CholeskySolver(evaluator, config)
                 return
-            assert isinstance(term, SparseLinearResidual)
             banded.append(term.gram_band(like, d, width))
         self.identity = float(sum(s[0] for s in low))
         self.u = torch.cat([s[1] for s in low], dim=1) if low else like.new_zeros(n, 0)
