@@ -17,6 +17,11 @@ the scale error). Figures, each beside its baseline from the same run:
 * **downstream**: a walk of the same actor (``torchcap synth``, 90 frames 854x480)
   fitted with ``--stages surface`` once with the built template and once with the true
   one (the baseline): root-relative MPJPE and the surface's Chamfer distance (mm);
+* **where the downstream gap comes from**: the same walk fitted with hybrids rigged
+  as the build rigs (heat weights, bind pose from the joints): the true mesh with the
+  true joints (the control), the true mesh with the built joints, the built mesh with
+  the true joints (both aligned as for the shape figures); and the built rig's joints
+  minus the true ones in the T-pose (mm, y up, z forward), per joint;
 * **speed**: seconds per step of the build.
 
 Usage::
@@ -83,7 +88,12 @@ def regions(points: np.ndarray, joints: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def shape_figures(built: Any, gt: dict[str, np.ndarray]) -> dict[str, Any]:
+def aligned(built: Any, gt: dict[str, np.ndarray]
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The built mesh and joints (y up) rigidly aligned onto the true posed mesh.
+
+    Returns ``(vertices, joints, built surface samples, true surface samples)``, aligned.
+    """
     from torchcap.io.axes import from_body
 
     v = from_body(built.vertices.detach().double().numpy(), "y_up")
@@ -94,10 +104,15 @@ def shape_figures(built: Any, gt: dict[str, np.ndarray]) -> dict[str, Any]:
     gs, _ = trimesh.sample.sample_surface(gm, 30000, seed=0)
     bs, _ = trimesh.sample.sample_surface(bm, 30000, seed=1)
     rot, shift = icp(bs, gs)
-    bs = bs @ rot.T + shift
+    return ((v - j[0] + gj[0]) @ rot.T + shift, (j - j[0] + gj[0]) @ rot.T + shift,
+            bs @ rot.T + shift, gs)
+
+
+def shape_figures(built: Any, gt: dict[str, np.ndarray]) -> dict[str, Any]:
+    v, jj, bs, gs = aligned(built, gt)
+    gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
     d_b, _ = cKDTree(gs).query(bs)
     d_g, _ = cKDTree(bs).query(gs)
-    jj = (j - j[0] + gj[0]) @ rot.T + shift
     where = {name: float(1000 * d_g[m].mean()) for name, m in regions(gs, gj).items() if m.any()}
     rest = ~np.any(np.stack(list(regions(gs, gj).values())), axis=0)
     where["the rest"] = float(1000 * d_g[rest].mean())
@@ -129,14 +144,51 @@ def downstream(template_true: Path, template_built: Path, work: Path, name: str
             "--cloth", "none", "--quiet")
     out: dict[str, Any] = {}
     for label, tpl in (("true template (baseline)", template_true), ("built", template_built)):
-        fit = work / f"fit_{name}_{'true' if 'true' in label else 'built'}"
-        run("fit", "--video", str(clip / "video.mp4"), "--intrinsics", str(clip / "camera.json"),
-            "--template", str(tpl), "--stages", "surface", "--out", str(fit), "--quiet",
-            "--overwrite")
-        report = work / f"eval_{fit.name}.json"
-        run("eval", "--pred", str(fit), "--gt", str(clip), "--json", str(report))
-        m = json.loads(report.read_text())["metrics"]
-        out[label] = {"rr_mpjpe": m["rr_mpjpe"]["mean"], "surface": _chamfer_seq(fit, clip)}
+        tag = "true" if "true" in label else "built"
+        out[label] = _fit_walk(tpl, clip, work / f"fit_{name}_{tag}")
+    return out
+
+
+def _fit_walk(template: Path, clip: Path, fit: Path) -> dict[str, float]:
+    """rr-MPJPE and surface Chamfer (mm) of ``fit --stages surface`` on the walk ``clip``."""
+    run("fit", "--video", str(clip / "video.mp4"), "--intrinsics", str(clip / "camera.json"),
+        "--template", str(template), "--stages", "surface", "--out", str(fit), "--quiet",
+        "--overwrite")
+    report = fit.parent / f"eval_{fit.name}.json"
+    run("eval", "--pred", str(fit), "--gt", str(clip), "--json", str(report))
+    m = json.loads(report.read_text())["metrics"]
+    return {"rr_mpjpe": m["rr_mpjpe"]["mean"], "surface": _chamfer_seq(fit, clip)}
+
+
+HYBRIDS = ("true mesh, true joints", "true mesh, built joints", "built mesh, true joints")
+"""The split of the downstream gap: each re-rigged as the build rigs."""
+
+
+def downstream_split(built: Any, gt: dict[str, np.ndarray], work: Path, name: str
+                     ) -> dict[str, Any]:
+    """The walk fitted with the :data:`HYBRIDS`, and the built joints' offsets (mm)."""
+    from torchcap.io.axes import to_body
+    from torchcap.rig.heat_weights import compute_skin_weights
+    from torchcap.rig.joints import JOINT_NAMES
+    from torchcap.rig.template import Template
+
+    v, j, _, _ = aligned(built, gt)
+    gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
+    meshes = {"true": (gv, np.asarray(gt["faces"])), "built": (v, built.faces.numpy())}
+    joints = {"true": gj, "built": j}
+    out: dict[str, Any] = {"offsets_mm": {n: (1000 * (j[k] - gj[k])).tolist()
+                                          for k, n in enumerate(JOINT_NAMES)}}
+    for label in HYBRIDS:
+        mesh_of, joints_of = (w.split()[0] for w in label.split(", "))
+        verts, faces = meshes[mesh_of]
+        vb, jb = to_body(verts, "y_up"), to_body(joints[joints_of], "y_up")
+        weights = compute_skin_weights(vb, faces, jb)
+        hybrid = Template.from_bind_pose(torch.as_tensor(vb), torch.as_tensor(faces),
+                                         torch.as_tensor(jb), torch.as_tensor(weights),
+                                         name=label)
+        path = work / f"hybrid_{name}_{mesh_of}_mesh_{joints_of}_joints.npz"
+        hybrid.save(path)
+        out[label] = _fit_walk(path, work / f"walk_{name}", work / f"fit_{name}_{path.stem}")
     return out
 
 
@@ -159,7 +211,13 @@ def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, An
 
     cached = work / f"result_{name}.json"
     if cached.is_file():  # an earlier run of this version (delete it to measure again)
-        return dict(json.loads(cached.read_text()))
+        fig = dict(json.loads(cached.read_text()))
+        if "split" not in fig:
+            fig["split"] = downstream_split(
+                Template.load(work / f"built_{name}" / "template.glb"),
+                dict(np.load(work / f"orbit_{name}" / "orbit_gt.npz")), work, name)
+            cached.write_text(json.dumps(fig, default=float))
+        return fig
 
     orbit = work / f"orbit_{name}"
     if not (orbit / "orbit_gt.npz").is_file():
@@ -191,6 +249,7 @@ def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, An
     fv = from_body(free.vertices.detach().double().numpy(), "y_up")
     fig["height_without_m"] = float(fv[:, 1].max() - fv[:, 1].min())
     fig["downstream"] = downstream(orbit / "template.npz", built_dir / "template.glb", work, name)
+    fig["split"] = downstream_split(built, gt, work, name)
     (work / f"result_{name}.json").write_text(json.dumps(fig, default=float))
     return fig
 
@@ -201,12 +260,14 @@ def main() -> int:
     parser.add_argument("--only", choices=("default", "makehuman"), default=None)
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
+    from torchcap.rig.joints import JOINT_NAMES
+
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_template-"))
     work.mkdir(parents=True, exist_ok=True)
     actors = [("default", None), ("makehuman", str(SHARED / "mesh" / "makehuman_hm08"))]
     if args.only:
         actors = [a for a in actors if a[0] == args.only]
-    rows_shape, rows_down, rows_time = [], [], []
+    rows_shape, rows_down, rows_time, rows_split, rows_off = [], [], [], [], []
     for name, tpl in actors:
         f = bench_actor(name, tpl, work)
         print(name, json.dumps(f, indent=1, default=float), flush=True)
@@ -224,6 +285,13 @@ def main() -> int:
             f"| {name} | {t['rr_mpjpe']:.1f} | {u['rr_mpjpe']:.1f} "
             f"({100 * (u['rr_mpjpe'] / t['rr_mpjpe'] - 1):+.1f} %) | {t['surface']:.1f} | "
             f"{u['surface']:.1f} ({100 * (u['surface'] / t['surface'] - 1):+.1f} %) |")
+        sp = f["split"]
+        rows_split.append(f"| {name} | {t['rr_mpjpe']:.1f} / {t['surface']:.1f} | "
+                          + " | ".join(f"{sp[h]['rr_mpjpe']:.1f} / {sp[h]['surface']:.1f}"
+                                       for h in HYBRIDS)
+                          + f" | {u['rr_mpjpe']:.1f} / {u['surface']:.1f} |")
+        rows_off.append(f"| {name} | " + " | ".join(
+            "{:+.0f}, {:+.0f}, {:+.0f}".format(*o) for o in sp["offsets_mm"].values()) + " |")
         rows_time.append(f"| {name} | " + ", ".join(f"{k} {v:.1f}" for k, v in
                                                     f["timings"].items()) + " |")
     body = "\n".join([
@@ -239,6 +307,15 @@ def main() -> int:
         "| actor | rr-MPJPE (mm), true template (baseline) | rr-MPJPE, built | surface Chamfer "
         "(mm, every 3rd frame), true template (baseline) | surface, built |",
         "|---|---|---|---|---|", *rows_down, "",
+        "Where the downstream gap comes from: the same walk and fit with hybrids rigged as "
+        "the build rigs (heat weights, bind pose from the joints); rr-MPJPE / surface "
+        "Chamfer (mm).", "",
+        "| actor | true template (baseline) | " + " | ".join(HYBRIDS) + " | built |",
+        "|---|---|---|---|---|---|", *rows_split, "",
+        "The built rig's joints minus the true ones in the T-pose (x, y, z mm; y up, z the "
+        "actor's forward), after the shape alignment:", "",
+        "| actor | " + " | ".join(JOINT_NAMES) + " |",
+        "|---|" + "---|" * len(JOINT_NAMES), *rows_off, "",
         "| actor | build time per step (s) |", "|---|---|", *rows_time])
     print(body)
     if args.write:

@@ -13,7 +13,9 @@ from helpers import require_default_models, skip_unless
 
 from torchcap.cli.main import main
 from torchcap.io.axes import from_body
+from torchcap.rig.joints import JOINT_INDEX as J
 from torchcap.rig.template import Template
+from torchcap.scan.limb_depth import MAX_ASPECT
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -114,6 +116,14 @@ def test_build_writes_a_rigged_template_close_to_the_actor(orbit: Path,
     # (tools/bench_template.py) holds the shape target
     assert 500 * (d_b.mean() + d_g.mean()) < 40.0
     assert np.ptp(v[:, 0]) > 0.8 * np.ptp(gv[:, 0])  # the arms are there
+    # the T-posed arms' depth, which no view of the orbit carves, is a limb's, not the
+    # torso's (torchcap.scan.limb_depth): mid upper arm, depth over height
+    assert info["options"]["limb_aspect"] == MAX_ASPECT
+    for side in ("left", "right"):
+        a, b = j[J[f"{side}_shoulder"]], j[J[f"{side}_elbow"]]
+        mid = 0.5 * (a + b)
+        cut = v[(np.abs(v[:, 0] - mid[0]) < 0.01) & (np.abs(v[:, 1] - mid[1]) < 0.1)]
+        assert np.ptp(cut[:, 2]) < 1.3 * np.ptp(cut[:, 1]), (side, np.ptp(cut, axis=0))
     j = j - j[0] + gj[0]
     assert 1000 * np.linalg.norm(j - gj, axis=1).mean() < 60.0
     # the template drives: posing it works and stays finite

@@ -13,8 +13,10 @@ stands still in a T-pose or an A-pose while the camera circles them:
 5. **joints** -- the 16 joints triangulated from the registered views
    (:mod:`torchcap.scan.triangulate`);
 6. **shape** -- the visual hull of the silhouettes (:mod:`torchcap.scan.hull`),
-   meshed, made watertight and decimated (:mod:`torchcap.scan.mesh`), coloured
-   from the views (:mod:`torchcap.scan.colour`);
+   meshed, made watertight and decimated (:mod:`torchcap.scan.mesh`), the depth of
+   near-horizontal arms, which the orbit cannot carve, limited
+   (:mod:`torchcap.scan.limb_depth`), coloured from the views
+   (:mod:`torchcap.scan.colour`);
 7. **scale and axes** -- from ``--height`` or the bone lengths
    (:mod:`torchcap.scan.align`);
 8. **rig** -- the joints moved from the detector's landmarks to the joints' centres
@@ -75,6 +77,9 @@ class BuildOptions:
         threshold_px: Reprojection error of a joint inlier, pixels.
         tolerance: Views a hull voxel may fall outside of and stay.
         name: The template's name.
+        limb_aspect: Largest depth over height of a near-horizontal arm's cross-section,
+            which the orbit's silhouettes cannot carve
+            (:func:`torchcap.scan.limb_depth.limit_limb_depth`); ``None``: the hull's.
     """
 
     frames: int = 60
@@ -84,6 +89,7 @@ class BuildOptions:
     threshold_px: float = 12.0
     tolerance: int = 1
     name: str = "actor"
+    limb_aspect: float | None = 1.2
 
 
 @dataclass
@@ -162,6 +168,13 @@ def frame_silhouette(image_bgr: np.ndarray, prob: np.ndarray, joints2d: np.ndarr
     trimap = make_trimap(m, r, erode, dilate)
     return segment_frame(image_bgr, trimap, prob=prob, config=config.silhouette)
 
+
+HULL_LEVELS = 2
+"""Coarse-to-fine levels of the hull (:func:`torchcap.scan.hull.carve`): coarse cells of
+``2^2`` voxels, about 3.5 cm at the default resolution. A part thinner than a coarse cell
+can fall between the cells' centres and be carved away with its neighbours: with three
+levels (7 cm cells) the MakeHuman orbit's hull lost its hands (arm span 1248 mm of 1581;
+1301 with two, Chamfer 7.1 to 6.7 mm; the default orbit's hull the same either way)."""
 
 BOX_MARGIN = 0.15
 """The hull's box: the joints' box grown by this share of its longest side on every side
@@ -371,26 +384,33 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
             "for the whole orbit")
     t0 = time.perf_counter()
     hull = carve(masks[keep], sfm.K, sfm.R[keep], sfm.t[keep], box,
-                 resolution=options.resolution, tolerance=options.tolerance)
+                 resolution=options.resolution, tolerance=options.tolerance,
+                 coarse=max(2, options.resolution // 2**HULL_LEVELS))
     timings["hull"] = time.perf_counter() - t0
     target = options.target_vertices or Template.default().num_vertices
     t0 = time.perf_counter()
     verts, faces = hull_mesh(hull, target_vertices=target)
-    timings["mesh"] = time.perf_counter() - t0
     from torchcap.io.masks import pack_masks
 
     arrays: dict[str, Any] = {**pack_masks(masks), "frames": np.asarray(sfm.frames),
                               "uncovered": share, "kept": keep}
     with atomic_path(root / WORK_DIR / SILHOUETTES_NAME) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)
+    frame = actor_frame(tri.joints, height=options.height, surface=verts)
+    verts_actor = frame.apply(verts)
+    if options.limb_aspect is not None:
+        from torchcap.scan.limb_depth import limit_limb_depth
+
+        verts_actor = limit_limb_depth(verts_actor, frame.apply(tri.joints),
+                                       max_aspect=options.limb_aspect)
+        verts = (verts_actor / frame.scale) @ frame.rotation + frame.origin
+    timings["mesh"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rgb = np.stack([cv2.cvtColor(chosen[order[v]], cv2.COLOR_BGR2RGB) for v in views])
     colours, seen = vertex_colours(verts, faces, rgb[keep], sfm.K, sfm.R[keep], sfm.t[keep])
     timings["colour"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    frame = actor_frame(tri.joints, height=options.height, surface=verts)
-    verts_actor = frame.apply(verts)
     verts_body = to_body(verts_actor, "y_up")
     seen = anatomical_joints(frame.apply(tri.joints), verts_actor, faces)
     own = model_skeleton(seen, det.model_joints)
@@ -420,7 +440,7 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
     doc = {"format": "torchcap-template-build", "version": 1, "input": source.name,
            "size": [w, h], "options": {k: getattr(options, k) for k in
                                        ("frames", "height", "resolution", "target_vertices",
-                                        "threshold_px", "tolerance")},
+                                        "threshold_px", "tolerance", "limb_aspect")},
            "cameras": {"frames": sfm.frames, "K": sfm.K.tolist(), "distortion": sfm.distortion,
                        "R": sfm.R.tolist(), "t": sfm.t.tolist(),
                        "convention": "SfM world: p_cam = R p_world + t"},
