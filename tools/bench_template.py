@@ -1,7 +1,8 @@
 """Benchmark ``torchcap template build`` on synthetic orbits (``torchcap synth --orbit``).
 
 For the default template and the MakeHuman one (../shared/data/mesh/makehuman_hm08), an
-orbit (1920x1080, 300 frames, 10 s, T-pose) is rendered and a template built from it
+orbit (1920x1080, 300 frames, 10 s, T-pose; the MakeHuman actor once more in an A-pose)
+is rendered and a template built from it
 (60 frames, ``--height`` the actor's true height; once more without ``--height`` for
 the scale error). Figures, each beside its baseline from the same run:
 
@@ -26,7 +27,8 @@ the scale error). Figures, each beside its baseline from the same run:
 
 Usage::
 
-    python tools/bench_template.py [--work DIR] [--only default|makehuman] [--write]
+    python tools/bench_template.py [--work DIR] [--only default|makehuman|makehuman_apose]
+                                   [--write]
 """
 
 from __future__ import annotations
@@ -206,22 +208,41 @@ def _chamfer_seq(fit: Path, clip: Path) -> float:
     return float(np.mean(out))
 
 
-def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, Any]:
+def posed_default(height: float, pose: str) -> Any:
+    """The default template at ``height`` in the orbit's ``pose`` (body frame), for the baseline."""
+    from types import SimpleNamespace
+
+    from torchcap.rig.template import Template
+    from torchcap.synth.orbit import orbit_pose_params
+
+    default = Template.default(height)
+    params = orbit_pose_params(default, pose).to(default.vertices.dtype)[None].clone()
+    params[:, :6] = 0.0  # the angles only: the body frame, pelvis at the origin
+    with torch.no_grad():
+        return SimpleNamespace(vertices=default.pose(params)[0],
+                               bind_joints=default.skeleton(params).joints[0],
+                               faces=default.faces)
+
+
+def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tpose"
+                ) -> dict[str, Any]:
     from torchcap.rig.template import Template
 
     cached = work / f"result_{name}.json"
-    if cached.is_file():  # an earlier run of this version (delete it to measure again)
+    if cached.is_file():  # an earlier run of this version (delete it to measure again);
+        # the baseline (no build: a second) is measured again in this run
         fig = dict(json.loads(cached.read_text()))
+        gt = dict(np.load(work / f"orbit_{name}" / "orbit_gt.npz"))
+        fig["baseline"] = shape_figures(posed_default(float(gt["height_m"]), pose), gt)
         if "split" not in fig:
             fig["split"] = downstream_split(
-                Template.load(work / f"built_{name}" / "template.glb"),
-                dict(np.load(work / f"orbit_{name}" / "orbit_gt.npz")), work, name)
+                Template.load(work / f"built_{name}" / "template.glb"), gt, work, name)
             cached.write_text(json.dumps(fig, default=float))
         return fig
 
     orbit = work / f"orbit_{name}"
     if not (orbit / "orbit_gt.npz").is_file():
-        args = ["synth", "--orbit", "--out", str(orbit), "--quiet"]
+        args = ["synth", "--orbit", "--orbit-pose", pose, "--out", str(orbit), "--quiet"]
         if template_arg:
             args += ["--template", template_arg]
         run(*args)
@@ -238,8 +259,7 @@ def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, An
     fig["rotation_deg"] = rotation_error(info, gt)
     fig["timings"] = info["timings"]
     # baseline: the default template scaled to the actor's height, no build
-    default = Template.default(height)
-    fig["baseline"] = shape_figures(default, gt)
+    fig["baseline"] = shape_figures(posed_default(height, pose), gt)
     free_dir = work / f"built_{name}_noheight"
     run("template", "build", "--video", str(orbit / "video.mp4"), "--out", str(free_dir),
         "--quiet")
@@ -257,19 +277,22 @@ def bench_actor(name: str, template_arg: str | None, work: Path) -> dict[str, An
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--work", type=Path, default=None)
-    parser.add_argument("--only", choices=("default", "makehuman"), default=None)
+    parser.add_argument("--only", choices=("default", "makehuman", "makehuman_apose"),
+                        default=None)
     parser.add_argument("--write", action="store_true")
     args = parser.parse_args()
     from torchcap.rig.joints import JOINT_NAMES
 
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_template-"))
     work.mkdir(parents=True, exist_ok=True)
-    actors = [("default", None), ("makehuman", str(SHARED / "mesh" / "makehuman_hm08"))]
+    mh = str(SHARED / "mesh" / "makehuman_hm08")
+    actors = [("default", None, "tpose"), ("makehuman", mh, "tpose"),
+              ("makehuman_apose", mh, "apose")]
     if args.only:
         actors = [a for a in actors if a[0] == args.only]
     rows_shape, rows_down, rows_time, rows_split, rows_off = [], [], [], [], []
-    for name, tpl in actors:
-        f = bench_actor(name, tpl, work)
+    for name, tpl, pose in actors:
+        f = bench_actor(name, tpl, work, pose)
         print(name, json.dumps(f, indent=1, default=float), flush=True)
         b = f["baseline"]
         where = ", ".join(f"{k} {v:.1f}" for k, v in f["where_mm"].items())
@@ -297,7 +320,8 @@ def main() -> int:
     body = "\n".join([
         f"Machine: {machine('torch ' + torch.__version__)}. Command: `python "
         f"tools/bench_template.py --write`, {datetime.date.today().isoformat()}. Orbits: "
-        "`torchcap synth --orbit` (1920x1080, 300 frames, T-pose, seed 0); builds: 60 frames, "
+        "`torchcap synth --orbit` (1920x1080, 300 frames, seed 0; T-pose, and the MakeHuman "
+        "actor once more in an A-pose, `--orbit-pose apose`); builds: 60 frames, "
         "`--height` the true height (and once without it).", "",
         "| actor | Chamfer mean (mm) | p95 (mm) | where (mean mm, true surface to built) | "
         "joints (mm) | registered | rotation error (deg) | height true / without --height | "
