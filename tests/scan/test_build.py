@@ -211,3 +211,52 @@ def test_too_short_a_clip_is_refused(orbit: Path, tmp_path: Path,
     assert main(["template", "build", "--video", str(short), "--out", str(tmp_path / "o"),
                  "--quiet"]) == 2
     assert "at least 8" in _one_line_error(capsys)
+
+
+def _arm_joints() -> np.ndarray:
+    j = np.zeros((16, 3))
+    j[J["left_elbow"]], j[J["left_wrist"]] = [0.4, 1.4, 0.0], [0.65, 1.4, 0.0]
+    j[J["right_elbow"]], j[J["right_wrist"]] = [-0.4, 1.4, 0.0], [-0.65, 1.4, 0.0]
+    return j
+
+
+def test_the_hand_region_lies_past_each_wrist_along_its_forearm() -> None:
+    from torchcap.scan.build import HAND_RADIUS, HAND_REACH, hand_region
+
+    j = _arm_joints()
+    forearm = 0.25
+    pts = np.array([
+        [0.75, 1.4, 0.0],  # the left hand
+        [-0.75, 1.38, 0.02],  # the right hand
+        [0.65 + 0.95 * HAND_REACH * forearm, 1.4, 0.0],  # at the reach, inside
+        [0.65 + 1.05 * HAND_REACH * forearm, 1.4, 0.0],  # past it
+        [0.7, 1.4 + 1.05 * HAND_RADIUS * forearm, 0.0],  # too far from the axis
+        [0.5, 1.4, 0.0],  # the forearm's middle
+        [0.0, 1.0, 0.0],  # the torso
+    ])
+    np.testing.assert_array_equal(hand_region(pts, j),
+                                  [True, True, True, False, False, False, False])
+    # a forearm of no length (joints missing as the same point) gives no region
+    j[J["left_wrist"]] = j[J["left_elbow"]]
+    assert not hand_region(pts[:1], j).any()
+
+
+def test_with_hands_adds_the_loose_hulls_voxels_about_the_hands_only() -> None:
+    from torchcap.scan.build import with_hands
+    from torchcap.scan.hull import Hull
+
+    def hull(occ: np.ndarray) -> Hull:
+        return Hull(occupancy=occ, origin=np.array([-1.0, 0.0, -0.5]), voxel_size=0.05,
+                    views_seen=np.ones(3), disagreement=np.zeros(3), tolerance=1,
+                    consensus_tolerance=2)
+
+    tight = np.zeros((41, 40, 21), dtype=bool)
+    loose = tight.copy()
+    hand = (np.array([0.75, 1.4, 0.0]) - [-1.0, 0.0, -0.5]) / 0.05
+    torso = (np.array([0.0, 1.0, 0.0]) - [-1.0, 0.0, -0.5]) / 0.05
+    for p in (hand, torso):
+        loose[tuple(np.round(p).astype(int))] = True
+    out = with_hands(hull(tight), hull(loose), _arm_joints())
+    assert out.occupancy[tuple(np.round(hand).astype(int))]
+    assert not out.occupancy[tuple(np.round(torso).astype(int))]
+    assert out.occupancy.sum() == 1 and out.tolerance == 1 and not tight.any()

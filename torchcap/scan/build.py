@@ -52,6 +52,7 @@ from torchcap.media.sources import FrameSource
 from torchcap.rig.joints import JOINT_NAMES, PARENTS
 from torchcap.scan.align import HEIGHT_SPREAD, ActorFrame, actor_frame, check_height
 from torchcap.scan.frames import MIN_FRAMES, pick_frames
+from torchcap.scan.hull import Hull
 from torchcap.scan.sfm import SfmResult, reconstruct
 
 TEMPLATE_NAME = "template.glb"
@@ -80,6 +81,8 @@ class BuildOptions:
         limb_aspect: Largest depth over height of a near-horizontal arm's cross-section,
             which the orbit's silhouettes cannot carve
             (:func:`torchcap.scan.limb_depth.limit_limb_depth`); ``None``: the hull's.
+        hand_tolerance: Views a hull voxel about the hands (:func:`hand_region`) may fall
+            outside of and stay (:func:`with_hands`); at most ``tolerance``: no exception.
     """
 
     frames: int = 60
@@ -90,6 +93,7 @@ class BuildOptions:
     tolerance: int = 1
     name: str = "actor"
     limb_aspect: float | None = 1.2
+    hand_tolerance: int = 3
 
 
 @dataclass
@@ -175,6 +179,60 @@ HULL_LEVELS = 2
 can fall between the cells' centres and be carved away with its neighbours: with three
 levels (7 cm cells) the MakeHuman orbit's hull lost its hands (arm span 1248 mm of 1581;
 1301 with two, Chamfer 7.1 to 6.7 mm; the default orbit's hull the same either way)."""
+
+HAND_REACH = 0.8
+"""The hands' region (:func:`hand_region`) reaches this many forearm lengths past the wrist."""
+
+HAND_RADIUS = 0.4
+"""... and this many forearm lengths from the forearm's axis, extended."""
+
+
+def hand_region(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """Which points lie about the hands: past each wrist, along its forearm.
+
+    Args:
+        points: ``(P, 3)``.
+        joints: ``(16, 3)`` the triangulated joints, same frame.
+
+    Returns:
+        ``(P,)`` bool: within :data:`HAND_RADIUS` forearm lengths of the forearm's axis,
+        from a tenth of a forearm before the wrist to :data:`HAND_REACH` past it.
+    """
+    from torchcap.rig.joints import JOINT_INDEX
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    j = np.asarray(joints, dtype=np.float64)
+    out = np.zeros(len(p), dtype=bool)
+    for side in ("left", "right"):
+        wrist, elbow = j[JOINT_INDEX[f"{side}_wrist"]], j[JOINT_INDEX[f"{side}_elbow"]]
+        length = float(np.linalg.norm(wrist - elbow))
+        if not np.isfinite(length) or length <= 0:
+            continue
+        axis = (wrist - elbow) / length
+        along = (p - wrist) @ axis
+        across = np.linalg.norm((p - wrist) - np.outer(along, axis), axis=1)
+        out |= ((along > -0.1 * length) & (along < HAND_REACH * length)
+                & (across < HAND_RADIUS * length))
+    return out
+
+
+def with_hands(hull: Hull, loose: Hull, joints: np.ndarray) -> Hull:
+    """``hull`` plus the voxels about the hands that ``loose`` holds.
+
+    ``loose`` is the same grid carved with more tolerance; the voxels it adds count
+    only in :func:`hand_region`. A hand is the thinnest part of the body and the one
+    GrabCut most often misses in a view (against a dark background, say); with the
+    body's tolerance one or two such views cut it off at the wrist.
+    """
+    from dataclasses import replace
+
+    extra = np.argwhere(np.asarray(loose.occupancy) & ~np.asarray(hull.occupancy))
+    occupancy = np.array(hull.occupancy, copy=True)
+    if len(extra):
+        near = extra[hand_region(hull.centres(extra), joints)]
+        occupancy[tuple(near.T)] = True
+    return replace(hull, occupancy=occupancy)
+
 
 BOX_MARGIN = 0.15
 """The hull's box: the joints' box grown by this share of its longest side on every side
@@ -383,9 +441,14 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
             "silhouettes disagree with the others'); stand still in a T-pose or an A-pose "
             "for the whole orbit")
     t0 = time.perf_counter()
+    carving = {"resolution": options.resolution,
+               "coarse": max(2, options.resolution // 2**HULL_LEVELS)}
     hull = carve(masks[keep], sfm.K, sfm.R[keep], sfm.t[keep], box,
-                 resolution=options.resolution, tolerance=options.tolerance,
-                 coarse=max(2, options.resolution // 2**HULL_LEVELS))
+                 tolerance=options.tolerance, **carving)
+    if options.hand_tolerance > options.tolerance:
+        loose = carve(masks[keep], sfm.K, sfm.R[keep], sfm.t[keep], box,
+                      tolerance=min(options.hand_tolerance, int(keep.sum()) - 1), **carving)
+        hull = with_hands(hull, loose, tri.joints)
     timings["hull"] = time.perf_counter() - t0
     target = options.target_vertices or Template.default().num_vertices
     t0 = time.perf_counter()
@@ -440,7 +503,8 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
     doc = {"format": "torchcap-template-build", "version": 1, "input": source.name,
            "size": [w, h], "options": {k: getattr(options, k) for k in
                                        ("frames", "height", "resolution", "target_vertices",
-                                        "threshold_px", "tolerance", "limb_aspect")},
+                                        "threshold_px", "tolerance", "limb_aspect",
+                                        "hand_tolerance")},
            "cameras": {"frames": sfm.frames, "K": sfm.K.tolist(), "distortion": sfm.distortion,
                        "R": sfm.R.tolist(), "t": sfm.t.tolist(),
                        "convention": "SfM world: p_cam = R p_world + t"},
@@ -464,4 +528,4 @@ def _contact_sheet(template: Any, path: Path) -> Path:
 
 __all__ = ["BUILD_JSON_NAME", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR", "ArrayFrames",
            "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
-           "frame_silhouette", "skeleton_mask"]
+           "frame_silhouette", "hand_region", "skeleton_mask", "with_hands"]
