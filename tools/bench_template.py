@@ -22,7 +22,7 @@ the scale error). Figures, each beside its baseline from the same run:
   as the build rigs (heat weights, bind pose from the joints): the true mesh with the
   true joints (the control), the true mesh with the built joints, the built mesh with
   the true joints (both aligned as for the shape figures); and the built rig's joints
-  minus the true ones in the T-pose (mm, y up, z forward), per joint;
+  minus the true ones in the orbit's pose (mm, y up, z forward), per joint;
 * **speed**: seconds per step of the build.
 
 Usage::
@@ -162,8 +162,9 @@ def _fit_walk(template: Path, clip: Path, fit: Path) -> dict[str, float]:
     return {"rr_mpjpe": m["rr_mpjpe"]["mean"], "surface": _chamfer_seq(fit, clip)}
 
 
-HYBRIDS = ("true mesh, true joints", "true mesh, built joints", "built mesh, true joints")
-"""The split of the downstream gap: each re-rigged as the build rigs."""
+HYBRIDS = (("true mesh, true joints", "true", "true"), ("true mesh, built joints", "true", "built"),
+           ("built mesh, true joints", "built", "true"))
+"""The split of the downstream gap: ``(label, mesh, joints)``, each re-rigged as the build rigs."""
 
 
 def downstream_split(built: Any, gt: dict[str, np.ndarray], work: Path, name: str
@@ -180,8 +181,7 @@ def downstream_split(built: Any, gt: dict[str, np.ndarray], work: Path, name: st
     joints = {"true": gj, "built": j}
     out: dict[str, Any] = {"offsets_mm": {n: (1000 * (j[k] - gj[k])).tolist()
                                           for k, n in enumerate(JOINT_NAMES)}}
-    for label in HYBRIDS:
-        mesh_of, joints_of = (w.split()[0] for w in label.split(", "))
+    for label, mesh_of, joints_of in HYBRIDS:
         verts, faces = meshes[mesh_of]
         vb, jb = to_body(verts, "y_up"), to_body(joints[joints_of], "y_up")
         weights = compute_skin_weights(vb, faces, jb)
@@ -311,7 +311,7 @@ def main() -> int:
         sp = f["split"]
         rows_split.append(f"| {name} | {t['rr_mpjpe']:.1f} / {t['surface']:.1f} | "
                           + " | ".join(f"{sp[h]['rr_mpjpe']:.1f} / {sp[h]['surface']:.1f}"
-                                       for h in HYBRIDS)
+                                       for h, _, _ in HYBRIDS)
                           + f" | {u['rr_mpjpe']:.1f} / {u['surface']:.1f} |")
         rows_off.append(f"| {name} | " + " | ".join(
             "{:+.0f}, {:+.0f}, {:+.0f}".format(*o) for o in sp["offsets_mm"].values()) + " |")
@@ -334,10 +334,11 @@ def main() -> int:
         "Where the downstream gap comes from: the same walk and fit with hybrids rigged as "
         "the build rigs (heat weights, bind pose from the joints); rr-MPJPE / surface "
         "Chamfer (mm).", "",
-        "| actor | true template (baseline) | " + " | ".join(HYBRIDS) + " | built |",
+        "| actor | true template (baseline) | " + " | ".join(h for h, _, _ in HYBRIDS)
+        + " | built |",
         "|---|---|---|---|---|---|", *rows_split, "",
-        "The built rig's joints minus the true ones in the T-pose (x, y, z mm; y up, z the "
-        "actor's forward), after the shape alignment:", "",
+        "The built rig's joints minus the true ones in the orbit's pose (x, y, z mm; y up, z "
+        "the actor's forward), after the shape alignment:", "",
         "| actor | " + " | ".join(JOINT_NAMES) + " |",
         "|---|" + "---|" * len(JOINT_NAMES), *rows_off, "",
         "| actor | build time per step (s) |", "|---|---|", *rows_time])

@@ -49,7 +49,7 @@ from torchcap.config import Config
 from torchcap.errors import InputFileError
 from torchcap.io.axes import to_body
 from torchcap.media.sources import FrameSource
-from torchcap.rig.joints import JOINT_NAMES, PARENTS
+from torchcap.rig.joints import JOINT_INDEX, JOINT_NAMES, PARENTS
 from torchcap.scan.align import HEIGHT_SPREAD, ActorFrame, actor_frame, check_height
 from torchcap.scan.frames import MIN_FRAMES, pick_frames
 from torchcap.scan.hull import Hull
@@ -198,8 +198,6 @@ def hand_region(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
         ``(P,)`` bool: within :data:`HAND_RADIUS` forearm lengths of the forearm's axis,
         from a tenth of a forearm before the wrist to :data:`HAND_REACH` past it.
     """
-    from torchcap.rig.joints import JOINT_INDEX
-
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     j = np.asarray(joints, dtype=np.float64)
     out = np.zeros(len(p), dtype=bool)

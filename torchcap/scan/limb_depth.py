@@ -50,6 +50,7 @@ import math
 import numpy as np
 
 from torchcap.errors import ShapeError
+from torchcap.rig.heat_weights import BoneSegments, point_segment_distances
 from torchcap.rig.joints import JOINT_INDEX, PARENTS
 
 __all__ = ["ARM_SEGMENTS", "MAX_ASPECT", "MAX_RADIUS_RATIO", "MAX_TILT_DEG", "SECTIONS",
@@ -121,7 +122,9 @@ def limit_limb_depth(vertices: np.ndarray, joints: np.ndarray, *,
     if len(v) == 0:
         return out
     bones = [(p, c) for c, p in enumerate(PARENTS) if p >= 0]
-    dist = np.stack([_segment_distance(v, j[p], j[c])[0] for p, c in bones], axis=1)
+    segments = BoneSegments(j[[p for p, _ in bones]], j[[c for _, c in bones]],
+                            np.asarray([p for p, _ in bones], dtype=np.int64))
+    dist = point_segment_distances(v, segments)  # (V, bones)
     nearest = dist.argmin(1)
     cos_limit = math.cos(math.radians(MAX_TILT_DEG)) ** 2
     for start, end, fade_in, fade_out in ARM_SEGMENTS:
@@ -137,8 +140,9 @@ def limit_limb_depth(vertices: np.ndarray, joints: np.ndarray, *,
             continue
         u /= math.sqrt(horizontal)
         w = np.cross(a, u)
-        d, t = _segment_distance(v, j[p], j[c])
-        mine = (nearest == bones.index((p, c))) & (d < MAX_RADIUS_RATIO * length)
+        bone = bones.index((p, c))
+        t = (v - j[p]) @ a / length  # position along the segment, unclipped
+        mine = (nearest == bone) & (dist[:, bone] < MAX_RADIUS_RATIO * length)
         idx = np.flatnonzero(mine & (t >= 0.0) & (t <= 1.0))
         if len(idx) < MIN_SECTION_VERTICES:
             continue
@@ -163,16 +167,6 @@ def limit_limb_depth(vertices: np.ndarray, joints: np.ndarray, *,
         factor = 1.0 - weight * (1.0 - scale)
         out[idx] += ((factor - 1.0) * (pw - middle))[:, None] * w
     return out
-
-
-def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Distance of each point to the segment ``a b``, and its position along it (unclipped)."""
-    ab = b - a
-    denom = float(np.dot(ab, ab))
-    t = (points - a) @ ab / denom if denom > 0 else np.zeros(len(points))
-    foot = a + np.clip(t, 0.0, 1.0)[:, None] * ab
-    return np.linalg.norm(points - foot, axis=1), t
 
 
 def _fade(t: np.ndarray, span: tuple[float, float], *, rising: bool) -> np.ndarray:
