@@ -22,6 +22,9 @@ subject:                   # choosing and keeping the subject (--subject; stage 
   motion_gate: 0.5         # a re-detection must lie within 0.5 ROI sizes of the predicted
   motion_growth: 0.05      # centre, + 0.05 per frame unseen ...
   reacquire_after: 15      # ... except after 15 frames unseen (left the frame and came back)
+  focus_radius: 0.08       # while someone crosses the subject and the landmark model fails, try
+                           # again on a crop greyed beyond 0.08 ROI sizes of the subject's last
+                           # skeleton (0: off)
 
 pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)

@@ -155,6 +155,7 @@ class SubjectConfig:
     motion_gate: float = 0.5
     motion_growth: float = 0.05
     reacquire_after: int = 15
+    focus_radius: float = 0.08
 
 
 MESH_SEQUENCE_FORMATS = ("none", "ply", "obj")
@@ -217,6 +218,8 @@ class Config:
         _require(sj.motion_gate >= 0.0, "subject.motion_gate must be >= 0 (ROI sizes)")
         _require(sj.motion_growth >= 0.0, "subject.motion_growth must be >= 0 (ROI sizes)")
         _require(sj.reacquire_after >= 0, "subject.reacquire_after must be >= 0 (frames)")
+        _require(0.0 <= sj.focus_radius <= 1.0, "subject.focus_radius must be in [0, 1] "
+                 "(ROI sizes; 0 turns focused crops off)")
         p = self.pose
         _require(p.window >= 2, "pose.window must be at least 2")
         _require(0 <= p.overlap < p.window, "pose.overlap must be in [0, pose.window)")

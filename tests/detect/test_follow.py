@@ -87,7 +87,8 @@ def _synth_clip(tmp_path: Path, **kw):  # type: ignore[no-untyped-def]
     from torchcap.synth.sequence import SynthOptions, synthesize
 
     out = tmp_path / "clip"
-    synthesize(out, options=SynthOptions(size=(427, 240), cloth="none", noise=0.0, **kw))
+    opts = {"size": (427, 240), "noise": 0.0, **kw}
+    synthesize(out, options=SynthOptions(cloth="none", **opts))
     with np.load(out / "gt.npz") as z:
         gt = {k: z[k] for k in z.files}
     verts = Template.load(out / "template.npz").vertices.detach().numpy()
@@ -115,6 +116,28 @@ def test_bystanders_crossing_never_take_the_subject(blazepose, tmp_path: Path):
     reasons = res.reasons()
     assert "occluded" in set(reasons) and set(reasons[res.valid]) == {"tracked"}
     assert res.subject_rule == "auto" and res.subject_frame == 0
+
+
+def test_focused_crops_keep_the_subject_through_crossings(blazepose, tmp_path: Path):
+    """The benchmark's CMU walk with three bystanders (150 frames, 854x480): focused crops
+    put more frames on the subject than plain crops alone, and none on a bystander."""
+    from torchcap.detect.evaluate import follow_scores
+    from torchcap.detect.subject import SubjectOptions
+
+    bvh = require_shared("bvh", "cmu_131_01_walk.bvh")
+    video, gt, height = _synth_clip(tmp_path, frames=150, bystanders=3, seed=0, bvh=str(bvh),
+                                    size=(854, 480), noise=0.01)
+    visible = gt["visible_fraction"] >= 0.5
+    scores = {}
+    for radius in (0.0, 0.08):
+        res = blazepose.run(VideoFrames(video), subject_options=SubjectOptions(
+            focus_radius=radius))
+        scores[radius] = follow_scores(res.joints2d.astype(np.float64), res.valid,
+                                       gt["joints2d"], height, visible,
+                                       gt["bystander_joints2d"])
+    assert scores[0.08]["on_bystander"] == 0 and scores[0.0]["on_bystander"] == 0
+    gained = (scores[0.08]["on_subject"] - scores[0.0]["on_subject"]) * visible.sum()
+    assert gained >= 3, scores
 
 
 def test_a_handstand_is_tracked(blazepose, tmp_path: Path):

@@ -132,6 +132,13 @@ def test_options_from_the_config_and_their_checks():
         Config(subject=SubjectConfig(reacquire_after=-1)).validate()
     with pytest.raises(ConfigError, match="subject.turn_every must be a positive integer"):
         SubjectOptions(turn_every=0).check()
+    assert subject_options(load_config(overrides=["subject.focus_radius=0"]).subject) \
+        .focus_radius == 0.0 and key["focus_radius"] == 0.08
+    with pytest.raises(ConfigError, match=r"subject.focus_radius must be in \[0, 1\]"):
+        load_config(overrides=["subject.focus_radius=-0.1"])
+    for bad in (1.5, True, "wide"):
+        with pytest.raises(ConfigError, match=r"subject.focus_radius must be in \[0, 1\]"):
+            SubjectOptions(focus_radius=bad).check()  # type: ignore[arg-type]
 
 
 def test_a_person_back_after_a_gap_continues_their_track_by_colour():

@@ -168,3 +168,96 @@ def test_a_covered_subject_is_looked_for_at_the_predicted_place(tiny_spec: Path)
     assert tracker._at_prediction(frame, later, here) is None and len(seen) == 2  # gone too long
     tracker._landmarks = lambda f, roi, detected: pose.invalidated()  # type: ignore[method-assign]
     assert tracker._at_prediction(frame, 5, here) is None  # nobody the model accepts
+
+
+def test_a_focused_crop_is_the_last_clean_frame_moved_on_and_greyed_about_its_skeleton(
+        tiny_spec: Path):
+    """The clean frames' ROI and skeleton, moved at their velocity; the radius widens with
+    the frames since; the pose counts only with the subject's torso; off, without an identity
+    or after ``reacquire_after`` frames it is not tried."""
+    from torchcap.detect.identity import Identity
+    from torchcap.detect.roi import Roi
+    from torchcap.detect.subject import SubjectOptions
+    from torchcap.detect.tracker import FOCUS_GROWTH, FOCUS_VELOCITY_RATE, FramePose
+
+    tracker = _det(tiny_spec).tracker()
+    frame = np.zeros((120, 160, 3), np.uint8)
+    n = 4
+    pose = FramePose(valid=True, score=0.9, points=np.zeros((n, 2)), z=None,
+                     visibility=np.ones(n), presence=np.ones(n), world=None, roi=None,
+                     segmentation=None, detected=True)
+    calls: list[tuple[Roi, np.ndarray | None, float]] = []
+
+    def landmarks(f, roi, detected, focus=None, radius=0.0):  # type: ignore[no-untyped-def]
+        calls.append((roi, focus, radius))
+        return pose
+
+    tracker._landmarks = landmarks  # type: ignore[method-assign]
+    red = _hist((0, 0, 200))
+    colours = {"torso": red}
+    tracker._hist = lambda f, det=None, pose=None: colours["torso"]  # type: ignore[method-assign]
+    joints = np.tile(np.array([[50.0, 40.0]]), (16, 1))
+    tracker._joints = lambda p: joints.copy()  # type: ignore[method-assign]
+    assert tracker._focused(frame) is None and not calls  # nothing clean seen yet
+
+    tracker._learn_focus(pose, Roi(50.0, 40.0, 60.0, 0.0, 1.0), 0)
+    tracker._learn_focus(pose, Roi(54.0, 40.0, 60.0, 0.0, 1.0), 1)  # 4 px/frame to the right
+    v = FOCUS_VELOCITY_RATE * 4.0
+    np.testing.assert_allclose(tracker._focus_velocity, [v, 0.0])
+    tracker._index = 6
+    assert tracker._focused(frame) is None and not calls  # no identity
+    tracker.identity = Identity(red, (54.0, 40.0), 60.0, 1)
+    tracker._track_model = red.copy()
+    assert tracker._focused(frame) is pose
+    roi, focus, radius = calls[-1]
+    assert roi == Roi(54.0 + 5 * v, 40.0, 60.0, 0.0, 1.0)
+    assert focus is not None
+    np.testing.assert_allclose(focus, joints + [5 * v, 0.0])
+    r0 = tracker.options.focus_radius
+    assert radius == pytest.approx(r0 * (1.0 + 5 * FOCUS_GROWTH))
+    colours["torso"] = _hist((200, 0, 0))  # the pose there is someone else's
+    assert tracker._focused(frame) is None
+    colours["torso"] = red
+    tracker._landmarks = lambda *a, **k: pose.invalidated()  # type: ignore[method-assign]
+    assert tracker._focused(frame) is None  # nobody the model accepts
+    tracker._landmarks = landmarks  # type: ignore[method-assign]
+    tracker._index = 1 + tracker.identity.options.reacquire_after + 1
+    count = len(calls)
+    assert tracker._focused(frame) is None and len(calls) == count  # too long ago
+    tracker._index = 6
+    tracker.options = SubjectOptions(focus_radius=0.0)
+    assert tracker._focused(frame) is None and len(calls) == count  # off
+
+
+def test_only_clean_frames_teach_the_focus(tiny_spec: Path):
+    """A frame with someone crossing, or with torso colours not clean, leaves the focus."""
+    from torchcap.detect.identity import Identity
+
+    det = _det(tiny_spec)
+    tracker = det.tracker()
+    img = draw_dots(np.zeros((200, 300, 3), np.uint8),
+                    np.array([[150.0, 120.0], [140.0, 100.0], [162.0, 98.0]]), sigma=7.0)
+    pose = tracker._landmarks(img, tracker.detect_roi(img), True)
+    assert pose.valid
+    red = _hist((0, 0, 200))
+    tracker.identity = Identity(red, (150.0, 110.0), 60.0, 0)
+    tracker._track_model = red.copy()
+    colours = {"torso": red}
+    tracker._hist = lambda f, det=None, pose=None: colours["torso"]  # type: ignore[method-assign]
+    tracker._index = 0
+    tracker._accept(img, 0, pose)
+    assert tracker._focus is not None and tracker._focus[2] == 0
+    k = det.spec.num_keypoints
+    np.testing.assert_allclose(tracker._focus[0], det.mapping.positions(pose.points[:k]))
+    tracker._crossing = True
+    tracker._accept(img, 1, pose)
+    assert tracker._focus[2] == 0
+    tracker._crossing = False
+    colours["torso"] = _hist((0, 120, 220))  # the subject, but not as clean
+    tracker._accept(img, 2, pose)
+    assert tracker._focus[2] == 0
+    colours["torso"] = red
+    tracker._accept(img, 3, pose)
+    assert tracker._focus[2] == 3
+    tracker._accept(img, 4, pose.invalidated())
+    assert tracker._focus[2] == 3

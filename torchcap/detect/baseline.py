@@ -4,7 +4,7 @@
 tracks as torchcap did before ``--subject``: the largest person on the first
 detection; on a lost track, the person nearest to where the tracked one was last
 seen; the upright detector only; no identity checks and no detector runs while
-tracking; the person detector's threads spin. ``tools/bench_detect.py`` reports it
+tracking; no focused crops; the person detector's threads spin. ``tools/bench_detect.py`` reports it
 beside the default tracker, and the tests show the crowds it fails on.
 """
 
@@ -49,7 +49,8 @@ class EarlierDetector(JointDetector):
                 subject: SubjectChoice | None = None,
                 options: SubjectOptions | None = None) -> PoseTracker:
         """An :class:`EarlierTracker`."""
-        return EarlierTracker(self.regressor, self.person_detector, person=person, timer=timer)
+        return EarlierTracker(self.regressor, self.person_detector, person=person, timer=timer,
+                              options=SubjectOptions(focus_radius=0.0))
 
 
 def earlier_rule(det: JointDetector, models_dir: str | None = None) -> EarlierDetector:

@@ -86,7 +86,7 @@ class JointDetector:
                 options: SubjectOptions | None = None) -> PoseTracker:
         """A fresh :class:`PoseTracker` on this detector."""
         return PoseTracker(self.regressor, self.person_detector, person=person, timer=timer,
-                           subject=subject, options=options)
+                           subject=subject, options=options, mapping=self.mapping)
 
     def choose(self, frames: FrameSource, subject: SubjectSpec,
                options: SubjectOptions | None = None,

@@ -143,6 +143,10 @@ class SubjectOptions:
             many frames (every frame while one overlaps the subject).
         turn_every: While the subject is lost, search the turned frame every this many
             frames (and whenever nobody is found upright).
+        focus_radius: While another person crosses the subject and the landmark model fails
+            on the plain crop, it runs again on a crop that keeps only the pixels within
+            this many ROI sizes of the subject's last skeleton
+            (:mod:`torchcap.detect.focus`); 0 turns that off.
         identity: The appearance and motion gates.
     """
 
@@ -151,6 +155,7 @@ class SubjectOptions:
     scan_turn_every: int = 6
     check_every: int = 15
     turn_every: int = 10
+    focus_radius: float = 0.08
     identity: IdentityOptions = field(default_factory=IdentityOptions)
 
     def check(self) -> None:
@@ -160,6 +165,9 @@ class SubjectOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"subject.{name} must be a positive integer, got {v!r}")
+        r = self.focus_radius
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 <= r <= 1.0:
+            raise ConfigError(f"subject.focus_radius must be in [0, 1], got {r!r}")
         o = self.identity
         for name, lo, hi in (("max_appearance", 0.0, 1.0), ("appearance_rate", 0.0, 1.0),
                              ("motion_gate", 0.0, 100.0), ("motion_growth", 0.0, 100.0)):
@@ -185,7 +193,7 @@ def subject_options(section: Any) -> SubjectOptions:
     out = SubjectOptions(scan_frames=int(section.scan_frames), scan_every=int(section.scan_every),
                          scan_turn_every=int(section.scan_turn_every),
                          check_every=int(section.check_every), turn_every=int(section.turn_every),
-                         identity=identity)
+                         focus_radius=float(section.focus_radius), identity=identity)
     out.check()
     return out
 
@@ -194,7 +202,8 @@ def options_key(options: SubjectOptions) -> dict[str, Any]:
     """The options as a flat JSON-serialisable dict (for cache keys)."""
     return {"scan_frames": options.scan_frames, "scan_every": options.scan_every,
             "scan_turn_every": options.scan_turn_every, "check_every": options.check_every,
-            "turn_every": options.turn_every, **dataclasses.asdict(options.identity)}
+            "turn_every": options.turn_every, "focus_radius": options.focus_radius,
+            **dataclasses.asdict(options.identity)}
 
 
 def detection_torso(det: Detection) -> np.ndarray | None:

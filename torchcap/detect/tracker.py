@@ -26,6 +26,13 @@ The rules (MediaPipe's pose tracking, plus an identity):
   overlapping people whose torso colours are nearest the subject's, and near
   enough (``subject.max_appearance``); the tracker switches to another who is,
   and otherwise flags the frame.
+- Before a frame is flagged, or while someone crosses and the plain crop fails,
+  the landmark model looks again at a focused crop (:mod:`torchcap.detect.focus`):
+  the last clean frame's ROI and skeleton (nobody crossing, torso colours as
+  clean), moved on at the clean frames' velocity, with everything farther than
+  ``subject.focus_radius`` ROI sizes from that skeleton greyed out (the radius
+  widening by :data:`FOCUS_GROWTH` per frame since). Its pose counts only if its
+  torso is clearly the subject's.
 - A frame without the subject is not valid, with a reason (:attr:`FramePose.status`):
   ``not_found`` (nobody, or nobody the landmark model accepts), ``occluded``
   (somebody else covers where the subject should be) or ``rejected_identity``
@@ -41,15 +48,19 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
+from torchcap.detect.focus import focus_mask, focus_patch
 from torchcap.detect.identity import Identity, appearance_distance, torso_histogram, torso_quad
+from torchcap.detect.mapping import JointMapping, load_mapping
 from torchcap.detect.people import TURNS, find_people
 from torchcap.detect.person import Detection, PersonDetector, select_person
 from torchcap.detect.regressor import CropLandmarks, JointRegressor, preprocess
 from torchcap.detect.roi import (
     Roi,
     crop,
+    crop_matrix,
     crop_to_image,
     full_frame_roi,
     normalize_angle,
@@ -85,6 +96,12 @@ OTHER_MARGIN = 0.1
 CLEAN_APPEARANCE = 0.5
 """The subject's models learn only from frames this much (a fraction of ``max_appearance``)
 nearer to them."""
+
+FOCUS_VELOCITY_RATE = 0.3
+"""Weight of each clean frame's ROI motion in the focused crops' velocity."""
+
+FOCUS_GROWTH = 0.05
+"""The focus widens by this fraction of ``subject.focus_radius`` per frame since the clean one."""
 
 CROSS_IOU = 0.05
 """Another person overlapping the tracked landmarks' box by more than this is crossing."""
@@ -193,13 +210,17 @@ class PoseTracker:
             ``identity``).
         subject: Who to follow (``--subject``); ``None``: the first person found.
         options: The identity gates and search cadence.
+        mapping: The spec's keypoints to torchcap's joints (focused crops); ``None``: read
+            the spec's mapping file when first needed.
     """
 
     def __init__(self, regressor: JointRegressor, detector: PersonDetector | None = None, *,
                  person: Sequence[float] | None = None, timer: StageTimer | None = None,
                  subject: SubjectChoice | None = None,
-                 options: SubjectOptions | None = None) -> None:
+                 options: SubjectOptions | None = None,
+                 mapping: JointMapping | None = None) -> None:
         self.regressor = regressor
+        self._mapping = mapping
         self.detector = detector
         self.spec = regressor.spec
         self.timer = timer if timer is not None else StageTimer()
@@ -224,6 +245,8 @@ class PoseTracker:
         self._fresh: np.ndarray | None = None  # a clean torso histogram of this frame
         self._track_model: np.ndarray | None = None  # the tracked torso's colours (landmarks)
         self._others: list[np.ndarray] = []  # colours of people seen not to be the subject
+        self._focus: tuple[np.ndarray, Roi, int] | None = None  # a clean frame's joints, ROI
+        self._focus_velocity = np.zeros(2)  # of the clean frames' ROI centres, pixels/frame
         self.identity: Identity | None = None
         c = self.subject
         if c is not None and c.detection is not None and self.detector is not None:
@@ -251,10 +274,23 @@ class PoseTracker:
         chosen = select_person(found, self._last_seen)
         return None if chosen is None else self.detector.roi(chosen, self.aspect)
 
-    def _landmarks(self, frame: np.ndarray, roi: Roi, detected: bool) -> FramePose:
+    def _landmarks(self, frame: np.ndarray, roi: Roi, detected: bool,
+                   focus: np.ndarray | None = None, radius: float = 0.0) -> FramePose:
+        """The landmark model on one ROI.
+
+        ``focus``: ``(16, 2)`` joints (image pixels) whose surroundings within ``radius`` ROI
+        sizes are kept, the rest of the crop greyed (:mod:`torchcap.detect.focus`).
+        """
         inp = self.spec.input
         with self.timer.stage("crop"):
             patch = crop(frame, roi, inp.width, inp.height, inp.sample_offset)
+            if focus is not None:
+                m = cv2.invertAffineTransform(crop_matrix(roi, inp.width, inp.height,
+                                                          inp.sample_offset))
+                uv = focus @ m[:, :2].T + m[:, 2]
+                keep = focus_mask(uv, inp.width, inp.height,
+                                  radius * inp.height)
+                patch = focus_patch(patch, keep)
             tensor = preprocess(patch[None], self.spec)
         with self.timer.stage("model"):
             raw = self.regressor.run(tensor)
@@ -306,6 +342,56 @@ class PoseTracker:
             return None
         return roi
 
+    # -- focused crops -------------------------------------------------------------------
+
+    def _joints(self, pose: FramePose) -> np.ndarray:
+        """``(16, 2)`` torchcap joints of a valid pose (image pixels)."""
+        if self._mapping is None:
+            self._mapping = load_mapping(self.spec.mapping, self.spec.keypoints)
+        return self._mapping.positions(pose.points[:self.spec.num_keypoints])
+
+    def _learn_focus(self, pose: FramePose, roi: Roi, i: int) -> None:
+        """Keep a clean frame's skeleton and ROI, and follow the clean frames' motion.
+
+        The velocity is a moving average (:data:`FOCUS_VELOCITY_RATE`) over clean frames at
+        most two apart; frames the landmarks spent on somebody else never enter it.
+        """
+        if self._focus is not None:
+            k = i - self._focus[2]
+            if 0 < k <= 2:
+                v = (roi.center - self._focus[1].center) / k
+                a = FOCUS_VELOCITY_RATE
+                self._focus_velocity = (1.0 - a) * self._focus_velocity + a * v
+        self._focus = (self._joints(pose), roi, i)
+
+    def _focused(self, frame: np.ndarray) -> FramePose | None:
+        """The landmark model on a focused crop where the subject should be.
+
+        The crop is the ROI of the last clean frame (a valid pose, nobody crossing, the
+        torso as near the track's model as a clean frame), moved on at the clean frames'
+        velocity; it keeps the pixels near that frame's skeleton, moved the same way
+        (:mod:`torchcap.detect.focus`).
+
+        Returns:
+            The pose if it is valid and its torso is clearly the subject's
+            (:meth:`_landmarks_are_subject`); ``None`` otherwise, when focused crops are off
+            (``subject.focus_radius`` 0), without an identity, or when the last clean frame
+            is more than ``reacquire_after`` frames old.
+        """
+        ident = self.identity
+        if self.options.focus_radius <= 0 or ident is None or self._focus is None:
+            return None
+        joints, last, seen = self._focus
+        if self._index - seen > ident.options.reacquire_after:
+            return None
+        here = last.center + self._focus_velocity * (self._index - seen)
+        roi = last._replace(cx=float(here[0]), cy=float(here[1]))
+        radius = self.options.focus_radius * (1.0 + FOCUS_GROWTH * (self._index - seen))
+        pose = self._landmarks(frame, roi, True, joints + (here - last.center), radius)
+        if not pose.valid or not self._landmarks_are_subject(self._hist(frame, pose=pose)):
+            return None
+        return pose
+
     # -- identity ------------------------------------------------------------------------
 
     def _hist(self, frame: np.ndarray, det: Detection | None = None,
@@ -352,6 +438,9 @@ class PoseTracker:
         turned = lost > 0 and lost % self.options.turn_every == 0
         people = self._people(frame, turned, merge=ident is None)
         if not people:
+            focused = self._focused(frame)
+            if focused is not None:
+                return focused
             return failed.invalidated(NOT_FOUND) if failed is not None else \
                 self.nobody(NOT_FOUND)
         if ident is None:
@@ -389,7 +478,7 @@ class PoseTracker:
             return failed
         self._crossing = len(people) > 1
         if not self._torso_agrees(frame, pose):
-            return pose.invalidated(OCCLUDED)
+            return self._focused(frame) or pose.invalidated(OCCLUDED)
         self._fresh = hist
         return pose
 
@@ -407,9 +496,10 @@ class PoseTracker:
         ident, last = self.identity, self._last_roi
         if ident is None or last is None or ident.unseen(i) >= ident.options.reacquire_after:
             return None
-        guess = self._landmarks(frame, last._replace(cx=float(here[0]), cy=float(here[1])), True)
+        roi = last._replace(cx=float(here[0]), cy=float(here[1]))
+        guess = self._landmarks(frame, roi, True)
         if not guess.valid or not self._landmarks_are_subject(self._hist(frame, pose=guess)):
-            return None
+            return self._focused(frame)
         return guess
 
     def _remember(self, hists: Sequence[np.ndarray | None]) -> None:
@@ -504,20 +594,20 @@ class PoseTracker:
             again = self._landmarks(frame, self.detector.roi(own, self.aspect), True)
             if again.valid and self._torso_agrees(frame, again):
                 return again
-            return pose.invalidated(OCCLUDED)
+            return self._focused(frame) or pose.invalidated(OCCLUDED)
         # The tracked person does not look like the subject: take the subject back from
         # the people near, or flag the frame.
         fits = [(ident.distance(h), d) for d, h in ((d, hist_of(d)) for d in others)
                 if ident.looks_like(h) and ident.near(self._center(d), i)
                 and not self._someone_else(h)]
         if not fits:
-            return pose.invalidated(OCCLUDED)
+            return self._focused(frame) or pose.invalidated(OCCLUDED)
         assert self.detector is not None
         best = min(fits, key=lambda t: t[0])[1]
         switched = self._landmarks(frame, self.detector.roi(best, self.aspect), True)
         if switched.valid and self._torso_agrees(frame, switched):
             return switched
-        return pose.invalidated(OCCLUDED)
+        return self._focused(frame) or pose.invalidated(OCCLUDED)
 
     def _landmarks_are_subject(self, torso: np.ndarray | None) -> bool:
         """Whether a landmark torso's colours are clearly the subject's.
@@ -569,6 +659,11 @@ class PoseTracker:
                                          self.options.identity)
             else:
                 self.identity.update(self._fresh, (roi.cx, roi.cy), roi.size, i)
+        if pose.valid and self._roi is not None and self.options.focus_radius > 0 and \
+                not self._crossing:
+            torso = self._hist(frame, pose=pose)
+            if torso is not None and self._like_clean_track(torso):
+                self._learn_focus(pose, self._roi, i)
         seen = self._roi if self._roi is not None else (pose.roi if pose.valid else None)
         if seen is not None:  # where re-detection looks first (BlazePose: the mid-hip)
             self._last_seen = (seen.cx, seen.cy)
@@ -601,6 +696,8 @@ class PoseTracker:
             self._fresh = c.histogram
         if self._roi is not None:
             pose = self._landmarks(frame, self._roi, forced)
+            if not pose.valid and self._crossing:
+                pose = self._focused(frame) or pose
             if pose.valid:
                 pose = self._check(frame, i, pose)
             if not pose.valid and pose.status == NOT_FOUND:
