@@ -112,6 +112,7 @@ def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
 
     from torchcap.detect.baseline import earlier_rule
     from torchcap.detect.evaluate import follow_scores
+    from torchcap.detect.subject import SubjectOptions
     from torchcap.media import VideoFrames
     from torchcap.paths import shared_data_dir
     from torchcap.rig.template import Template
@@ -142,10 +143,15 @@ def bench_subject(det, frames: int = 150) -> list[dict[str, object]]:
             height_px = height_m * fx / gt["joints3d"][:, 0, 2]
             visible = gt.get("visible_fraction", np.ones(len(height_px))) >= 0.5
             others = gt.get("bystander_joints2d")
-            for name, detector in (("torchcap", det), ("earlier rule", earlier_rule(det))):
+            for name, detector, options in (
+                    ("torchcap", det, None),
+                    ("torchcap without focused crops (focus_radius 0)", det,
+                     SubjectOptions(focus_radius=0.0)),
+                    ("earlier rule", earlier_rule(det), None)):
                 timer = StageTimer()
                 t0 = time.perf_counter()
-                res = detector.run(VideoFrames(out / "video.mp4"), timer=timer)
+                res = detector.run(VideoFrames(out / "video.mp4"), timer=timer,
+                                   subject_options=options)
                 wall = time.perf_counter() - t0
                 sc = follow_scores(res.joints2d.astype(np.float64), res.valid, gt["joints2d"],
                                    height_px, visible, others)

@@ -261,3 +261,24 @@ def test_only_clean_frames_teach_the_focus(tiny_spec: Path):
     assert tracker._focus[2] == 3
     tracker._accept(img, 4, pose.invalidated())
     assert tracker._focus[2] == 3
+
+
+def test_a_poses_torso_colours_are_measured_once_a_frame(tiny_spec: Path):
+    from torchcap.detect.tracker import FramePose
+
+    tracker = _det(tiny_spec).tracker()
+    frame = np.zeros((80, 80, 3), np.uint8)
+    frame[:] = (0, 0, 200)
+    n = 4
+    pose = FramePose(valid=True, score=0.9, points=np.zeros((n, 2)), z=None,
+                     visibility=np.ones(n), presence=np.ones(n), world=None, roi=None,
+                     segmentation=None, detected=True)
+    tracker._torso = [0, 1, 2, 3]
+    pose.points[:] = [[10.0, 10.0], [60.0, 10.0], [60.0, 60.0], [10.0, 60.0]]
+    first = tracker._hist(frame, pose=pose)
+    assert first is not None and tracker._hist(frame, pose=pose) is first
+    other = FramePose(**{**pose.__dict__, "points": pose.points.copy()})
+    assert tracker._hist(frame, pose=other) is not first  # another pose: measured anew
+    np.testing.assert_allclose(tracker._hist(frame, pose=other), first)
+    tracker.step(frame)  # a new frame forgets
+    assert tracker._pose_hist is None or tracker._pose_hist[0] is not pose

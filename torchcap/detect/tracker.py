@@ -247,6 +247,7 @@ class PoseTracker:
         self._others: list[np.ndarray] = []  # colours of people seen not to be the subject
         self._focus: tuple[np.ndarray, Roi, int] | None = None  # a clean frame's joints, ROI
         self._focus_velocity = np.zeros(2)  # of the clean frames' ROI centres, pixels/frame
+        self._pose_hist: tuple[FramePose, np.ndarray | None] | None = None  # this frame's
         self.identity: Identity | None = None
         c = self.subject
         if c is not None and c.detection is not None and self.detector is not None:
@@ -396,13 +397,22 @@ class PoseTracker:
 
     def _hist(self, frame: np.ndarray, det: Detection | None = None,
               pose: FramePose | None = None) -> np.ndarray | None:
-        """Torso histogram of a detection, else of a pose's landmarks."""
+        """Torso histogram of a detection, else of a pose's landmarks.
+
+        A pose's histogram is kept for the frame: the checks and :meth:`_accept` ask for
+        the same pose's colours.
+        """
         with self.timer.stage("identity"):
             if det is not None:
                 return detection_histogram(frame, det)
             if pose is not None:
+                memo = self._pose_hist
+                if memo is not None and memo[0] is pose:
+                    return memo[1]
                 quad = torso_quad(pose.points, self._torso)
-                return None if quad is None else torso_histogram(frame, quad)
+                hist = None if quad is None else torso_histogram(frame, quad)
+                self._pose_hist = (pose, hist)
+                return hist
         return None
 
     def _people(self, frame: np.ndarray, turned: bool, merge: bool) -> list[Detection]:
@@ -685,6 +695,7 @@ class PoseTracker:
         if frame.ndim != 3 or frame.shape[2] != 3:
             raise ShapeError(f"frame must have shape (H, W, 3), got {frame.shape}")
         self._index += 1
+        self._pose_hist = None
         i = self._index
         if self.detector is None:
             return self._step_whole_frame(frame, i)
