@@ -9,7 +9,7 @@ import trimesh
 from torchcap.errors import ShapeError
 from torchcap.io.axes import from_body
 from torchcap.rig.joints import JOINT_INDEX as J
-from torchcap.rig.joints import REST_PROPORTIONS
+from torchcap.rig.joints import JOINT_NAMES, REST_PROPORTIONS
 from torchcap.rig.template import Template
 from torchcap.scan.build import anatomical_joints
 from torchcap.scan.limbs import centre_limb_joints, limb_axis, place_ankles
@@ -86,7 +86,31 @@ def test_anatomical_joints_undo_a_landmark_like_offset() -> None:
         moved[J[name]] += [0.0, 0.022, 0.0]
     for name in ("left_ankle", "right_ankle"):
         moved[J[name]] += [0.0, 0.06, 0.0]
+    from torchcap.scan.limbs import HIP_BEYOND_THIGH, KNEE_UP_THIGH
+
+    for side in ("left", "right"):  # BlazePose's hips and knees, up the thigh
+        h, k = J[f"{side}_hip"], J[f"{side}_knee"]
+        moved[h] += HIP_BEYOND_THIGH * (j[h] - j[k])
+        moved[k] += KNEE_UP_THIGH * (j[h] - j[k])
     out = anatomical_joints(moved, v, f)
     before = np.linalg.norm(moved - j, axis=1).mean()
     after = np.linalg.norm(out - j, axis=1).mean()
     assert after < 0.3 * before
+
+
+def test_blazeposes_hips_and_knees_come_down_the_thigh() -> None:
+    from torchcap.scan.limbs import HIP_BEYOND_THIGH, KNEE_UP_THIGH, leg_joints
+
+    _, _, j = _actor()
+    out = leg_joints(j)
+    for side in ("left", "right"):
+        h, k = J[f"{side}_hip"], J[f"{side}_knee"]
+        thigh = j[k] - j[h]
+        np.testing.assert_allclose(out[h], j[h] + HIP_BEYOND_THIGH * thigh)
+        np.testing.assert_allclose(out[k], j[k] + KNEE_UP_THIGH * thigh)
+        assert out[k, 1] < j[k, 1] and out[h, 1] < j[h, 1]  # both lower (y up), standing
+    rest = [i for i in range(16) if JOINT_NAMES[i] not in
+            ("left_hip", "right_hip", "left_knee", "right_knee")]
+    assert np.array_equal(out[rest], j[rest])
+    with pytest.raises(ShapeError, match=r"joints must be \(16, 3\)"):
+        leg_joints(j[:15])

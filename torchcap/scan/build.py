@@ -322,11 +322,14 @@ def anatomical_joints(detected: np.ndarray, vertices: np.ndarray, faces: np.ndar
     shoulder landmark on top of the shoulder comes down to the arm's axis) and the
     ankles to the skeleton's ankle height above the soles
     (:func:`torchcap.scan.limbs.place_ankles`). The torso's joints follow from these
-    in :func:`model_skeleton`.
+    in :func:`model_skeleton`. BlazePose's hips and knees sit above the rig's along the
+    thigh; they come down by the shares measured on synthetic walks
+    (:func:`torchcap.scan.limbs.leg_joints`).
     """
-    from torchcap.scan.limbs import centre_limb_joints, place_ankles
+    from torchcap.scan.limbs import centre_limb_joints, leg_joints, place_ankles
 
-    return place_ankles(centre_limb_joints(detected, vertices, faces), vertices, up=1)
+    return place_ankles(leg_joints(centre_limb_joints(detected, vertices, faces)), vertices,
+                        up=1)
 
 
 def _bounds(joints: np.ndarray) -> np.ndarray:

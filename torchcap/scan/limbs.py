@@ -231,4 +231,40 @@ def place_ankles(joints: np.ndarray, vertices: np.ndarray, *, up: int = 1) -> np
     return out
 
 
-__all__ = ["KEEP_JOINTS", "LIMB_SEGMENTS", "centre_limb_joints", "limb_axis", "place_ankles"]
+KNEE_UP_THIGH = 0.061
+"""BlazePose's knee landmark lies this share of the thigh above the rig's knee.
+
+The median over both legs of the five synthetic walks of ``tools/bench_fit.py --part
+refine`` (the default and MakeHuman rigs; BlazePose's 2D knees against the true ones,
+along the true thigh, in the frames where the thigh is seen at least 85 % as long as it
+gets): 3.7-12.8 %, median 6.1 %."""
+
+HIP_BEYOND_THIGH = 0.021
+"""BlazePose's hip landmark lies this share of the thigh beyond the rig's hip (away from
+the knee); measured as :data:`KNEE_UP_THIGH` (-3.8 to +4.6 %, median 2.1 %)."""
+
+
+def leg_joints(joints: np.ndarray) -> np.ndarray:
+    """The joints ``(16, 3)`` with BlazePose's hips and knees moved to the rig's.
+
+    Each knee moves away from its hip by :data:`KNEE_UP_THIGH` of the thigh, each hip
+    towards its knee by :data:`HIP_BEYOND_THIGH` (both along the detected thigh). The
+    other joints are returned unchanged.
+
+    Raises:
+        ShapeError: If ``joints`` is not ``(16, 3)``.
+    """
+    j = np.asarray(joints, dtype=np.float64)
+    if j.shape != (16, 3):
+        raise ShapeError(f"joints must be (16, 3), got {j.shape}")
+    out = j.copy()
+    for side in ("left", "right"):
+        h, k = JOINT_INDEX[f"{side}_hip"], JOINT_INDEX[f"{side}_knee"]
+        thigh = j[k] - j[h]
+        out[h] = j[h] + HIP_BEYOND_THIGH * thigh
+        out[k] = j[k] + KNEE_UP_THIGH * thigh
+    return out
+
+
+__all__ = ["HIP_BEYOND_THIGH", "KEEP_JOINTS", "KNEE_UP_THIGH", "LIMB_SEGMENTS",
+           "centre_limb_joints", "leg_joints", "limb_axis", "place_ankles"]
