@@ -89,3 +89,13 @@ def test_bad_inputs_say_what_is_wrong():
         focus_patch(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 11), bool))
     with pytest.raises(ShapeError, match="must agree"):
         focus_patch(np.zeros((10, 10), np.uint8), np.zeros((10, 10), bool))
+
+
+def test_fixed_point_scales_to_sixteenths_and_drops_what_cannot_be_drawn():
+    from torchcap.detect.overlay import FAR_PX, SUBPIXEL_SHIFT, fixed_point
+
+    pts = np.array([[1.5, 2.25], [np.nan, 0.0], [np.inf, 1.0], [FAR_PX, 0.0], [-3.0, 4.0]])
+    ok, fixed = fixed_point(pts)
+    assert ok.tolist() == [True, False, False, False, True]
+    np.testing.assert_array_equal(fixed[ok], pts[ok] * (1 << SUBPIXEL_SHIFT))
+    assert (fixed[~ok] == 0).all() and fixed.dtype == np.int64

@@ -25,6 +25,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from torchcap.detect.overlay import SUBPIXEL_SHIFT, fixed_point
 from torchcap.errors import ShapeError
 from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS, PARENTS
 
@@ -46,7 +47,8 @@ def focus_mask(joints: np.ndarray, width: int, height: int, radius: float) -> np
 
     Args:
         joints: ``(16, 2)`` joint positions in the mask's pixels (torchcap's joint order);
-            bones touching a non-finite joint are skipped.
+            bones touching a non-finite or absurdly far joint
+            (:func:`~torchcap.detect.overlay.fixed_point`) are skipped.
         width: Mask width in pixels.
         height: Mask height in pixels.
         radius: Capsule radius in pixels (> 0).
@@ -65,12 +67,9 @@ def focus_mask(joints: np.ndarray, width: int, height: int, radius: float) -> np
         raise ValueError(f"radius must be positive, got {radius}")
     if width < 1 or height < 1:
         raise ValueError(f"mask size must be at least 1 x 1, got {width} x {height}")
-    shift = 4  # sub-pixel drawing: coordinates in 1/16 px
+    shift = SUBPIXEL_SHIFT
     mask = np.zeros((height, width), np.uint8)
-    ok = np.asarray(np.isfinite(pts).all(axis=1), dtype=bool)
-    fixed = np.round(np.where(ok[:, None], pts, 0.0) * (1 << shift)).astype(np.int64)
-    # clip far-off points so that OpenCV's int coordinates cannot overflow
-    fixed = np.clip(fixed, -(1 << 28), 1 << 28)
+    ok, fixed = fixed_point(pts)
     thick = max(1, int(round(2.0 * radius)))
     for a, b in _BONES:
         if ok[a] and ok[b]:

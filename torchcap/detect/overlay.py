@@ -37,6 +37,28 @@ def confidence_colour(conf: float) -> tuple[int, int, int]:
     return (0, int(green), int(red))
 
 
+SUBPIXEL_SHIFT = 4
+"""OpenCV's sub-pixel drawing: coordinates in 1/16 pixel."""
+
+FAR_PX = 1e6
+"""Points this far out (pixels) are not drawn: OpenCV's fixed-point coordinates are int32."""
+
+
+def fixed_point(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 2)`` pixels as OpenCV's sub-pixel coordinates (:data:`SUBPIXEL_SHIFT`).
+
+    Returns:
+        ``(drawable (N,) bool, fixed (N, 2) int64)``: which points are finite and nearer
+        than :data:`FAR_PX`, and the coordinates times ``2**SUBPIXEL_SHIFT`` (0 where not
+        drawable).
+    """
+    p = np.asarray(points, dtype=np.float64)
+    drawable = np.asarray(np.isfinite(p).all(axis=1)
+                          & (np.abs(np.nan_to_num(p)) < FAR_PX).all(axis=1), dtype=bool)
+    fixed = np.rint(np.where(drawable[:, None], p, 0.0) * (1 << SUBPIXEL_SHIFT))
+    return drawable, fixed.astype(np.int64)
+
+
 def draw_bones(frame: np.ndarray, joints2d: np.ndarray,
                joint_colours: list[tuple[int, int, int]], thick: int, radius: int) -> np.ndarray:
     """Draw the 16 joints as dots and the bones between them, sub-pixel, in place.
@@ -55,9 +77,8 @@ def draw_bones(frame: np.ndarray, joints2d: np.ndarray,
     Returns:
         ``frame``.
     """
-    shift = 4  # sub-pixel drawing: coordinates in 1/16 pixel
-    finite = np.isfinite(joints2d).all(axis=1) & (np.abs(np.nan_to_num(joints2d)) < 1e6).all(1)
-    pts = np.rint(np.where(finite[:, None], joints2d, 0.0) * (1 << shift)).astype(np.int64)
+    shift = SUBPIXEL_SHIFT
+    finite, pts = fixed_point(joints2d)
     for j, p in enumerate(PARENTS):
         if p >= 0 and finite[j] and finite[p]:
             cv2.line(frame, (int(pts[p, 0]), int(pts[p, 1])), (int(pts[j, 0]), int(pts[j, 1])),

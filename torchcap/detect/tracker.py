@@ -48,7 +48,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from torchcap.detect.focus import focus_mask, focus_patch
@@ -60,9 +59,9 @@ from torchcap.detect.regressor import CropLandmarks, JointRegressor, preprocess
 from torchcap.detect.roi import (
     Roi,
     crop,
-    crop_matrix,
     crop_to_image,
     full_frame_roi,
+    image_to_crop,
     normalize_angle,
     roi_from_box,
     roi_from_points,
@@ -285,13 +284,10 @@ class PoseTracker:
         inp = self.spec.input
         with self.timer.stage("crop"):
             patch = crop(frame, roi, inp.width, inp.height, inp.sample_offset)
-            if focus is not None:
-                m = cv2.invertAffineTransform(crop_matrix(roi, inp.width, inp.height,
-                                                          inp.sample_offset))
-                uv = focus @ m[:, :2].T + m[:, 2]
-                keep = focus_mask(uv, inp.width, inp.height,
-                                  radius * inp.height)
-                patch = focus_patch(patch, keep)
+            if focus is not None:  # the joints in the crop's pixels (crop's inverse)
+                uv = image_to_crop(focus, roi) * (inp.width, inp.height) - inp.sample_offset
+                patch = focus_patch(patch, focus_mask(uv, inp.width, inp.height,
+                                                      radius * inp.height))
             tensor = preprocess(patch[None], self.spec)
         with self.timer.stage("model"):
             raw = self.regressor.run(tensor)
