@@ -30,7 +30,7 @@ pose:                      # batch-based pose estimation (stage 3)
   window: 50               # |B| frames per batch (paper)
   overlap: 10              # frames shared by consecutive batches, blended linearly (paper)
   dct_k: 8                 # lowest DCT frequencies kept; the rest is penalised (paper)
-  w3d: 1500.0              # weight of E3d (metres^2) against E2d (pixels^2): 2.6 cm ~ 1 px
+  w3d: 1500.0              # weight of E3d (metres^2) against E2d (reference pixels^2): 2.6 cm ~ 1 px
   e3d_align: parts         # E3d translations: parts (torso + one per limb) or global (paper: one per frame)
   wd: 100.0                # weight of the DCT null-space penalty Ed
   lambda_t: 10.0           # Lambda for root translation rows of S_B (per metre)
@@ -39,7 +39,7 @@ pose:                      # batch-based pose estimation (stage 3)
   pck_threshold: 0.5       # a frame's 3D detection is used (w_f = 1) when PCK_f >= this
   pck_radius: 0.1          # PCK radius as a fraction of the 2D bounding-box height
   min_confidence: 0.3      # 2D joints below this confidence carry no data term
-  huber_px: 10.0           # Huber threshold per joint: pixels in 2D, huber_px/sqrt(w3d) m in 3D (0 = off)
+  huber_px: 10.0           # Huber threshold per joint: reference pixels in 2D, huber_px/sqrt(w3d) m in 3D (0 = off)
   swap_cost: 0.05          # cost of relabelling a limb pair left<->right in one frame (0 = never relabel)
   max_iterations: 30
   ftol: 1.0e-3             # stop a window when one step lowers its cost by less than this fraction
@@ -63,12 +63,12 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
   matcher: kdtree          # correspondence search: kdtree (scipy, per frame) or brute (exact, batched)
   max_distance: 0.06       # reject matches farther than this fraction of the person's height in pixels
-  w_stab: 100.0            # weight of E_stab (metres^2, joints to the batch pose) against E_con (pixels^2)
+  w_stab: 100.0            # weight of E_stab (metres^2, joints to the batch pose) against E_con (reference pixels^2)
   stab_depth: 0.4          # E_stab weight of a whole-body depth shift (1 = the paper's E_stab)
   stab_relative_depth: 1.0 # E_stab weight of each joint's depth relative to the root (1 = the paper's)
   wd: 0.0                  # weight of the DCT null-space penalty inside the pose windows (off: it flattens true motion)
   w_accel: 30.0            # weight of each parameter's acceleration (Lambda s per frame^2), inside the pose windows
-  huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
+  huber_px: 3.0            # Huber threshold of E_con, reference pixels of point-to-line distance
   inside_weight: 1.0       # E_con weight where the silhouette reaches beyond the model (< 1: clothing)
   min_matches: 30          # a frame with fewer matches keeps its batch pose (status few_matches)
   border_px: 2             # silhouette points this close to the image border are never matched
@@ -88,10 +88,10 @@ surface:                   # non-rigid surface refinement (stage 6, --stages ...
   ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
   pcg_tol: 1.0e-2          # relative residual of each conjugate-gradient solve (inexact Newton steps)
   pcg_iterations: 10       # cap on conjugate-gradient iterations per LM step
-  w_arap: 1.0e+4           # weight of E_arap (metres^2 per node) against E_con (pixels^2)
+  w_arap: 1.0e+4           # weight of E_arap (metres^2 per node) against E_con (reference pixels^2)
   w_temporal: 1.0e+5       # weight of node parameter changes between frames (radians^2, metres^2)
   w_anchor: 1.0e+3         # weight of node translations (metres^2): the template where nothing is seen
-  huber_px: 3.0            # Huber threshold of E_con, pixels of point-to-line distance
+  huber_px: 3.0            # Huber threshold of E_con, reference pixels of point-to-line distance
   normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
   max_distance: 0.02       # reject matches farther than this fraction of the person's height in pixels
   min_matches: 30          # a frame with fewer matches keeps the previous frame's graph
@@ -105,6 +105,9 @@ solver:                    # Levenberg-Marquardt defaults of every stage (each s
   initial_damping: 1.0e-3  # starting damping lambda
   gtol: 1.0e-8             # stop on a gradient below this (cosine with the residual)
   xtol: 1.0e-8             # stop on relative step norm below this
+  reference_px_per_m: 270.0  # a view finer than this many pixels per metre at the actor weighs its
+                           # pixel residuals (E2d, E_con) as if seen at it, so the resolution does not
+                           # change the fit (docs/conventions.md; 0: the video's own pixels)
 
 export:                    # what fit hands over besides motion.npz (stage 7; docs/formats.md)
   morph_targets: 32        # capture.glb: the surface's offsets from the skinned mesh as this many

@@ -13,6 +13,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import re
 from dataclasses import dataclass, field, fields
@@ -130,7 +131,10 @@ class SurfaceConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """Levenberg-Marquardt defaults of every stage's solves (:func:`lm_config`).
+    """Defaults of every stage's solves: LM options and the units of pixel residuals.
+
+    The Levenberg-Marquardt options go to :func:`lm_config`; ``reference_px_per_m`` sets
+    the units in which the stages weigh their pixel residuals.
 
     Each stage sets its own iteration cap and cost tolerance (``pose.max_iterations``,
     ``pose.ftol``); these apply to all of them.
@@ -139,6 +143,9 @@ class SolverConfig:
     initial_damping: float = 1e-3
     gtol: float = 1e-8
     xtol: float = 1e-8
+    reference_px_per_m: float = 270.0
+    """A view finer than this many pixels per metre at the actor weighs its pixel residuals
+    as if seen at it (:mod:`torchcap.camera.scale`); 0 weighs them in the video's own pixels."""
 
 
 @dataclass(frozen=True)
@@ -221,6 +228,9 @@ class Config:
         _require(0.0 <= sj.focus_radius <= 1.0, "subject.focus_radius must be in [0, 1] "
                  "(ROI sizes; 0 turns focused crops off)")
         p = self.pose
+        rp = self.solver.reference_px_per_m
+        _require(math.isfinite(rp) and rp >= 0.0, "solver.reference_px_per_m must be a finite "
+                 "number >= 0 (0: the video's own pixels)")
         _require(p.window >= 2, "pose.window must be at least 2")
         _require(0 <= p.overlap < p.window, "pose.overlap must be in [0, pose.window)")
         _require(1 <= p.dct_k <= p.window, "pose.dct_k must be in [1, pose.window]")

@@ -9,7 +9,8 @@ the code of its section: ``subject`` keys inside ``torchcap.detect``, ``pose`` k
 ``torchcap.silhouette``, ``refine`` keys inside ``torchcap.refine`` (``refine.resegment`` in
 the refine stage), ``surface`` keys inside ``torchcap.surface``, ``export`` keys where
 ``fit`` writes the exports, the camera and runtime keys where ``fit`` builds the camera and
-the reader, the ``solver`` keys in the LM options of the pose stage's solves.
+the reader, the ``solver`` keys in the LM options of the pose stage's solves
+(``solver.reference_px_per_m``, how the stages weigh pixel residuals, inside ``torchcap.pose``).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ KEY_CONSUMERS = {
     "runtime.threads": "torchcap.fit",  # run_fit's thread setting
     "runtime.chunk_frames": "torchcap.fit",  # run_fit's chunks
     "runtime.chunk_overlap": "torchcap.fit",  # the detection's chunks (torchcap.fit.chunks)
+    "solver.reference_px_per_m": "torchcap.pose",  # how the stages weigh pixels, not an LM option
 }
 """Keys read outside their section's package."""
 
@@ -147,11 +149,11 @@ def test_every_key_reaches_its_consumer(tmp_path: Path, monkeypatch: pytest.Monk
         s: {k: changed[(s, k)] for s2, k, _ in keys if s2 == s} for s, _, _ in keys}
     missing = []
     for (section, key), value in changed.items():
-        if section in SPIED:
+        if section in SPIED and f"{section}.{key}" not in KEY_CONSUMERS:
             if not lm_configs or any(getattr(c, key) != value for c in lm_configs):
                 missing.append(f"{section}.{key}: not in the pose stage's LM options")
             continue
-        where = KEY_CONSUMERS.get(f"{section}.{key}", CONSUMERS[section])
+        where = KEY_CONSUMERS.get(f"{section}.{key}") or CONSUMERS[section]
         if not any(s == section and k == key and v == value
                    and (m == where or m.startswith(where + "."))
                    for s, k, v, m in reads):

@@ -87,7 +87,7 @@ def _synth_clip(tmp_path: Path, **kw):  # type: ignore[no-untyped-def]
     from torchcap.synth.sequence import SynthOptions, synthesize
 
     out = tmp_path / "clip"
-    opts = {"size": (427, 240), "noise": 0.0, **kw}
+    opts = {"size": (426, 240), "noise": 0.0, **kw}
     synthesize(out, options=SynthOptions(cloth="none", **opts))
     with np.load(out / "gt.npz") as z:
         gt = {k: z[k] for k in z.files}

@@ -132,3 +132,29 @@ def test_real_detections_of_a_synthetic_clip(tmp_path: Path) -> None:
     cam_err = float(mpjpe(est.joints3d, truth).mean())
     assert rr < 0.12 and cam_err < 0.3, (rr, cam_err)
     assert float(np.sqrt(est.energies["e2d"].mean())) < 10.0
+
+
+def test_the_fit_does_not_depend_on_the_video_resolution(
+        truth: tuple[Skeleton, torch.Tensor, torch.Tensor]) -> None:
+    """The same noisy detections of one scene at 2x and 4x the 854x480 resolution (the 2D
+    noise grows with the image): the same motion in reference pixels, not in video pixels."""
+    from torchcap.config import SolverConfig
+
+    sk, _, joints = truth
+    joints = joints[:8]
+    gen = torch.Generator().manual_seed(5)
+    noise2d = torch.randn(joints.shape[:2] + (2,), generator=gen, dtype=torch.float64)
+    noise3d = 0.03 * torch.randn(joints.shape, generator=gen, dtype=torch.float64)
+    fits = {}
+    for ref in (SolverConfig().reference_px_per_m, 0.0):  # 410 and 820 px per metre
+        for k in (2, 4):
+            cam = Camera.from_fov(854 * k, 480 * k, 55.0)
+            det = types.SimpleNamespace(
+                joints2d=(cam.project(joints) + 1.5 * k * noise2d).numpy(),
+                conf2d=np.full((8, 16), 0.95), joints3d=(joints - joints[:, :1] + noise3d).numpy(),
+                valid=np.ones(8, dtype=bool))
+            fits[ref > 0, k] = estimate_motion(
+                det, sk, cam, PoseConfig(), solver=SolverConfig(reference_px_per_m=ref)).joints3d
+    torch.testing.assert_close(fits[True, 2], fits[True, 4], atol=2e-4, rtol=0)
+    assert float(mpjpe(fits[False, 2], fits[False, 4]).mean()) > 10 * float(
+        mpjpe(fits[True, 2], fits[True, 4]).mean())

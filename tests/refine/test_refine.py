@@ -308,3 +308,39 @@ def test_the_acceleration_term_smooths_a_jittery_batch(scene: tuple) -> None:
     assert accel(smooth.params) < 0.5 * accel(free.params)
     assert accel(smooth.params) < 0.5 * accel(batch)
     assert _joint_error(t, smooth.params, truth) < _joint_error(t, free.params, truth)
+
+
+def test_the_refinement_does_not_depend_on_the_video_resolution() -> None:
+    """Silhouettes 7 mm wider than the template all round (as clothing makes them), the same
+    scene at 1200x900 and 2400x1800 (288 and 576 px per metre): weighed in reference pixels
+    the two refinements agree; in the video's pixels the finer one follows the silhouette
+    much further from the truth."""
+    import cv2
+
+    from torchcap.config import SolverConfig
+
+    t = Template.default()
+    sk = t.skeleton.double()
+    truth = torch.zeros(4, 33, dtype=torch.float64)
+    truth[:, 2] = 4.0
+    truth[:, 4] = 0.3 + 0.02 * torch.arange(4)
+    truth = sk.clamp(truth)
+    batch = _batch(truth)
+    joints = {}
+    for ref in (SolverConfig().reference_px_per_m, 0.0):
+        for width, grow in ((1200, 2), (2400, 4)):  # 2 px at 288 px/m, 4 px at 576: 7 mm
+            cam = Camera.from_fov(width, width * 3 // 4, 55.0)
+            r = ModelRenderer(t, cam, truth, normals=False)
+            disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+            masks = np.stack([cv2.dilate(r.view(i).mask().astype(np.uint8), disk) > 0
+                              for i in range(4)])
+            cfg = dataclasses.replace(Config(), solver=SolverConfig(reference_px_per_m=ref))
+            res = refine_pose(masks, t, cam, batch, cfg)
+            assert (res.status == STATUS_REFINED).all()
+            joints[ref > 0, width] = sk(res.params).joints
+    ours = float((joints[True, 1200] - joints[True, 2400]).norm(dim=-1).mean())
+    pixels = float((joints[False, 1200] - joints[False, 2400]).norm(dim=-1).mean())
+    assert ours < 0.03 and pixels > 3 * ours
+    true = sk(truth).joints
+    assert float((joints[False, 2400] - true).norm(dim=-1).mean()) > 1.5 * float(
+        (joints[True, 2400] - true).norm(dim=-1).mean())

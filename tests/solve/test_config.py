@@ -9,15 +9,19 @@ import pytest
 from torchcap.config import load_config
 from torchcap.errors import ConfigError
 from torchcap.solve import LMConfig, levenberg_marquardt
-from torchcap.solve.config import LINEAR_SOLVERS
+from torchcap.solve.config import LINEAR_SOLVERS, lm_config
 from torchcap.solve.options import resolve_choice
 
 
 def test_defaults_match_pipeline_solver_section():
+    """The section's LM options are LMConfig's defaults; lm_config leaves out the one key that
+    is not an LM option (how the stages weigh pixel residuals)."""
     solver = load_config().solver
-    cfg = LMConfig.from_dict(dataclasses.asdict(solver))
-    for f in dataclasses.fields(solver):
-        assert getattr(cfg, f.name) == getattr(solver, f.name)
+    lm_keys = [f.name for f in dataclasses.fields(solver) if f.name != "reference_px_per_m"]
+    cfg = LMConfig.from_dict({k: getattr(solver, k) for k in lm_keys})
+    for name in lm_keys:
+        assert getattr(cfg, name) == getattr(solver, name) == getattr(lm_config(solver), name)
+    assert not hasattr(cfg, "reference_px_per_m")
 
 
 def test_unknown_key_lists_valid_ones():

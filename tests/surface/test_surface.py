@@ -163,3 +163,31 @@ def test_bad_input(scene) -> None:
                                        t.faces[(t.faces < 500).all(1)], num_nodes=20)
     with pytest.raises(ShapeError, match="graph was built for 500 vertices"):
         refine_surface(masks, t, CAM, p, CFG, graph=other)
+
+
+def test_the_surface_does_not_depend_on_the_video_resolution(scene) -> None:
+    """The 1.5 cm wider silhouette of 2 frames seen at 300 and at 600 px per metre, under a
+    stiff graph: in reference pixels the surface grows as far at both; in the video's pixels
+    the finer view pulls it much further (its E_con four times as strong)."""
+    from torchcap.config import Config, SolverConfig
+
+    t, p, _, _, _ = scene
+    cfg = dataclasses.replace(CFG, render_scale=0.35, w_arap=3.0e4, w_anchor=3.0e3)
+    graph = template_graph(t, cfg)
+    p = p[:2]
+    with torch.no_grad():
+        posed = t.pose(p.float())
+        normals = vertex_normals(posed, t.faces)
+    grown = {}
+    ours = SolverConfig().reference_px_per_m
+    for ref, f in ((ours, 900.0), (ours, 1800.0), (0.0, 1800.0)):
+        w, h = int(f * 320 / 300), int(f * 240 / 300)
+        cam = Camera(f, f, (w - 1) / 2, (h - 1) / 2, w, h)
+        masks, _ = coverage_depth(posed + 0.015 * normals, t.faces, cam)
+        res = refine_surface(masks.numpy(), t, cam, p, dataclasses.replace(
+            Config(), surface=cfg, solver=SolverConfig(reference_px_per_m=ref)), graph=graph)
+        assert list(res.status) == [0, 0]
+        grown[ref > 0, f] = float(((res.vertices - posed.numpy()) * normals.numpy()).sum(-1).mean())
+    assert grown[True, 900.0] > 0.0005  # it does grow
+    assert abs(grown[True, 1800.0] - grown[True, 900.0]) < 0.15 * grown[True, 900.0]
+    assert grown[False, 1800.0] > 1.4 * grown[True, 1800.0]

@@ -215,3 +215,15 @@ def test_turned_motions_in_view_and_on_the_floor(tmp_path: Path, motion: str) ->
         rise = j3d[:, pelvis, 1] - j3d[:, head, 1]  # camera y is down
         length = np.linalg.norm(j3d[:, head] - j3d[:, pelvis], axis=-1)
         assert bool((rise < 0.5 * length).all())
+
+
+@pytest.mark.parametrize(("size", "message"), [
+    ((427, 240), r"--size 427x240: width and height must be even .* e\.g\. 426x240"),
+    ((96, 63), r"--size 96x63: width and height must be even .* e\.g\. 96x62"),
+    ((8, 64), r"size 8x64 is out of range; width and height must be in 16\.\."),
+])
+def test_bad_size(size: tuple[int, int], message: str) -> None:
+    """An odd size would give a video one pixel narrower than its camera and ground truth."""
+    with pytest.raises(ConfigError, match=message):
+        SynthOptions(size=size).check()
+    SynthOptions(size=(size[0] - size[0] % 2 + 16, size[1] - size[1] % 2 + 16)).check()

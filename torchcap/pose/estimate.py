@@ -42,6 +42,7 @@ import torch
 
 from torchcap._checks import nonfinite_frames
 from torchcap.camera.camera import Camera
+from torchcap.camera.scale import reference_scale
 from torchcap.config import PoseConfig, SolverConfig
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.kinematics_jacobian import joints_jacobian
@@ -307,6 +308,7 @@ def estimate_motion(
         ShapeError: If the detection arrays have the wrong shapes.
     """
     cfg = config or PoseConfig()
+    px_per_m = (solver or SolverConfig()).reference_px_per_m
     t0 = time.perf_counter()
     sk = _float64(skeleton)
     model = model_joints(detections)
@@ -335,8 +337,10 @@ def estimate_motion(
     fn = _frame_residual(sk, camera, 1.0 / lam, model, align)
     jac = _frame_jacobian(sk, camera, 1.0 / lam, model, align)
     # Square-root weights: the mean over the 16 joints here, the mean over a window's
-    # frames (1 / sqrt(|B|)) where each window is solved.
-    sw2d = (data.conf2d / NUM_JOINTS).sqrt()
+    # frames (1 / sqrt(|B|)) where each window is solved. The 2D residuals are measured in
+    # reference pixels (torchcap.camera.scale), at the starting pose's depth.
+    px = reference_scale(camera, init[:, 2], px_per_m)
+    sw2d = (data.conf2d / NUM_JOINTS).sqrt() * px[:, None]
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = align_joints(data.joints3d, align)
     lower, upper = sk.lower * lam, sk.upper * lam

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from torchcap.camera.camera import Camera
+from torchcap.camera.scale import reference_scale
 from torchcap.config import Config, PoseConfig, RefineConfig, SolverConfig
 from torchcap.parallel import Executor, Pieces
 from torchcap.pose.accel import accel_penalty
@@ -309,6 +310,7 @@ class _Solver:
         self.bags = dense_bags(template)
         self.inv_rest = template.skinning.inv_rest_transforms.detach().double()
         self.lam = param_scales(pcfg)
+        self.px_per_m = (scfg or SolverConfig()).reference_px_per_m
         self.lm = lm_config(scfg, linear_solver="block", max_iterations=rcfg.max_iterations,
                             ftol=rcfg.ftol)
 
@@ -357,6 +359,8 @@ class _Solver:
         linear: list[SubspaceResidual | SparseLinearResidual] = [
             *dct_penalty(r, self.pcfg.dct_k, cfg.wd, NUM_PARAMS),
             *accel_penalty(r, cfg.w_accel, NUM_PARAMS)]
+        # E_con in reference pixels (torchcap.camera.scale), at the batch pose's depth
+        px_scale = reference_scale(self.camera, batch[..., 2].reshape(-1), self.px_per_m)
         cost_batch = torch.zeros(g * r, dtype=torch.float64)
         counts = torch.zeros(g * r, dtype=torch.int64)
         args: tuple[torch.Tensor, ...] = ()
@@ -376,7 +380,7 @@ class _Solver:
             free = s == STATUS_REFINED
             use = matches.matched & free[:, None]
             m_ref = float(counts[free].double().mean()) if bool(free.any()) else 1.0
-            sw = use.to(torch.float64) / math.sqrt(max(m_ref, 1.0) * r)
+            sw = use.to(torch.float64) * px_scale[:, None] / math.sqrt(max(m_ref, 1.0) * r)
             m = outline.indices.shape[1]
             args = (self.bags[outline.indices].reshape(g, r, m, -1),
                     matches.targets.reshape(g, r, m, 2), matches.normals.reshape(g, r, m, 2),

@@ -183,4 +183,5 @@ def lm_config(solver: SolverConfig | None = None, **stage: Any) -> LMConfig:
         (1e-06, 0.001)
     """
     base = dataclasses.asdict(solver if solver is not None else SolverConfig())
+    base.pop("reference_px_per_m")  # how the stages weigh pixels, not an LM option
     return LMConfig.from_dict({**base, **stage})

@@ -215,7 +215,8 @@ def _translation_terms(w: int, m: int, prev: torch.Tensor | None, weights: Weigh
 
 def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.Tensor,
                    blend: torch.Tensor, node_positions: torch.Tensor, con: ConData,
-                   prev: torch.Tensor | None, weights: Weights, active: torch.Tensor
+                   prev: torch.Tensor | None, weights: Weights, active: torch.Tensor,
+                   px_scale: torch.Tensor | None = None
                    ) -> tuple[Problem, tuple[torch.Tensor, ...]]:
     """The problem of one window (``B = 1``) and its ``args``.
 
@@ -230,6 +231,8 @@ def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.
             the clip's first window (its first frame then has no temporal term).
         weights: Term weights.
         active: ``(W,)`` bool, frames whose matches count.
+        px_scale: ``(W,)`` factors from image pixels to reference pixels
+            (:func:`torchcap.camera.scale.reference_scale`); ``None``: image pixels.
 
     Returns:
         ``(problem, args)``; variables ``(1, W M 6)``.
@@ -241,6 +244,8 @@ def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.
     count = use.sum(-1)
     m_ref = float(count[count > 0].double().mean()) if bool((count > 0).any()) else 1.0
     sq = 1.0 / math.sqrt(max(m_ref, 1.0))
+    per_frame = (torch.ones(w, dtype=dt) if px_scale is None
+                 else torch.as_tensor(px_scale, dtype=dt).reshape(w))
     frame = torch.arange(w)[:, None].expand_as(con.vertex)
     nb = neighbours[con.vertex]  # (W, Kc, K)
     con_idx = _node_vars(frame[..., None].expand_as(nb), nb, m).reshape(-1, kk * NODE_DOF)
@@ -254,7 +259,7 @@ def window_problem(camera: Camera, graph_edges: torch.Tensor, neighbours: torch.
     rest = node_positions[ef, ei] - node_positions[ef, ej]  # (W E, 3)
     args = (con.canonical.reshape(1, -1, 3), nodes_of.reshape(1, -1, kk, 3),
             blend[con.vertex].reshape(1, -1, kk).to(dt), con.targets.reshape(1, -1, 2),
-            con.normals.reshape(1, -1, 2), (use.to(dt) * sq).reshape(1, -1),
+            con.normals.reshape(1, -1, 2), (use.to(dt) * sq * per_frame[:, None]).reshape(1, -1),
             rest[None], (prev if prev is not None else torch.zeros(1, m, NODE_DOF, dtype=dt)
                          )[..., :3])
     if e:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from torchcap.camera.camera import Camera
+from torchcap.camera.scale import reference_scale
 from torchcap.config import Config, SolverConfig, SurfaceConfig
 from torchcap.deform import DeformationGraph
 from torchcap.errors import ShapeError
@@ -347,6 +348,7 @@ class _Window:
         self.camera, self.graph, self.cfg = camera, graph, cfg
         self.mesh = outline_mesh(template.vertices, template.faces)
         self.weights = Weights(cfg.w_arap, cfg.w_temporal, cfg.w_anchor, cfg.huber_px)
+        self.px_per_m = (scfg or SolverConfig()).reference_px_per_m
         self.lm = lm_config(scfg, linear_solver="pcg", preconditioner="block_jacobi",
                             pcg_tol=cfg.pcg_tol, pcg_max_iterations=cfg.pcg_iterations,
                             max_iterations=cfg.max_iterations,
@@ -374,6 +376,8 @@ class _Window:
         final: tuple[torch.Tensor, ...] | None = None
         broken = torch.zeros(w, dtype=torch.bool)
         index = ContourIndex(contours)  # the contours stay; every round queries one tree
+        # E_con in reference pixels (torchcap.camera.scale), at the posed template's depth
+        px_scale = reference_scale(cam, canonical[..., 2].mean(-1), self.px_per_m)
         timer.lap("match")
         for round_ in range(cfg.icp_iterations):
             with torch.no_grad():
@@ -404,7 +408,7 @@ class _Window:
                 timer.lap("other")
                 break
             problem, args = window_problem(cam, g.edges, g.neighbours, g.weights, nodes, con,
-                                           prev, self.weights, active)
+                                           prev, self.weights, active, px_scale)
             timer.lap("other")
             result = levenberg_marquardt(problem, x, args=args, config=self.lm)
             new = result.x.detach().reshape(w, m, NODE_DOF)

@@ -132,6 +132,9 @@ class SynthOptions:
         if not (16 <= w <= MAX_SIZE_PX and 16 <= h <= MAX_SIZE_PX):
             raise ConfigError(f"size {w}x{h} is out of range; width and height must be in "
                               f"16..{MAX_SIZE_PX} pixels")
+        if w % 2 or h % 2:
+            raise ConfigError(f"--size {w}x{h}: width and height must be even (the mp4 encoder "
+                              f"rounds odd sizes down), e.g. {w - w % 2}x{h - h % 2}")
         if self.frames is not None and (isinstance(self.frames, bool) or not isinstance(
                 self.frames, int) or not 1 <= self.frames <= MAX_FRAMES):
             raise ConfigError(f"--frames {self.frames} is out of range; use 1..{MAX_FRAMES}")

@@ -1,0 +1,165 @@
+"""Benchmark: the same capture at three video resolutions (reference pixels, torchcap.camera.scale).
+
+The same synthetic scene (``torchcap synth``, the same seed, camera and motion) is rendered at
+428x240, 854x480 and 1708x960 and fitted with ``torchcap fit --stages surface`` twice on each
+video, in the same run:
+
+* **ours**: the default, pixel residuals weighed in reference pixels
+  (``solver.reference_px_per_m 270``, the default);
+* **baseline**: the video's own pixels (``solver.reference_px_per_m 0``, torchcap before it).
+
+Rows: root-relative and camera-space MPJPE (mm) and the acceleration error (mm/frame^2) of the
+batch and the refined pose, and of the surface its Procrustes-aligned error over the cloth
+region, its camera-space vertex error and its IoU against the true masks (as
+``tools/bench_surface.py`` measures them). A capture should not get worse when the same scene
+is filmed more finely.
+
+Usage::
+
+    python tools/bench_resolution.py [--frames 90] [--write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from bench_surface import CLOTH_MM, scores
+from benchlib import machine, write_section
+
+SIZES = ((428, 240), (854, 480), (1708, 960))
+REFS = (("ours", 270.0), ("baseline: the video's pixels", 0.0))
+
+
+def cases(frames: int, data: Path) -> list[tuple[str, dict[str, Any]]]:
+    """Name and ``SynthOptions`` fields (all but the size) of each scene."""
+    bvh = str(data / "bvh" / "cmu_131_01_walk.bvh")
+    return [
+        ("CMU walk, default template, loose shirt",
+         dict(bvh=bvh, frames=frames, cloth="loose", seed=0)),
+        ("jumping jack, default template, loose shirt, pitch 10",
+         dict(motion="jumping_jack", frames=frames, cloth="loose", seed=5, pitch_deg=10.0)),
+    ]
+
+
+def _pose_scores(template: Any, params: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    sk = template.skeleton.double()
+    with torch.no_grad():
+        j = sk(torch.as_tensor(params, dtype=torch.float64)).joints.numpy()
+    d = (j - j[:, :1]) - (truth - truth[:, :1])
+
+    def acc(a: np.ndarray) -> np.ndarray:
+        return a[2:] - 2 * a[1:-1] + a[:-2]
+
+    return {"rr": 1000 * float(np.linalg.norm(d, axis=-1).mean()),
+            "cam": 1000 * float(np.linalg.norm(j - truth, axis=-1).mean()),
+            "accel": 1000 * float(np.linalg.norm(acc(j) - acc(truth), axis=-1).mean())}
+
+
+def run_case(seq: Path, out: Path, ref: float) -> dict[str, Any]:
+    from torchcap.camera.camera import Camera
+    from torchcap.fit.pipeline import run_fit
+    from torchcap.io.masks import load_masks
+    from torchcap.rig.template import Template
+
+    run_fit(seq / "video.mp4", template=seq / "template.npz", intrinsics=seq / "camera.json",
+            out=out, stages="surface", quiet=True,
+            overrides=[f"solver.reference_px_per_m={ref}"])
+    template = Template.load(seq / "template.npz")
+    camera = Camera.from_file(seq / "camera.json")
+    with np.load(seq / "gt.npz") as gt:
+        joints = gt["joints3d"].astype(np.float64)
+        verts = torch.from_numpy(gt["vertices"]).double()
+        gt_params = torch.from_numpy(gt["params"]).double()
+    with np.load(out / "motion.npz") as z:
+        params, batch = z["params"], z["params_batch"]
+    with np.load(out / "surface.npz") as z:
+        surface = torch.from_numpy(z["vertices"])
+    with torch.no_grad():
+        at_truth = template.pose(gt_params.to(template.vertices.dtype)).double()
+    cloth = (verts - at_truth).norm(dim=-1).mean(0) > CLOTH_MM / 1000
+    return {"batch": _pose_scores(template, batch, joints),
+            "refined": _pose_scores(template, params, joints),
+            "surface": scores(template, camera, surface, verts, cloth, load_masks(seq / "gt.npz"))}
+
+
+def measure(frames: int, data: Path) -> list[dict[str, Any]]:
+    from torchcap.camera.camera import Camera
+    from torchcap.synth import SynthOptions, synthesize
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, opts) in enumerate(cases(frames, data)):
+            for w, h in SIZES:
+                seq = Path(tmp) / f"seq{i}_{w}"
+                synthesize(seq, None, SynthOptions(size=(w, h), **opts))
+                with np.load(seq / "gt.npz") as gt:
+                    z = gt["joints3d"][:, 0, 2]
+                k = Camera.from_file(seq / "camera.json").K.double()
+                ppm = float(np.median(0.5 * float(k[0, 0] + k[1, 1]) / z))
+                for label, ref in REFS:
+                    got = run_case(seq, Path(tmp) / f"fit{i}_{w}_{ref:g}", ref)
+                    row = {"name": name, "size": (w, h), "px_per_m": ppm, "label": label, **got}
+                    rows.append(row)
+                    print(name, w, h, label, {k: row[k] for k in ("batch", "refined")},
+                          flush=True)
+    return rows
+
+
+def report(rows: list[dict[str, Any]], frames: int) -> str:
+    lines = [
+        f"Machine: {machine(f'torch {torch.__version__}')}.  ",
+        f"Command: `python tools/bench_resolution.py --frames {frames} --write`, "
+        f"{datetime.date.today()}.",
+        "",
+        "The same synthetic scene (`torchcap synth`, same seed, camera, motion and cloth) at "
+        "three resolutions, each video fitted twice in the same run with `torchcap fit --stages "
+        "surface` (real BlazePose detections, the chain's silhouettes): ours weighs the pixel "
+        "residuals in reference pixels (`solver.reference_px_per_m 270`, "
+        "docs/conventions.md), the baseline in the video's own pixels (`0`, torchcap before "
+        "it). Pose: root-relative / camera-space MPJPE (mm) / acceleration error (mm/frame^2); "
+        "surface: Procrustes-aligned error over the cloth region / camera-space vertex error "
+        "(mm) / IoU against the true masks. px/m: the actor's median pixels per metre.",
+        "",
+        "| scene | size | px/m | weighting | batch pose | refined pose | surface |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        b, p, s = r["batch"], r["refined"], r["surface"]
+        lines.append(
+            f"| {r['name']} | {r['size'][0]}x{r['size'][1]} | {r['px_per_m']:.0f} | "
+            f"{'**ours**' if r['label'] == 'ours' else r['label']} | "
+            f"{b['rr']:.1f} / {b['cam']:.1f} / {b['accel']:.2f} | "
+            f"{p['rr']:.1f} / {p['cam']:.1f} / {p['accel']:.2f} | "
+            f"{s['cloth']:.1f} / {s['cam']:.1f} / {s['iou']:.3f} |")
+    lines += ["", "Below the reference (428x240, about 100 px per metre) both weightings are "
+              "the same: a coarser view keeps its own pixels (torchcap/camera/scale.py)."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=90)
+    parser.add_argument("--write", action="store_true", help="update BENCHMARKS.md")
+    args = parser.parse_args()
+    from torchcap._alloc import keep_large_blocks
+    from torchcap.paths import shared_data_dir
+
+    keep_large_blocks()
+    body = report(measure(args.frames, shared_data_dir()), args.frames)
+    print(body)
+    if args.write:
+        path = write_section("bench_resolution", "## The same capture at three resolutions "
+                             "(`tools/bench_resolution.py`)", body)
+        print(f"\nupdated {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""Reference pixels: image-space residuals that do not depend on the video's resolution.
+
+The fitting stages weigh residuals in pixels (2D joints, silhouette point-to-line distances)
+against residuals in metres (3D joints, E_stab, E_arap) and against motion priors. Measured in
+the video's own pixels, the same scene filmed at twice the resolution would weigh its image
+terms four times as much: the detector's and the silhouette's errors (clothing the template
+lacks, a joint's offset) grow with the actor's size in pixels, so the image terms would
+overrule the priors the stages were tuned with. So a view finer than the reference measures
+its image residuals in **reference pixels**, pixels of a view in which the actor is seen at
+:data:`REFERENCE_PX_PER_M` pixels per metre:
+
+    r_ref = r_px * min(1, REFERENCE_PX_PER_M * z / f),
+
+with ``z`` the actor's depth in that frame (the root's camera-frame ``z``) and ``f`` the focal
+length in pixels (the mean of ``fx`` and ``fy``). A coarser view keeps its own pixels: there a
+pixel's quantisation, the same size in every video, is the larger error (weighed up to
+reference pixels, a 200x150 test scene's exact silhouettes pulled the model 10 cm towards the
+camera). The stages' pixel-valued settings (``huber_px``, and the weights quoted "against
+pixels^2") are in these units. The reference is the finest view the weights were tuned on:
+the synthetic 854x480 sequences of BENCHMARKS.md show the actor at 190-265 px per metre, so
+they keep their own pixels, and at 270 px per metre a 1.75 m actor is 470 px tall.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchcap.camera.camera import Camera
+from torchcap.errors import ShapeError
+
+REFERENCE_PX_PER_M = 270.0
+"""Pixels per metre at the actor in the reference view."""
+
+
+def reference_scale(camera: Camera, depth: torch.Tensor,
+                    px_per_m: float = REFERENCE_PX_PER_M) -> torch.Tensor:
+    """Per-frame factors ``(N,)`` from image pixels to reference pixels.
+
+    Args:
+        camera: The video's camera.
+        depth: ``(N,)`` the actor's depth per frame, metres (the root's ``z``).
+            Frames whose depth is not finite or not positive take the median of the
+            others (the depth at which the actor is seen at ``px_per_m`` when there
+            is none, a factor of 1).
+        px_per_m: Pixels per metre of the reference view (the ``solver`` section's
+            ``reference_px_per_m``); 0 keeps the video's own pixels (factors of 1).
+
+    Returns:
+        ``(N,)`` float64: ``min(1, px_per_m * z / f)``.
+
+    Raises:
+        ShapeError: If ``depth`` is not one-dimensional or ``px_per_m`` is negative or
+            not finite.
+    """
+    z = torch.as_tensor(depth, dtype=torch.float64).detach().cpu()
+    if z.dim() != 1:
+        raise ShapeError(f"depth must have shape (N,), got {tuple(z.shape)}")
+    if not (math.isfinite(px_per_m) and px_per_m >= 0.0):
+        raise ShapeError(f"px_per_m must be a finite number >= 0, got {px_per_m!r}")
+    if px_per_m == 0.0:
+        return torch.ones_like(z)
+    k = camera.K.detach().to(device="cpu", dtype=torch.float64)
+    f = 0.5 * float(k[0, 0] + k[1, 1])
+    ok = torch.isfinite(z) & (z > 0)
+    if not bool(ok.all()):
+        fill = float(z[ok].median()) if bool(ok.any()) else f / px_per_m
+        z = torch.where(ok, z, torch.full_like(z, fill))
+    return (px_per_m * z / f).clamp(max=1.0)
+
+
+__all__ = ["REFERENCE_PX_PER_M", "reference_scale"]
