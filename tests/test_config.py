@@ -71,6 +71,13 @@ def test_bad_values(tmp_path):
                  "solver.ftol=1e-9"):  # read by no code: removed (pose.ftol is the pose's)
         with pytest.raises(ConfigError, match="unknown config key"):
             load_config(overrides=[gone])
+    for bad in ("nan", "inf"):
+        with pytest.raises(ConfigError, match="solver.reference_px_per_m must be a number"):
+            load_config(overrides=[f"solver.reference_px_per_m={bad}"])
+    with pytest.raises(ConfigError, match=r"solver.reference_px_per_m must be a finite "
+                       r"number >= 0 \(0: the video's own pixels\)"):
+        load_config(overrides=["solver.reference_px_per_m=-1"])
+    assert load_config(overrides=["solver.reference_px_per_m=0"]).solver.reference_px_per_m == 0
     for bad, message in (("refine.icp_iterations=0", "refine.icp_iterations must be at least 1"),
                          ("refine.max_iterations=0", "refine.max_iterations must be at least 1"),
                          ("refine.normal_angle_deg=200", "refine.normal_angle_deg must be in"),

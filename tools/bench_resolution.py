@@ -138,8 +138,11 @@ def report(rows: list[dict[str, Any]], frames: int) -> str:
             f"{b['rr']:.1f} / {b['cam']:.1f} / {b['accel']:.2f} | "
             f"{p['rr']:.1f} / {p['cam']:.1f} / {p['accel']:.2f} | "
             f"{s['cloth']:.1f} / {s['cam']:.1f} / {s['iou']:.3f} |")
-    lines += ["", "Below the reference (428x240, about 100 px per metre) both weightings are "
-              "the same: a coarser view keeps its own pixels (torchcap/camera/scale.py)."]
+    lines += ["", "A view coarser than the reference keeps its own pixels "
+              "(torchcap/camera/scale.py), so at 428x240 and 854x480 (99-220 px per metre) "
+              "both weightings are the same. A finer view is weighed as at 270 px per metre: "
+              "the 1708x960 video still weighs its image terms (270 / 220)^2 = 1.5 times as "
+              "much as the 854x480 one, where the weights were tuned."]
     return "\n".join(lines)
 
 

@@ -227,10 +227,10 @@ class Config:
         _require(sj.reacquire_after >= 0, "subject.reacquire_after must be >= 0 (frames)")
         _require(0.0 <= sj.focus_radius <= 1.0, "subject.focus_radius must be in [0, 1] "
                  "(ROI sizes; 0 turns focused crops off)")
-        p = self.pose
         rp = self.solver.reference_px_per_m
         _require(math.isfinite(rp) and rp >= 0.0, "solver.reference_px_per_m must be a finite "
                  "number >= 0 (0: the video's own pixels)")
+        p = self.pose
         _require(p.window >= 2, "pose.window must be at least 2")
         _require(0 <= p.overlap < p.window, "pose.overlap must be in [0, pose.window)")
         _require(1 <= p.dct_k <= p.window, "pose.dct_k must be in [1, pose.window]")

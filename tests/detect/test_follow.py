@@ -96,13 +96,17 @@ def _synth_clip(tmp_path: Path, **kw):  # type: ignore[no-untyped-def]
     return out / "video.mp4", gt, height_px
 
 
-def test_bystanders_crossing_never_take_the_subject(blazepose, tmp_path: Path):
+@pytest.mark.parametrize("width", [426, 428])
+def test_bystanders_crossing_never_take_the_subject(blazepose, tmp_path: Path, width: int):
     """Two people walk past, one in front: the earlier rule follows them for frames, torchcap
-    flags the frames where the subject is hidden and is never on a bystander."""
+    flags the frames where the subject is hidden and is never on a bystander. At 428x240 the
+    passer-by in front, close to the camera and cut by the image border, is the largest
+    person of the opening scan; the auto rule counts what of them is inside the image."""
     from torchcap.detect.baseline import earlier_rule
     from torchcap.detect.evaluate import follow_scores
 
-    video, gt, height = _synth_clip(tmp_path, frames=45, bystanders=2, seed=1)
+    video, gt, height = _synth_clip(tmp_path, frames=45, bystanders=2, seed=1,
+                                    size=(width, 240))
     visible = gt["visible_fraction"] >= 0.5
     assert gt["visible_fraction"].min() < 0.5  # somebody does cross in front
     res = blazepose.run(VideoFrames(video))

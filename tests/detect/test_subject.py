@@ -16,6 +16,7 @@ from torchcap.detect.subject import (
     options_key,
     parse_subject,
     scan_people,
+    seen_area,
     subject_options,
 )
 from torchcap.errors import ConfigError
@@ -99,6 +100,30 @@ def test_scan_links_people_and_auto_takes_the_largest_longest():
     assert choice.rule == "auto" and choice.frame == 6 and choice.detection is big[1]
     assert choice.histogram is not None and choice.candidates == 2
     assert "largest and longest seen of 2 people" in choice.describe()
+
+
+def test_a_person_cut_by_the_image_border_counts_by_the_share_inside():
+    whole = _person(100, 20, 140, 110)  # 40 x 90, inside a 300 x 120 frame
+    assert seen_area(whole, (300, 120)) == whole.area == 3600.0
+    cut = _person(-60, -40, 90, 160)  # 150 x 200 = 30000, of which 90 x 120 inside
+    assert seen_area(cut, None) == cut.area == 30000.0
+    assert seen_area(cut, (300, 120)) == pytest.approx(10800.0 ** 2 / 30000.0)
+    assert seen_area(_person(310, 0, 400, 100), (300, 120)) == 0.0  # wholly outside
+    # scanned: a passer-by close to the camera, larger but half out of the frame, in all
+    # four samples; the subject whole in all four
+    frame = np.zeros((120, 300, 3), np.uint8)
+    frame[:, :150] = (0, 0, 200)
+    frame[:, 150:] = (200, 0, 0)
+    near = [_person(-120 + 5 * k, -60, 80 + 5 * k, 200) for k in range(4)]  # 200 x 260
+    subject = [_person(180 + k, 20, 230 + k, 115) for k in range(4)]  # 50 x 95
+    script = [[near[0], subject[0]], [], [], [], [near[1], subject[1]],
+              [near[2], subject[2]], [near[3], subject[3]], [], [], []]
+    tracks = scan_people(_Scripted(script), ((6 * k, frame) for k in range(4)),
+                         SubjectOptions(scan_turn_every=3))
+    assert len(tracks) == 2 and all(t.frame_size == (300, 120) for t in tracks)
+    assert sum(d.area for _, d in tracks[0].detections) > 4 * sum(
+        d.area for _, d in tracks[1].detections)
+    assert choose_auto(tracks).detection is subject[0]
 
 
 def test_auto_with_nobody_follows_the_first_person_found():

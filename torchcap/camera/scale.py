@@ -11,14 +11,15 @@ its image residuals in **reference pixels**, pixels of a view in which the actor
 
     r_ref = r_px * min(1, REFERENCE_PX_PER_M * z / f),
 
-with ``z`` the actor's depth in that frame (the root's camera-frame ``z``) and ``f`` the focal
-length in pixels (the mean of ``fx`` and ``fy``). A coarser view keeps its own pixels: there a
-pixel's quantisation, the same size in every video, is the larger error (weighed up to
-reference pixels, a 200x150 test scene's exact silhouettes pulled the model 10 cm towards the
-camera). The stages' pixel-valued settings (``huber_px``, and the weights quoted "against
-pixels^2") are in these units. The reference is the finest view the weights were tuned on:
-the synthetic 854x480 sequences of BENCHMARKS.md show the actor at 190-265 px per metre, so
-they keep their own pixels, and at 270 px per metre a 1.75 m actor is 470 px tall.
+with ``z`` the actor's depth in that frame (the root's camera-frame ``z``) and ``f`` the
+focal length in pixels (the mean of ``fx`` and ``fy``). A coarser view keeps its own pixels:
+there a pixel's quantisation, the same size in every video, is the larger error (weighed up
+to a reference of 200 px per metre, the exact silhouettes of a 200x150 test scene pulled the
+model 10 cm towards the camera). The stages' pixel-valued settings (``huber_px``, and the
+weights quoted "against pixels^2") are in these units. The reference is the finest view the
+weights were tuned on: the synthetic 854x480 sequences of BENCHMARKS.md show the actor at
+190-265 px per metre, so they keep their own pixels, and at 270 px per metre a 1.75 m actor
+is 470 px tall.
 """
 
 from __future__ import annotations

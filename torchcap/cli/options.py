@@ -38,9 +38,10 @@ def add_segmenter_option(parser: argparse.ArgumentParser) -> None:
 def add_subject_option(parser: argparse.ArgumentParser) -> None:
     """Add ``--subject auto | X,Y,W,H[@FRAME]`` (checked where it is used)."""
     parser.add_argument("--subject", default="auto", metavar="auto|X,Y,W,H[@FRAME]",
-                        help="who to follow: auto (default: the person seen largest and longest "
-                        "in the opening seconds) or a box in pixels (top-left corner, width, "
-                        "height) at frame FRAME (default 0), taking the person it overlaps most")
+                        help="who to follow: auto (default: the person seen largest and "
+                        "longest, whole, in the opening seconds) or a box in pixels (top-left "
+                        "corner, width, height) at frame FRAME (default 0), taking the person "
+                        "it overlaps most")
 
 
 def add_runtime_options(parser: argparse.ArgumentParser) -> None:

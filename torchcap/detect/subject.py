@@ -1,16 +1,17 @@
 """Choosing the subject: ``--subject auto | X,Y,W,H[@FRAME]``.
 
-``auto`` (the default) scans the opening of the clip before tracking: the person
-detector runs on every ``scan_every``-th frame of the first ``scan_frames``
-(every ``scan_turn_every``-th of those samples also on the frame turned by 90,
-180 and 270 degrees, :func:`~torchcap.detect.people.find_people`). The people
-found are linked from sample to sample into tracks (overlapping extents, or
-near centres, and similar torso colours). The subject is the track with the
-largest sum over the samples of its extent's area: the person seen longest and
-largest. A clip longer than the scan is not scanned past it, so that the input
-is decoded once more only for its opening (a few hundred ms); the subject must
-appear there. When nobody is found in the scan, the first person found later
-is taken.
+``auto`` (the default) scans the opening of the clip before tracking: the person detector
+runs on every ``scan_every``-th frame of the first ``scan_frames`` (every
+``scan_turn_every``-th of those samples also on the frame turned by 90, 180 and 270 degrees,
+:func:`~torchcap.detect.people.find_people`). The people found are linked from sample to
+sample into tracks (overlapping extents, or near centres, and similar torso colours). The
+subject is the track with the largest sum over the samples of its extent's area, each
+sample's area counted by the share of it inside the image (squared: :func:`seen_area`): the
+person seen longest and largest, whole. A passer-by close to the camera, cut by the image
+border, counts for less than their extent. A clip longer than the scan is not scanned past
+it, so that the input is decoded once more only for its opening (a few hundred ms); the
+subject must appear there. When nobody is found in the scan, the first person found later is
+taken.
 
 A box ``X,Y,W,H`` (pixels, top-left corner and size) at frame ``FRAME`` (default
 0) takes the person whose extent overlaps it most at that frame.
@@ -232,6 +233,25 @@ def detection_histogram(frame: np.ndarray, det: Detection) -> np.ndarray | None:
     return None if quad is None else torso_histogram(frame, quad)
 
 
+def seen_area(det: Detection, frame_size: tuple[int, int] | None) -> float:
+    """A detection's weight in the ``auto`` rule, square pixels.
+
+    The area of its extent inside the image times the share of the extent that is
+    inside: ``inside^2 / area``. A person wholly in the frame counts their area.
+
+    Args:
+        det: The detection.
+        frame_size: ``(W, H)`` of the frame; ``None`` counts the whole extent.
+    """
+    area = det.area
+    if frame_size is None or area <= 0.0:
+        return area
+    w, h = frame_size
+    x0, y0, x1, y1 = det.extent
+    inside = max(min(x1, w) - max(x0, 0.0), 0.0) * max(min(y1, h) - max(y0, 0.0), 0.0)
+    return inside * inside / area
+
+
 @dataclass
 class Track:
     """One person through the scan samples.
@@ -239,15 +259,17 @@ class Track:
     Attributes:
         detections: ``(frame, detection)`` per sample where they were found.
         histograms: Torso histogram per sample (``None`` where the torso was not usable).
+        frame_size: ``(W, H)`` of the frames, pixels (``None``: extents count whole).
     """
 
     detections: list[tuple[int, Detection]] = field(default_factory=list)
     histograms: list[np.ndarray | None] = field(default_factory=list)
+    frame_size: tuple[int, int] | None = None
 
     @property
     def score(self) -> float:
-        """Sum of the extents' areas, square pixels."""
-        return float(sum(d.area for _, d in self.detections))
+        """Sum of the samples' :func:`seen_area`, square pixels."""
+        return float(sum(seen_area(d, self.frame_size) for _, d in self.detections))
 
     @property
     def first(self) -> tuple[int, Detection]:
@@ -325,7 +347,7 @@ def scan_people(detector: PersonDetector, samples: Iterable[tuple[int, np.ndarra
                 last_sample[ti] = k
                 used_tracks.add(ti)
             else:
-                tracks.append(Track([(i, d)], [h]))
+                tracks.append(Track([(i, d)], [h], (frame.shape[1], frame.shape[0])))
                 last_sample.append(k)
     return tracks
 
@@ -371,7 +393,7 @@ class SubjectChoice:
 
 
 def choose_auto(tracks: list[Track]) -> SubjectChoice:
-    """The ``auto`` rule over scanned tracks (largest summed area; ties: the earliest)."""
+    """The ``auto`` rule over scanned tracks (largest summed seen area; ties: the earliest)."""
     if not tracks:
         return SubjectChoice("first", -1, None, None, 0)
     best = max(tracks, key=lambda t: (t.score, -t.first[0]))
