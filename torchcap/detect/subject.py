@@ -5,13 +5,13 @@ runs on every ``scan_every``-th frame of the first ``scan_frames`` (every
 ``scan_turn_every``-th of those samples also on the frame turned by 90, 180 and 270 degrees,
 :func:`~torchcap.detect.people.find_people`). The people found are linked from sample to
 sample into tracks (overlapping extents, or near centres, and similar torso colours). The
-subject is the track with the largest sum over the samples of its extent's area, each
-sample's area counted by the share of it inside the image (squared: :func:`seen_area`): the
-person seen longest and largest, whole. A passer-by close to the camera, cut by the image
-border, counts for less than their extent. A clip longer than the scan is not scanned past
-it, so that the input is decoded once more only for its opening (a few hundred ms); the
-subject must appear there. When nobody is found in the scan, the first person found later is
-taken.
+subject is the track with the largest sum over the samples of its extent's area (the
+landmark ROI, a padded square), each sample's area counted by the share of it inside the
+image (squared: :func:`seen_area`): the person seen longest and largest, whole. A passer-by
+close to the camera, cut by the image border, counts for less than their extent. A clip
+longer than the scan is not scanned past it, so that the input is decoded once more only for
+its opening (a few hundred ms); the subject must appear there. When nobody is found in the
+scan, the first person found later is taken.
 
 A box ``X,Y,W,H`` (pixels, top-left corner and size) at frame ``FRAME`` (default
 0) takes the person whose extent overlaps it most at that frame.
