@@ -361,3 +361,31 @@ def test_colour_labels_errors():
         with pytest.raises(ShapeError, match=match) as info:
             segment_frame(img, tri, colour_labels=labels)
         assert "\n" not in str(info.value)
+
+
+def test_a_reduced_crop_is_cut_again_at_full_size_along_its_outline(monkeypatch) -> None:
+    """A red blob with a wavy outline (6 px waves, 40 px apart) segmented at 100 of its 400
+    rows: the upsampled cut alone rounds the waves off; cut again in a band about it at full
+    size, the outline comes back to what the full-size cut finds."""
+    import torchcap.silhouette.segment as seg
+
+    rng = np.random.default_rng(4)
+    h = w = 400
+    yy, xx = np.mgrid[:h, :w]
+    angle = np.arctan2(yy - 200, xx - 200)
+    truth = np.hypot(yy - 200, xx - 200) <= 150 + 6 * np.sin(24 * angle)
+    img = to_u8(np.where(truth[..., None], RED + rng.normal(0.0, 12.0, (h, w, 3)),
+                         textured_background(rng, h, w)))
+    model = disc(h, w, 202, 198, 152)
+    tri = make_trimap(model, np.zeros_like(model), erode_px=14, dilate_px=14)
+    full = segment_frame(img, tri, config=replace(SilhouetteConfig(), max_crop_px=0))
+    reduced = replace(SilhouetteConfig(), max_crop_px=100)
+    parts: dict[str, float] = {}
+    banded = segment_frame(img, tri, config=reduced, timings=parts)
+    assert set(parts) == {"graph", "gmm", "maxflow", "post"}
+    monkeypatch.setattr(seg, "FINE_BAND", 0.0)  # the upsampled cut only
+    upsampled = segment_frame(img, tri, config=reduced)
+    assert iou(full, truth) > 0.99
+    assert iou(banded, truth) > iou(full, truth) - 0.003
+    assert iou(banded, truth) > iou(upsampled, truth) + 0.008
+    assert banded[tri == FG].all() and not banded[tri == BG].any()

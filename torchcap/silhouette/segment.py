@@ -35,6 +35,7 @@ colour term can reach), not a segmentation mode.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Any
 
@@ -59,6 +60,11 @@ MAX_GMM_SAMPLES = 4000
 
 PROB_EPS = 1e-4
 """Person probabilities are clipped to ``[PROB_EPS, 1 - PROB_EPS]`` before the log."""
+
+FINE_BAND = 1.5
+"""A crop segmented at reduced size is cut again at full size within this many reduced
+pixels of its upsampled outline (``max_crop_px``; at least 1 full-size pixel; 0: no second
+cut, the upsampled labelling is kept)."""
 
 
 def _check_image(image: np.ndarray, name: str) -> np.ndarray:
@@ -498,8 +504,12 @@ def _segment_reduced(
 
     The crop's image, previous image and probabilities are resized with area
     averaging and its trimap with nearest neighbours; the reduced labelling is
-    upsampled bilinearly (threshold 0.5), the full-size trimap's hard labels are
-    put back and the crop is post-processed at full size.
+    upsampled bilinearly (threshold 0.5) and the full-size trimap's hard labels are
+    put back. Its outline is then cut again at full size: the uncertain pixels
+    within :data:`FINE_BAND` reduced pixels of it stay uncertain, the others take
+    the upsampled label, and one cut with colour models fitted on the upsampled
+    labelling (or on ``labels_crop``) decides the band. The crop is post-processed
+    at full size.
     """
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
@@ -522,7 +532,29 @@ def _segment_reduced(
     clock = LapClock(timings)
     up = cv2.resize(reduced.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.5
     up = (up | (sub == FG)) & (sub != BG)
-    out = postprocess(up, sub)
+    # the outline again at full size, in a band about the upsampled one
+    r = max(1, math.ceil(FINE_BAND / scale))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    u8 = up.astype(np.uint8)
+    band = (cv2.dilate(u8, disk) > 0) & ~(cv2.erode(u8, disk, borderValue=1) > 0)
+    uncertain = (sub == PROB_FG) | (sub == PROB_BG)
+    fine_t = sub.copy()
+    fine_t[uncertain & ~band & up] = FG
+    fine_t[uncertain & ~band & ~up] = BG
+    clock.lap("post")
+    labels = labels_crop if labels_crop is not None else up
+    bx0, by0, bx1, by1 = crop_box(fine_t, 0)  # where segment_frame fits the colour models
+    n_lab = int(np.count_nonzero(labels[by0:by1, bx0:bx1]))
+    if FINE_BAND > 0 and bool((uncertain & band).any()) and MIN_SAMPLES <= n_lab <= (
+            (by1 - by0) * (bx1 - bx0) - MIN_SAMPLES):
+        up = segment_frame(
+            np.ascontiguousarray(img[y0:y1, x0:x1]), fine_t,
+            prev_image=None if prev_image is None
+            else np.ascontiguousarray(prev_image[y0:y1, x0:x1]),
+            prob=prob_crop, config=replace(config, max_crop_px=0), seed=seed, margin_px=0,
+            timings=timings, colour_labels=labels)
+        clock = LapClock(timings)
+    out = postprocess((up | (sub == FG)) & (sub != BG), sub)
     clock.lap("post")
     return out
 
