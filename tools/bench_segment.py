@@ -298,11 +298,17 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
     n = d["frames"]
     idx = [int(i) for i in np.linspace(1, n - 1, count).round()]
     rows = []
-    cases = (("854x480", (854, 480), base, True),
-             ("1920x1080 (DAVIS resized), default", (1920, 1080), base, True),
+    import torchcap.silhouette.segment as segment_module
+
+    cases = (("854x480", (854, 480), base, True, None),
+             ("1920x1080 (DAVIS resized), default", (1920, 1080), base, True, None),
+             ("1920x1080, the upsampled cut only (no full-size band: the earlier path)",
+              (1920, 1080), base, False, 0.0),
              ("1920x1080, max_crop_px 0 (full resolution)", (1920, 1080),
-              replace(base, max_crop_px=0), False))
-    for label, size, cfg, full in cases:
+              replace(base, max_crop_px=0), False, None))
+    fine_band = segment_module.FINE_BAND
+    for label, size, cfg, full, band in cases:
+        segment_module.FINE_BAND = fine_band if band is None else band
         masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
                  for i in idx]
         extra: dict[str, float] = {}
@@ -337,6 +343,7 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
             row.update(opencv=1000 * t_cv / k, iou_cv=float(np.mean(ious_cv)))
         rows.append(row)
         print(row, flush=True)
+    segment_module.FINE_BAND = fine_band
     return rows
 
 
@@ -415,8 +422,9 @@ def report(dv: dict[str, Any] | None, syn: list[dict[str, Any]], sp: list[dict[s
         lines += ["", f"Speed, ms per frame ({sp[0]['frames']} DAVIS frames with their "
                   "full-chain trimaps, person-probability and motion cues on), and the mean IoU "
                   "of those frames. Target: segmentation <= 150 ms at 854x480. By default crops "
-                  "taller than `max_crop_px` = 540 rows are segmented at 540 rows (1080p; 854x480 "
-                  "crops are smaller and unaffected).",
+                  "taller than `max_crop_px` = 540 rows are segmented at 540 rows and their "
+                  "outline cut again at full size in a band of 1.5 reduced pixels (1080p; "
+                  "854x480 crops are smaller and unaffected).",
                   "", "| frame size | model masks M, R | trimap | GMM | graph | max-flow | "
                   "post | **torchcap segment** | IoU | baseline cv2.grabCut (5 it.) | its IoU |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
