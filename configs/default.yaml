@@ -54,7 +54,8 @@ silhouette:                # GrabCut with motion cues (stage 4)
   motion_weight: 50.0      # pairwise weight of the temporal-gradient motion cue
   motion_threshold: 8.0    # temporal colour gradient below this (0-255 scale) counts as small
   person_prob_weight: 30.0 # unary -w log p from the detector's person probability (0 = off)
-  max_crop_px: 540         # crops taller than this are segmented at this many rows (0 = never)
+  max_crop_px: 540         # crops taller than this are segmented at this many rows, their outline
+                           # cut again at full size (0 = never reduce)
 
 refine:                    # silhouette pose refinement (stage 5, --stages ...,refine)
   icp_iterations: 3        # ICP rounds: render the outline, match it, solve (paper: re-render each round)
