@@ -73,7 +73,7 @@ from torchcap.render.shading import shade
 from torchcap.rig.joints import JOINT_NAMES, NUM_PARAMS, PARAM_NAMES
 from torchcap.rig.template import Template
 from torchcap.synth.appearance import clothing_appearance
-from torchcap.synth.scene import transform_params
+from torchcap.synth.scene import check_size, transform_params
 
 __all__ = [
     "APOSE_ARM_DEG",
@@ -110,7 +110,6 @@ DEFAULT_ORBIT_NOISE = 0.01
 MIN_ORBIT_FRAMES = 8
 MAX_ORBIT_FRAMES = 10000
 MAX_RADIUS_M = 50.0
-MAX_SIZE_PX = 4096
 
 CAMERA_HEIGHT_RANGE_M = (1.2, 1.7)
 """The camera's mean height above the floor is drawn in this range, metres."""
@@ -175,13 +174,7 @@ class OrbitOptions:
 
     def check(self) -> None:
         """Raise :class:`ConfigError` on an out-of-range option."""
-        w, h = self.size
-        if not (16 <= w <= MAX_SIZE_PX and 16 <= h <= MAX_SIZE_PX):
-            raise ConfigError(f"size {w}x{h} is out of range; width and height must be in "
-                              f"16..{MAX_SIZE_PX} pixels")
-        if w % 2 or h % 2:
-            raise ConfigError(f"--size {w}x{h}: an orbit's width and height must be even (the "
-                              f"mp4 encoder rounds odd sizes down), e.g. {w - w % 2}x{h - h % 2}")
+        check_size(self.size)
         if isinstance(self.frames, bool) or not isinstance(self.frames, int) or not (
                 MIN_ORBIT_FRAMES <= self.frames <= MAX_ORBIT_FRAMES):
             raise ConfigError(f"--frames {self.frames} is out of range for an orbit; use "

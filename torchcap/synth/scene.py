@@ -24,9 +24,27 @@ import numpy as np
 import torch
 
 from torchcap.camera.camera import Camera
-from torchcap.errors import InputFileError
+from torchcap.errors import ConfigError, InputFileError
 from torchcap.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from torchcap.motion.retarget import unwrap_axis_angle
+
+MAX_SIZE_PX = 4096
+"""Largest width or height of a synthetic video, pixels."""
+
+
+def check_size(size: tuple[int, int]) -> None:
+    """Raise :class:`ConfigError` unless ``(W, H)`` is 16..:data:`MAX_SIZE_PX` and even.
+
+    The mp4 encoder rounds odd sizes down, which would leave the video a pixel narrower
+    than its camera and ground truth.
+    """
+    w, h = size
+    if not (16 <= w <= MAX_SIZE_PX and 16 <= h <= MAX_SIZE_PX):
+        raise ConfigError(f"size {w}x{h} is out of range; width and height must be in "
+                          f"16..{MAX_SIZE_PX} pixels")
+    if w % 2 or h % 2:
+        raise ConfigError(f"--size {w}x{h}: width and height must be even (the mp4 encoder "
+                          f"rounds odd sizes down), e.g. {w - w % 2}x{h - h % 2}")
 
 MIN_DISTANCE_M = 2.5
 """Nearest the subject's centre may come to the camera, metres."""

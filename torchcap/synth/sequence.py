@@ -55,6 +55,7 @@ from torchcap.synth.bystanders import MAX_BYSTANDERS, Bystander, make_bystanders
 from torchcap.synth.cloth import CLOTH_LEVELS, cloth_offsets
 from torchcap.synth.scene import (
     Lighting,
+    check_size,
     photo_background,
     place_subject,
     procedural_background,
@@ -77,7 +78,6 @@ front and the camera's downward pitch in ``PITCH_RANGE_DEG``."""
 BLUR_SHUTTER = 0.5
 """Motion blur: the shutter is open for this fraction of the frame interval."""
 
-MAX_SIZE_PX = 4096
 MAX_FRAMES = 10000
 
 
@@ -128,13 +128,7 @@ class SynthOptions:
 
     def check(self) -> None:
         """Raise :class:`ConfigError` on an out-of-range option."""
-        w, h = self.size
-        if not (16 <= w <= MAX_SIZE_PX and 16 <= h <= MAX_SIZE_PX):
-            raise ConfigError(f"size {w}x{h} is out of range; width and height must be in "
-                              f"16..{MAX_SIZE_PX} pixels")
-        if w % 2 or h % 2:
-            raise ConfigError(f"--size {w}x{h}: width and height must be even (the mp4 encoder "
-                              f"rounds odd sizes down), e.g. {w - w % 2}x{h - h % 2}")
+        check_size(self.size)
         if self.frames is not None and (isinstance(self.frames, bool) or not isinstance(
                 self.frames, int) or not 1 <= self.frames <= MAX_FRAMES):
             raise ConfigError(f"--frames {self.frames} is out of range; use 1..{MAX_FRAMES}")
