@@ -49,17 +49,14 @@ def cases(frames: int, data: Path) -> list[tuple[str, dict[str, Any]]]:
 
 
 def _pose_scores(template: Any, params: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    sk = template.skeleton.double()
+    from torchcap.eval import acceleration_error, mpjpe, root_relative_mpjpe
+
     with torch.no_grad():
-        j = sk(torch.as_tensor(params, dtype=torch.float64)).joints.numpy()
-    d = (j - j[:, :1]) - (truth - truth[:, :1])
-
-    def acc(a: np.ndarray) -> np.ndarray:
-        return a[2:] - 2 * a[1:-1] + a[:-2]
-
-    return {"rr": 1000 * float(np.linalg.norm(d, axis=-1).mean()),
-            "cam": 1000 * float(np.linalg.norm(j - truth, axis=-1).mean()),
-            "accel": 1000 * float(np.linalg.norm(acc(j) - acc(truth), axis=-1).mean())}
+        j = template.skeleton.double()(torch.as_tensor(params, dtype=torch.float64)).joints
+    t = torch.as_tensor(truth, dtype=torch.float64)
+    return {"rr": 1000 * float(root_relative_mpjpe(j, t).mean()),
+            "cam": 1000 * float(mpjpe(j, t).mean()),
+            "accel": 1000 * float(acceleration_error(j, t).mean())}
 
 
 def run_case(seq: Path, out: Path, ref: float) -> dict[str, Any]:
