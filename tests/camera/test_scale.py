@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from torchcap.camera.camera import Camera
-from torchcap.camera.scale import REFERENCE_PX_PER_M, reference_scale
+from torchcap.camera.scale import (
+    DEPTH_WINDOW,
+    REFERENCE_PX_PER_M,
+    reference_scale,
+    rolling_median,
+)
 from torchcap.errors import ShapeError
 
 
@@ -61,3 +67,49 @@ def test_off_and_bad_depths() -> None:
 def test_bad_input(depth: torch.Tensor, px: float, message: str) -> None:
     with pytest.raises(ShapeError, match=message):
         reference_scale(Camera.from_fov(64, 48, 55.0), depth, px)
+
+
+def _lower_median_windows(z: np.ndarray, window: int) -> np.ndarray:
+    """Reference: the lower middle of the finite, positive values of each centred window."""
+    h, out = window // 2, z.copy()
+    for i in range(len(z)):
+        part = z[max(0, i - h):i + h + 1]
+        part = np.sort(part[np.isfinite(part) & (part > 0)])
+        if len(part):
+            out[i] = part[(len(part) - 1) // 2]
+    return out
+
+
+@pytest.mark.parametrize("window", [1, 3, 7, DEPTH_WINDOW])
+def test_the_rolling_median_matches_a_sorted_reference(window: int) -> None:
+    rng = np.random.default_rng(3)
+    z = 4.0 + rng.normal(0.0, 0.2, size=40)
+    z[[5, 17]] = [math.nan, -1.0]
+    got = rolling_median(torch.from_numpy(z), window)
+    assert got.dtype == torch.float64
+    np.testing.assert_allclose(got.numpy(), _lower_median_windows(z, window), equal_nan=True)
+    if window == 1:  # each frame alone: itself, non-finite frames kept for reference_scale
+        np.testing.assert_array_equal(got.numpy(), z)
+
+
+def test_the_rolling_median_ignores_one_frame_and_follows_a_walk() -> None:
+    walk = torch.linspace(6.0, 3.0, 60, dtype=torch.float64)  # towards the camera
+    noisy = walk.clone()
+    noisy[30] = 2.0  # one frame that starts much nearer
+    got = rolling_median(noisy)
+    torch.testing.assert_close(got[30], walk[30], atol=0.06, rtol=0.0)
+    assert float((got[7:-7] - walk[7:-7]).abs().max()) < 0.06
+    cam = Camera.from_fov(1708, 960, 55.0)
+    s = reference_scale(cam, got)
+    assert float(s[30]) == pytest.approx(float(reference_scale(cam, walk[30:31])), rel=0.02)
+
+
+@pytest.mark.parametrize(("depth", "window", "message"), [
+    (torch.ones(2, 3), 3, r"depth must have shape \(N,\), got \(2, 3\)"),
+    (torch.ones(3), 4, "window must be a positive odd number of frames, got 4"),
+    (torch.ones(3), 0, "window must be a positive odd number of frames, got 0"),
+    (torch.ones(3), True, "window must be a positive odd number of frames, got True"),
+])
+def test_rolling_median_bad_input(depth: torch.Tensor, window: int, message: str) -> None:
+    with pytest.raises(ShapeError, match=message):
+        rolling_median(depth, window)

@@ -34,6 +34,9 @@ from torchcap.errors import ShapeError
 REFERENCE_PX_PER_M = 270.0
 """Pixels per metre at the actor in the reference view."""
 
+DEPTH_WINDOW = 15
+"""Frames of the rolling median the pose stage takes its depths through (half a second)."""
+
 
 def reference_scale(camera: Camera, depth: torch.Tensor,
                     px_per_m: float = REFERENCE_PX_PER_M) -> torch.Tensor:
@@ -71,4 +74,44 @@ def reference_scale(camera: Camera, depth: torch.Tensor,
     return (px_per_m * z / f).clamp(max=1.0)
 
 
-__all__ = ["REFERENCE_PX_PER_M", "reference_scale"]
+def rolling_median(depth: torch.Tensor, window: int = DEPTH_WINDOW) -> torch.Tensor:
+    """``(N,)`` median of each frame's depth and its neighbours', ``window`` frames in all.
+
+    The pose stage's starting depths are per frame and noisy: one frame that comes out
+    nearer would weigh its pixels differently from its neighbours. The median over a
+    window follows an actor who walks towards the camera and ignores such a frame.
+    Non-finite or non-positive depths take no part (a window with none keeps the
+    frame's own value, which :func:`reference_scale` then fills).
+
+    Args:
+        depth: ``(N,)`` depths, metres.
+        window: Frames in each window (odd; at the ends the window is cut short).
+
+    Returns:
+        ``(N,)`` float64 tensor.
+
+    Raises:
+        ShapeError: If ``depth`` is not one-dimensional or ``window`` is not a positive
+            odd integer.
+
+    Example:
+        >>> rolling_median(torch.tensor([4.0, 4.0, 3.0, 4.0, 4.0]), 3).tolist()
+        [4.0, 4.0, 4.0, 4.0, 4.0]
+    """
+    z = torch.as_tensor(depth, dtype=torch.float64).detach().cpu()
+    if z.dim() != 1:
+        raise ShapeError(f"depth must have shape (N,), got {tuple(z.shape)}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1 \
+            or window % 2 == 0:
+        raise ShapeError(f"window must be a positive odd number of frames, got {window!r}")
+    n, h = int(z.shape[0]), window // 2
+    ok = torch.isfinite(z) & (z > 0)
+    out = z.clone()
+    for i in range(n):
+        part = z[max(0, i - h):i + h + 1][ok[max(0, i - h):i + h + 1]]
+        if part.numel():
+            out[i] = part.median()  # the lower middle value for an even count
+    return out
+
+
+__all__ = ["DEPTH_WINDOW", "REFERENCE_PX_PER_M", "reference_scale", "rolling_median"]

@@ -42,7 +42,7 @@ import torch
 
 from torchcap._checks import nonfinite_frames
 from torchcap.camera.camera import Camera
-from torchcap.camera.scale import reference_scale
+from torchcap.camera.scale import reference_scale, rolling_median
 from torchcap.config import PoseConfig, SolverConfig
 from torchcap.errors import InputFileError, ShapeError
 from torchcap.functional.kinematics_jacobian import joints_jacobian
@@ -338,8 +338,9 @@ def estimate_motion(
     jac = _frame_jacobian(sk, camera, 1.0 / lam, model, align)
     # Square-root weights: the mean over the 16 joints here, the mean over a window's
     # frames (1 / sqrt(|B|)) where each window is solved. The 2D residuals are measured in
-    # reference pixels (torchcap.camera.scale), at the starting pose's depth.
-    px = reference_scale(camera, init[:, 2], px_per_m)
+    # reference pixels (torchcap.camera.scale), at the starting pose's depth (its rolling
+    # median: one frame that starts nearer keeps its neighbours' weight).
+    px = reference_scale(camera, rolling_median(init[:, 2]), px_per_m)
     sw2d = (data.conf2d / NUM_JOINTS).sqrt() * px[:, None]
     sw3d = math.sqrt(cfg.w3d / NUM_JOINTS) * data.use3d.to(torch.float64)
     d3d = align_joints(data.joints3d, align)
