@@ -307,43 +307,45 @@ def speed(d: dict[str, Any], count: int) -> list[dict[str, Any]]:
              ("1920x1080, max_crop_px 0 (full resolution)", (1920, 1080),
               replace(base, max_crop_px=0), False, None))
     fine_band = segment_module.FINE_BAND
-    for label, size, cfg, full, band in cases:
-        segment_module.FINE_BAND = fine_band if band is None else band
-        masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
-                 for i in idx]
-        extra: dict[str, float] = {}
-        if full:  # the parts that do not depend on the segmenter's settings, once per size
-            extra = {"model_masks": _model_mask_ms(d, idx, size), **_morphology_ms(masks)}
-        parts: dict[str, float] = {}
-        t_tri = t_seg = t_cv = 0.0
-        ious, ious_cv = [], []
-        for j, i in enumerate(idx):
-            img, prev = _resize(d["images"][i], size), _resize(d["images"][i - 1], size)
-            truth = _resize(d["truth"][i], size, True)
-            t0 = time.perf_counter()
-            m, r = masks[j]
-            _, e, dd = radii_for(m, cfg)
-            tri = make_trimap(m, r, e, dd)
-            t_tri += time.perf_counter() - t0
-            p = resize_prob(d["det"].segmentation[i], *size)
-            t0 = time.perf_counter()
-            out = seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
-            t_seg += time.perf_counter() - t0
-            ious.append(iou(out, truth))
-            if full:
+    try:
+        for label, size, cfg, full, band in cases:
+            segment_module.FINE_BAND = fine_band if band is None else band
+            masks = [(_resize(d["masks"][i][0], size, True), _resize(d["masks"][i][1], size, True))
+                     for i in idx]
+            extra: dict[str, float] = {}
+            if full:  # the parts that do not depend on the segmenter's settings, once per size
+                extra = {"model_masks": _model_mask_ms(d, idx, size), **_morphology_ms(masks)}
+            parts: dict[str, float] = {}
+            t_tri = t_seg = t_cv = 0.0
+            ious, ious_cv = [], []
+            for j, i in enumerate(idx):
+                img, prev = _resize(d["images"][i], size), _resize(d["images"][i - 1], size)
+                truth = _resize(d["truth"][i], size, True)
                 t0 = time.perf_counter()
-                ref = postprocess(grabcut_opencv(img, tri, iterations=5), tri)
-                t_cv += time.perf_counter() - t0
-                ious_cv.append(iou(ref, truth))
-        k = len(idx)
-        row = {"size": label, "frames": k, "trimap": 1000 * t_tri / k, **extra,
-               "segment": 1000 * t_seg / k, "iou": float(np.mean(ious)),
-               **{p: 1000 * v / k for p, v in parts.items()}}
-        if full:
-            row.update(opencv=1000 * t_cv / k, iou_cv=float(np.mean(ious_cv)))
-        rows.append(row)
-        print(row, flush=True)
-    segment_module.FINE_BAND = fine_band
+                m, r = masks[j]
+                _, e, dd = radii_for(m, cfg)
+                tri = make_trimap(m, r, e, dd)
+                t_tri += time.perf_counter() - t0
+                p = resize_prob(d["det"].segmentation[i], *size)
+                t0 = time.perf_counter()
+                out = seg(img, tri, prev_image=prev, prob=p, config=cfg, timings=parts)
+                t_seg += time.perf_counter() - t0
+                ious.append(iou(out, truth))
+                if full:
+                    t0 = time.perf_counter()
+                    ref = postprocess(grabcut_opencv(img, tri, iterations=5), tri)
+                    t_cv += time.perf_counter() - t0
+                    ious_cv.append(iou(ref, truth))
+            k = len(idx)
+            row = {"size": label, "frames": k, "trimap": 1000 * t_tri / k, **extra,
+                   "segment": 1000 * t_seg / k, "iou": float(np.mean(ious)),
+                   **{p: 1000 * v / k for p, v in parts.items()}}
+            if full:
+                row.update(opencv=1000 * t_cv / k, iou_cv=float(np.mean(ious_cv)))
+            rows.append(row)
+            print(row, flush=True)
+    finally:
+        segment_module.FINE_BAND = fine_band
     return rows
 
 
