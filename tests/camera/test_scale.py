@@ -90,6 +90,10 @@ def test_the_rolling_median_matches_a_sorted_reference(window: int) -> None:
     np.testing.assert_allclose(got.numpy(), _lower_median_windows(z, window), equal_nan=True)
     if window == 1:  # each frame alone: itself, non-finite frames kept for reference_scale
         np.testing.assert_array_equal(got.numpy(), z)
+    assert rolling_median(torch.zeros(0, dtype=torch.float64), window).shape == (0,)
+    short = torch.tensor([4.0, math.nan, 6.0, 5.0], dtype=torch.float64)  # shorter than a window
+    np.testing.assert_allclose(rolling_median(short, window).numpy(),
+                               _lower_median_windows(short.numpy(), window), equal_nan=True)
 
 
 def test_the_rolling_median_ignores_one_frame_and_follows_a_walk() -> None:

@@ -104,14 +104,14 @@ def rolling_median(depth: torch.Tensor, window: int = DEPTH_WINDOW) -> torch.Ten
     if isinstance(window, bool) or not isinstance(window, int) or window < 1 \
             or window % 2 == 0:
         raise ShapeError(f"window must be a positive odd number of frames, got {window!r}")
-    n, h = int(z.shape[0]), window // 2
+    if z.numel() == 0:
+        return z.clone()
+    h = window // 2
     ok = torch.isfinite(z) & (z > 0)
-    out = z.clone()
-    for i in range(n):
-        part = z[max(0, i - h):i + h + 1][ok[max(0, i - h):i + h + 1]]
-        if part.numel():
-            out[i] = part.median()  # the lower middle value for an even count
-    return out
+    nan = torch.full((h,), math.nan, dtype=torch.float64)
+    windows = torch.cat([nan, torch.where(ok, z, math.nan), nan]).unfold(0, window, 1)
+    med = windows.nanmedian(dim=1).values  # the lower middle value for an even count
+    return torch.where(torch.isnan(med), z, med)
 
 
 __all__ = ["DEPTH_WINDOW", "REFERENCE_PX_PER_M", "reference_scale", "rolling_median"]
