@@ -106,7 +106,7 @@ solver:                    # Levenberg-Marquardt defaults of every stage (each s
   initial_damping: 1.0e-3  # starting damping lambda
   gtol: 1.0e-8             # stop on a gradient below this (cosine with the residual)
   xtol: 1.0e-8             # stop on relative step norm below this
-  reference_px_per_m: 270.0  # a view finer than this many pixels per metre at the actor weighs its
+  reference_px_per_m: 200.0  # a view finer than this many pixels per metre at the actor weighs its
                            # pixel residuals (E2d, E_con) as if seen at it, so the resolution does not
                            # change the fit (docs/conventions.md; 0: the video's own pixels)
 

@@ -28,7 +28,10 @@ the scale error). Figures, each beside its baseline from the same run:
 Usage::
 
     python tools/bench_template.py [--work DIR] [--only default|makehuman|makehuman_apose]
-                                   [--write]
+                                   [--refit] [--write]
+
+``--refit`` keeps the builds cached in ``--work`` and fits the downstream walks again (after a
+change to the fit, not to the build).
 """
 
 from __future__ import annotations
@@ -224,8 +227,8 @@ def posed_default(height: float, pose: str) -> Any:
                                faces=default.faces)
 
 
-def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tpose"
-                ) -> dict[str, Any]:
+def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tpose",
+                refit: bool = False) -> dict[str, Any]:
     from torchcap.rig.template import Template
 
     cached = work / f"result_{name}.json"
@@ -234,6 +237,10 @@ def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tp
         fig = dict(json.loads(cached.read_text()))
         gt = dict(np.load(work / f"orbit_{name}" / "orbit_gt.npz"))
         fig["baseline"] = shape_figures(posed_default(float(gt["height_m"]), pose), gt)
+        if refit:  # the same builds, the downstream walks fitted again by this version's fit
+            fig["downstream"] = downstream(work / f"orbit_{name}" / "template.npz",
+                                           work / f"built_{name}" / "template.glb", work, name)
+            fig.pop("split", None)
         if "split" not in fig:
             fig["split"] = downstream_split(
                 Template.load(work / f"built_{name}" / "template.glb"), gt, work, name)
@@ -280,6 +287,8 @@ def main() -> int:
     parser.add_argument("--only", choices=("default", "makehuman", "makehuman_apose"),
                         default=None)
     parser.add_argument("--write", action="store_true")
+    parser.add_argument("--refit", action="store_true",
+                        help="keep the builds cached in --work; fit the downstream walks again")
     args = parser.parse_args()
     from torchcap.rig.joints import JOINT_NAMES
 
@@ -292,7 +301,7 @@ def main() -> int:
         actors = [a for a in actors if a[0] == args.only]
     rows_shape, rows_down, rows_time, rows_split, rows_off = [], [], [], [], []
     for name, tpl, pose in actors:
-        f = bench_actor(name, tpl, work, pose)
+        f = bench_actor(name, tpl, work, pose, refit=args.refit)
         print(name, json.dumps(f, indent=1, default=float), flush=True)
         b = f["baseline"]
         where = ", ".join(f"{k} {v:.1f}" for k, v in f["where_mm"].items())
@@ -319,7 +328,11 @@ def main() -> int:
                                                     f["timings"].items()) + " |")
     body = "\n".join([
         f"Machine: {machine('torch ' + torch.__version__)}. Command: `python "
-        f"tools/bench_template.py --write`, {datetime.date.today().isoformat()}. Orbits: "
+        f"tools/bench_template.py {'--work DIR --refit ' if args.refit else ''}--write`, "
+        f"{datetime.date.today().isoformat()}"
+        + (" (the builds, their figures and timings cached in DIR by an earlier run of the "
+           "same build code; the downstream walks and hybrids fitted again in this run)"
+           if args.refit else "") + ". Orbits: "
         "`torchcap synth --orbit` (1920x1080, 300 frames, seed 0; T-pose, and the MakeHuman "
         "actor once more in an A-pose, `--orbit-pose apose`); builds: 60 frames, "
         "`--height` the true height (and once without it).", "",

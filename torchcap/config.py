@@ -143,7 +143,7 @@ class SolverConfig:
     initial_damping: float = 1e-3
     gtol: float = 1e-8
     xtol: float = 1e-8
-    reference_px_per_m: float = 270.0
+    reference_px_per_m: float = 200.0
     """A view finer than this many pixels per metre at the actor weighs its pixel residuals
     as if seen at it (:mod:`torchcap.camera.scale`); 0 weighs them in the video's own pixels."""
 

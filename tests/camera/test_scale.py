@@ -21,10 +21,10 @@ from torchcap.errors import ShapeError
 def test_a_view_finer_than_the_reference_is_scaled_to_it() -> None:
     cam = Camera(1600.0, 1600.0, 959.5, 539.5, 1920, 1080)  # 400 px/m at 4 m, 800 at 2 m
     s = reference_scale(cam, torch.tensor([4.0, 2.0, 16.0]))
-    assert s.dtype == torch.float64 and REFERENCE_PX_PER_M == 270.0
-    torch.testing.assert_close(s, torch.tensor([270 / 400, 270 / 800, 1.0], dtype=torch.float64))
-    torch.testing.assert_close(reference_scale(cam, torch.tensor([4.0]), 200.0),
-                               torch.tensor([0.5], dtype=torch.float64))
+    assert s.dtype == torch.float64 and REFERENCE_PX_PER_M == 200.0
+    torch.testing.assert_close(s, torch.tensor([200 / 400, 200 / 800, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(reference_scale(cam, torch.tensor([4.0]), 300.0),
+                               torch.tensor([0.75], dtype=torch.float64))
     # an actor seen at exactly REFERENCE_PX_PER_M keeps its pixels
     z = 1600.0 / REFERENCE_PX_PER_M
     assert float(reference_scale(cam, torch.tensor([z]))) == pytest.approx(1.0)
@@ -33,7 +33,7 @@ def test_a_view_finer_than_the_reference_is_scaled_to_it() -> None:
 def test_the_focal_length_is_the_mean_of_fx_and_fy() -> None:
     cam = Camera(1200.0, 2000.0, 100.0, 100.0, 200, 200)
     torch.testing.assert_close(reference_scale(cam, torch.tensor([4.0])),
-                               torch.tensor([270.0 * 4.0 / 1600.0], dtype=torch.float64))
+                               torch.tensor([200.0 * 4.0 / 1600.0], dtype=torch.float64))
 
 
 def test_scaled_residuals_do_not_depend_on_the_resolution() -> None:

@@ -16,10 +16,12 @@ focal length in pixels (the mean of ``fx`` and ``fy``). A coarser view keeps its
 there a pixel's quantisation, the same size in every video, is the larger error (weighed up
 to a reference of 200 px per metre, the exact silhouettes of a 200x150 test scene pulled the
 model 10 cm towards the camera). The stages' pixel-valued settings (``huber_px``, and the
-weights quoted "against pixels^2") are in these units. The reference is the finest view the
-weights were tuned on: the synthetic 854x480 sequences of BENCHMARKS.md show the actor at
-190-265 px per metre, so they keep their own pixels, and at 270 px per metre a 1.75 m actor
-is 470 px tall.
+weights quoted "against pixels^2") are in these units. The reference sits at the low end of
+the views the weights were tuned on (the synthetic 854x480 sequences of BENCHMARKS.md show the
+actor at 190-265 px per metre): their fits move by about a millimetre, and a 1708x960 video of
+a scene fits close to its 854x480 version (``tools/bench_resolution.py``), which a reference
+at the finest tuned view (270) did not do as well. At 200 px per metre a 1.75 m actor is
+350 px tall.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 
-REFERENCE_PX_PER_M = 270.0
+REFERENCE_PX_PER_M = 200.0
 """Pixels per metre at the actor in the reference view."""
 
 DEPTH_WINDOW = 15
