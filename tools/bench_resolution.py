@@ -1,11 +1,12 @@
 """Benchmark: the same capture at three video resolutions (reference pixels, torchcap.camera.scale).
 
 The same synthetic scene (``torchcap synth``, the same seed, camera and motion) is rendered at
-428x240, 854x480 and 1708x960 and fitted with ``torchcap fit --stages surface`` twice on each
+428x240, 854x480 and 1708x960 and fitted with ``torchcap fit --stages surface`` three times on each
 video, in the same run:
 
 * **ours**: the default, pixel residuals weighed in reference pixels
-  (``solver.reference_px_per_m 270``, the default);
+  (``solver.reference_px_per_m``, the default of :class:`torchcap.config.SolverConfig`);
+* the earlier default reference, 270 px per metre (the finest view the weights were tuned on);
 * **baseline**: the video's own pixels (``solver.reference_px_per_m 0``, torchcap before it).
 
 Rows: root-relative and camera-space MPJPE (mm) and the acceleration error (mm/frame^2) of the
@@ -34,7 +35,17 @@ from bench_surface import CLOTH_MM, scores
 from benchlib import machine, write_section
 
 SIZES = ((428, 240), (854, 480), (1708, 960))
-REFS = (("ours", 270.0), ("baseline: the video's pixels", 0.0))
+EARLIER_REF = 270.0
+"""The default reference before it became 200 px per metre."""
+
+
+def refs() -> tuple[tuple[str, float], ...]:
+    """``(label, solver.reference_px_per_m)`` of the rows fitted on each video."""
+    from torchcap.config import SolverConfig
+
+    return (("ours", float(SolverConfig().reference_px_per_m)),
+            (f"the earlier default ({EARLIER_REF:g} px per metre)", EARLIER_REF),
+            ("baseline: the video's pixels", 0.0))
 
 
 def cases(frames: int, data: Path) -> list[tuple[str, dict[str, Any]]]:
@@ -100,7 +111,7 @@ def measure(frames: int, data: Path) -> list[dict[str, Any]]:
                     z = gt["joints3d"][:, 0, 2]
                 k = Camera.from_file(seq / "camera.json").K.double()
                 ppm = float(np.median(0.5 * float(k[0, 0] + k[1, 1]) / z))
-                for label, ref in REFS:
+                for label, ref in refs():
                     got = run_case(seq, Path(tmp) / f"fit{i}_{w}_{ref:g}", ref)
                     row = {"name": name, "size": (w, h), "px_per_m": ppm, "label": label, **got}
                     rows.append(row)
@@ -116,11 +127,13 @@ def report(rows: list[dict[str, Any]], frames: int) -> str:
         f"{datetime.date.today()}.",
         "",
         "The same synthetic scene (`torchcap synth`, same seed, camera, motion and cloth) at "
-        "three resolutions, each video fitted twice in the same run with `torchcap fit --stages "
-        "surface` (real BlazePose detections, the chain's silhouettes): ours weighs the pixel "
-        "residuals in reference pixels (`solver.reference_px_per_m 270`, "
-        "docs/conventions.md), the baseline in the video's own pixels (`0`, torchcap before "
-        "it). Pose: root-relative / camera-space MPJPE (mm) / acceleration error (mm/frame^2); "
+        "three resolutions, each video fitted three times in the same run with "
+        "`torchcap fit --stages surface` (real BlazePose detections, the chain's silhouettes): "
+        "ours weighs the pixel "
+        f"residuals in reference pixels (`solver.reference_px_per_m {refs()[0][1]:g}`, the "
+        f"default, docs/conventions.md), beside the earlier default ({EARLIER_REF:g}) and the "
+        "baseline in the video's own pixels (`0`, torchcap before the reference). Pose: "
+        "root-relative / camera-space MPJPE (mm) / acceleration error (mm/frame^2); "
         "surface: Procrustes-aligned error over the cloth region / camera-space vertex error "
         "(mm) / IoU against the true masks. px/m: the actor's median pixels per metre.",
         "",
@@ -135,11 +148,20 @@ def report(rows: list[dict[str, Any]], frames: int) -> str:
             f"{b['rr']:.1f} / {b['cam']:.1f} / {b['accel']:.2f} | "
             f"{p['rr']:.1f} / {p['cam']:.1f} / {p['accel']:.2f} | "
             f"{s['cloth']:.1f} / {s['cam']:.1f} / {s['iou']:.3f} |")
-    lines += ["", "A view coarser than the reference keeps its own pixels "
-              "(torchcap/camera/scale.py), so at 428x240 and 854x480 (99-220 px per metre) "
-              "both weightings are the same. A finer view is weighed as at 270 px per metre: "
-              "the 1708x960 video still weighs its image terms (270 / 220)^2 = 1.5 times as "
-              "much as the 854x480 one, where the weights were tuned."]
+    ref = refs()[0][1]
+    lines += ["", f"A view coarser than the reference keeps its own pixels "
+              f"(torchcap/camera/scale.py): where the actor is seen at less than {ref:g} px per "
+              "metre in every frame, the rows of a video are the same under each weighting. "
+              f"A finer view is weighed as at {ref:g} px per metre.", ""]
+    fine = [r for r in rows if r["size"] == SIZES[-1]]
+    for name in dict.fromkeys(r["name"] for r in fine):
+        cam = {r["label"]: r["refined"]["cam"] for r in fine if r["name"] == name}
+        base = {r["label"]: r["refined"]["cam"] for r in rows
+                if r["name"] == name and r["size"] == SIZES[1] and r["label"] == "ours"}
+        lines.append(f"- {name}, refined camera-space error at {SIZES[-1][0]}x{SIZES[-1][1]}: "
+                     + ", ".join(f"{k} {v:.1f} mm" for k, v in cam.items())
+                     + "".join(f"; at {SIZES[1][0]}x{SIZES[1][1]}, ours {v:.1f} mm"
+                               for v in base.values()) + ".")
     return "\n".join(lines)
 
 
