@@ -18,10 +18,10 @@ to a reference of 200 px per metre, the exact silhouettes of a 200x150 test scen
 model 10 cm towards the camera). The stages' pixel-valued settings (``huber_px``, and the
 weights quoted "against pixels^2") are in these units. The reference sits at the low end of
 the views the weights were tuned on (the synthetic 854x480 sequences of BENCHMARKS.md show the
-actor at 190-265 px per metre): their fits move by about a millimetre, and a 1708x960 video of
-a scene fits close to its 854x480 version (``tools/bench_resolution.py``), which a reference
-at the finest tuned view (270) did not do as well. At 200 px per metre a 1.75 m actor is
-350 px tall.
+actor at 190-265 px per metre): their root-relative errors move by about a millimetre, and a
+1708x960 video of a scene fits close to its 854x480 version (``tools/bench_resolution.py``),
+which a reference at the finest tuned view (270) did not do as well. At 200 px per metre a
+1.75 m actor is 350 px tall.
 """
 
 from __future__ import annotations
