@@ -8,6 +8,11 @@ what ``fit`` computes fails here; a deliberate one rewrites the file and says so
 are compared to 1e-4 (radians, metres) and the overlay colours to 1e-2: the detector's
 floats differ in their last digits between CPU generations (4e-6 in the poses and 1.3e-3
 in one overlay mean between two AMD EPYC hosts), far below any change of method.
+
+The fit runs with ``solver.reference_px_per_m 270``, the default until 2026-12-24 (these
+frames then give 488cb7f's values). The default of 200 weighs the dancer's pixels, seen at
+about 280 px per metre, as if seen at 200, and moves these poses by up to 0.17 (a deliberate
+change, BENCHMARKS.md "The same capture at three resolutions").
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ def test_fit_on_ten_davis_frames_is_pinned(tmp_path: Path,
         shutil.copy(f, images / f.name)
     out = tmp_path / "out"
     assert main(["fit", "--images", str(images), "--stages", "pose,silhouette", "--out",
-                 str(out), "--quiet"]) == 0, capsys.readouterr().err
+                 str(out), "--quiet", "--set", "solver.reference_px_per_m=270"]) == 0, \
+        capsys.readouterr().err
     pin = json.loads(PIN.read_text(encoding="utf-8"))
     with np.load(out / "motion.npz") as z:
         np.testing.assert_allclose(z["params"], np.asarray(pin["params"]), rtol=0, atol=1e-4)
