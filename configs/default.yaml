@@ -75,6 +75,7 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices
   max_outline: 300         # outline vertices per frame, thinned evenly (0 = all)
+  edge_px: 4.0             # an outline vertex's own model edge lies within this (px); its offset moves its match (0 = off)
   max_shift_m: 0.3         # a frame whose joints move more than this (mean, metres; the depth shift aside) keeps its batch pose
   max_depth_change: 0.25   # ... as does a frame whose depth changes by more than this fraction
   resegment: true          # extract the silhouettes again from the refined pose (paper)
@@ -99,6 +100,7 @@ surface:                   # non-rigid surface refinement (stage 6, --stages ...
   border_px: 2             # silhouette points this close to the image border are never matched
   render_scale: 0.35       # resolution of the coverage that picks the outline vertices
   max_outline: 600         # outline vertices per frame, thinned evenly (0 = all)
+  edge_px: 4.0             # an outline vertex's own model edge lies within this (px); its offset moves its match (0 = off)
   max_move_m: 0.3          # a frame whose surface moves a vertex more than this falls back (diverged)
 
 solver:                    # Levenberg-Marquardt defaults of every stage (each sets its own

@@ -92,6 +92,7 @@ def test_bad_values(tmp_path):
                          ("refine.border_px=-1", "refine.border_px must be >= 0"),
                          ("refine.render_scale=0", "refine.render_scale must be in"),
                          ("refine.max_outline=-1", "refine.max_outline must be >= 0"),
+                         ("refine.edge_px=-1", "refine.edge_px must be >= 0"),
                          ("refine.max_shift_m=0", "refine.max_shift_m must be positive"),
                          ("refine.max_depth_change=1", "refine.max_depth_change must be in"),
                          ("refine.w_stab=-1", "refine.w_stab must be non-negative"),
@@ -111,6 +112,7 @@ def test_bad_values(tmp_path):
                          ("surface.border_px=-1", "surface.border_px must be >= 0"),
                          ("surface.render_scale=2", "surface.render_scale must be in"),
                          ("surface.max_outline=-1", "surface.max_outline must be >= 0"),
+                         ("surface.edge_px=-0.5", "surface.edge_px must be >= 0"),
                          ("surface.max_move_m=0", "surface.max_move_m must be positive"),
                          ("surface.w_arap=-1", "surface.w_arap must be non-negative")):
         with pytest.raises(ConfigError, match=message):

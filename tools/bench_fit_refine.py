@@ -68,6 +68,8 @@ ABLATIONS = {
     "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",
                   {"max_distance": 1.0}),
     "brute": ("exact brute-force matcher", {"matcher": "brute"}),
+    "as_projected": ("outline vertices as projected (edge_px 0: the earlier default)",
+                     {"edge_px": 0.0}),
 }
 """Refinement variants re-run on each sequence's batch pose and silhouettes."""
 

@@ -98,6 +98,7 @@ class RefineConfig:
     border_px: int = 2
     render_scale: float = 0.35
     max_outline: int = 300
+    edge_px: float = 4.0
     max_shift_m: float = 0.3
     max_depth_change: float = 0.25
     resegment: bool = True
@@ -126,6 +127,7 @@ class SurfaceConfig:
     border_px: int = 2
     render_scale: float = 0.35
     max_outline: int = 600
+    edge_px: float = 4.0
     max_move_m: float = 0.3
 
 
@@ -296,6 +298,8 @@ def _check_icp(name: str, c: RefineConfig | SurfaceConfig) -> None:
     _require(c.border_px >= 0, f"{name}.border_px must be >= 0")
     _require(0.0 < c.render_scale <= 1.0, f"{name}.render_scale must be in (0, 1]")
     _require(c.max_outline >= 0, f"{name}.max_outline must be >= 0 (0 = every outline vertex)")
+    _require(c.edge_px >= 0.0, f"{name}.edge_px must be >= 0 (0 = the outline's vertices as "
+             "projected)")
 
 
 def _require(ok: bool, message: str) -> None:

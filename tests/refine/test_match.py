@@ -79,6 +79,25 @@ def test_normal_gate_skips_a_nearer_point_facing_away() -> None:
         assert wide.targets[0, 0].tolist() == [2.0, 0.0]  # 90 degrees passes a 95 gate
 
 
+def test_offsets_match_the_edge_point_and_move_the_target() -> None:
+    # a vertex 2 px inside its model's edge: its edge point (2, 0) is matched, and the target
+    # moves back by the offset, so the vertex's residual is the edge point's
+    o = _outline(torch.tensor([[[0.0, 0.0]]], dtype=torch.float64),
+                 torch.tensor([[[1.0, 0.0]]], dtype=torch.float64))
+    o = o._replace(offsets=torch.tensor([[-2.0]], dtype=torch.float64))
+    c = Contours(torch.tensor([[[-0.5, 0.0], [3.0, 0.0]]], dtype=torch.float64),
+                 torch.tensor([[[1.0, 0.0], [1.0, 0.0]]], dtype=torch.float64),
+                 torch.ones(1, 2, dtype=torch.bool))
+    plain = match_outline(o._replace(offsets=None), c)
+    assert plain.targets[0, 0].tolist() == [-0.5, 0.0]  # the vertex itself is nearer that one
+    for method in ("brute", "kdtree"):
+        m = match_outline(o, c, method=method)
+        assert m.targets[0, 0].tolist() == [1.0, 0.0]
+        assert float(m.distance[0, 0]) == 1.0  # from the edge point
+        residual = float(((o.pixels - m.targets) * m.normals).sum(-1)[0, 0])
+        assert residual == -1.0  # the edge point (2, 0) against the tangent at x = 3
+
+
 def test_far_matches_are_rejected_per_frame() -> None:
     p, n = _circle(50, 30.0, b=2)
     q, qn = _circle(400, 38.0, b=2)

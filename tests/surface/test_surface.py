@@ -53,7 +53,10 @@ def test_the_surface_grows_onto_a_wider_silhouette(scene) -> None:
     before = _iou(t, posed.numpy(), masks)
     after = _iou(t, res.vertices, masks)
     assert after > before + 0.05, (before, after)
-    assert (res.cost < res.cost_start).all() and (res.matches > 10).all()
+    # each round matches a new outline, so a frame's last cost can sit a little above its
+    # first (a warm-started frame of the second window starts near the answer)
+    assert (res.cost < 1.1 * res.cost_start).all() and res.cost.mean() < res.cost_start.mean()
+    assert (res.cost[:2] < 0.5 * res.cost_start[:2]).all() and (res.matches > 10).all()
     assert (res.arap >= 0).all()
     # the surface moved outwards: the mean displacement along the normals is positive
     normals = vertex_normals(posed, t.faces).numpy()

@@ -3,6 +3,12 @@
 For outline vertex ``k`` (pixel ``p_k``, outward normal ``m_k``) the match is
 the nearest contour point ``s`` of the same frame whose outward normal ``n_s``
 lies within ``normal_angle_deg`` of ``m_k`` (``n_s . m_k >= cos angle``).
+Where the outline carries its vertices' offsets to the model's own edge
+(:attr:`~torchcap.refine.outline.Outline.offsets`, ``d_k``), ``p_k`` is that
+edge point ``p_k - d_k m_k``, and the match's target is moved by ``d_k`` along
+``n_s``: the point-to-line distance of the vertex's projection to the moved
+target is then the edge point's distance to the silhouette's tangent, and the
+vertex carries its offset as the pose moves.
 Matches farther than ``max_distance_px`` are rejected: they are another body
 part, a part the template does not have (a skirt, a bag) or a segmentation
 error, and pulling the model there would be wrong.
@@ -20,14 +26,16 @@ force's time with the same accuracy.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
 
 from torchcap.errors import ShapeError
 from torchcap.refine.contour import Contours
-from torchcap.refine.outline import Outline
+
+if TYPE_CHECKING:  # outline.py matches the model's own edge with match_outline
+    from torchcap.refine.outline import Outline
 
 DEFAULT_NORMAL_ANGLE_DEG = 45.0
 DEFAULT_MAX_DISTANCE_PX = 20.0
@@ -49,7 +57,8 @@ class Matches(NamedTuple):
     """Silhouette points of the outline vertices, ``(B, M, ...)`` like the :class:`Outline`.
 
     Attributes:
-        targets: ``(B, M, 2)`` the matched contour points ``s_k`` (pixels).
+        targets: ``(B, M, 2)`` the matched contour points ``s_k`` (pixels), moved by
+            the outline's offsets where it has them (module doc).
         normals: ``(B, M, 2)`` their unit outward normals ``n_k``.
         matched: ``(B, M)`` bool: a match within the gates.
         distance: ``(B, M)`` pixels to the match (``inf`` where unmatched).
@@ -126,10 +135,15 @@ def match_outline(outline: Outline, contours: Contours, *,
     if method not in METHODS:
         raise ShapeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     cos_gate = math.cos(math.radians(float(normal_angle_deg))) - 1e-12
+    offsets = outline.offsets
+    query = outline if offsets is None else outline._replace(
+        pixels=outline.pixels - offsets[..., None].to(outline.pixels) * outline.normals)
     if method == "kdtree":
-        targets, normals, dist = _kdtree(outline, contours, cos_gate, index)
+        targets, normals, dist = _kdtree(query, contours, cos_gate, index)
     else:
-        targets, normals, dist = _brute(outline, contours, cos_gate)
+        targets, normals, dist = _brute(query, contours, cos_gate)
+    if offsets is not None:
+        targets = targets + offsets[..., None].to(targets) * normals
     matched = torch.isfinite(dist) & (dist <= limit)
     dist = torch.where(matched, dist, torch.full_like(dist, math.inf))
     return Matches(targets, normals, matched, dist)

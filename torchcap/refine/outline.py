@@ -23,6 +23,33 @@ within a fraction of a pixel of the full mesh's at that scale.
 
 Each outline vertex also gets its 2D outward normal: the image direction of a
 small step along its 3D vertex normal.
+
+**The model's own edge.** A vertex that passes these tests need not project onto
+the edge of the model's silhouette: the coverage's coarse pixels and the
+``radius_px`` test let through vertices up to a few pixels inside it (on the
+MakeHuman template at the true pose of a walk, a quarter of them lie more than
+1 px inside, 0.9 px on average). Matched to the silhouette's edge as they are,
+they pull the model outwards even at the true pose, and the fit moves away from
+it. So, with ``edge_px > 0``:
+
+* each vertex gets its **offset** ``d`` to the outline around it
+  (:attr:`Outline.offsets`): ``d = -max(0, max_j m . (p_j - p))`` over the outline
+  vertices ``j`` (before thinning) within ``edge_px`` of its projection ``p``, at
+  most :data:`EDGE_BAND_PX` across its normal ``m``, whose normals lie within
+  :data:`EDGE_ANGLE_DEG` of ``m``. The silhouette of a mesh is a polygon whose
+  corners are projected outline vertices, so this is the vertex's distance inside
+  it, at full resolution. :func:`~torchcap.refine.match.match_outline` matches the
+  edge point ``p - d m`` and moves the target by ``d``. (Without the band, a
+  normal tilted by a few degrees against the edge counts its neighbours along the
+  edge as farther out: the mean residual then comes out +0.1 px instead of -0.3);
+* a vertex farther than ``edge_px`` from the contour of the coverage itself
+  (:func:`~torchcap.refine.contour.silhouette_contours`, same normal gate) is not
+  on the outline: no neighbour reaches the edge from there.
+
+Matched to the template's own rendered silhouettes at the true poses of the
+MakeHuman walk of BENCHMARKS.md, the mean signed distance goes from -0.93 px
+(vertices as projected) to +0.01 px, and from -0.32 to -0.01 px on the default
+template at 854x480; ``tests/refine/test_outline.py`` checks the latter.
 """
 
 from __future__ import annotations
@@ -36,6 +63,8 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 from torchcap.geometry.mesh import face_normals_and_corners
+from torchcap.refine.contour import silhouette_contours
+from torchcap.refine.match import match_outline
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
 from torchcap.render.silhouette import (
     contour_generator,
@@ -52,6 +81,20 @@ DEFAULT_DEPTH_TOLERANCE_M = 0.02
 
 DEFAULT_RADIUS_PX = 1.5
 """An outline vertex projects within this many (full-resolution) pixels of the background."""
+
+DEFAULT_EDGE_PX = 4.0
+"""Reach of an outline vertex's own edge, full-resolution pixels (module doc)."""
+
+EDGE_ANGLE_DEG = 45.0
+"""Outline vertices whose normals differ by less than this share an edge (module doc)."""
+
+EDGE_BAND_PX = 2.0
+"""Half-width (full-resolution pixels, across its normal) of the band where a vertex's own
+edge is sought: a neighbour farther along the edge would count a normal tilted by a few
+degrees as depth inside it (module doc)."""
+
+EDGE_NEIGHBOURS = 64
+"""Nearest outline vertices searched for a vertex's own edge."""
 
 
 COVERAGE_FACES = 6000
@@ -138,6 +181,9 @@ class Outline(NamedTuple):
         normals: ``(B, M, 2)`` unit 2D outward normals.
         valid: ``(B, M)`` bool: real outline vertices.
         covered: ``(B,)`` bool: frames where the model covers any pixel.
+        offsets: ``(B, M)`` signed pixels from each vertex's projection to the
+            model's own edge along its normal (negative: inside it; 0 where
+            padded; module doc), or ``None``: the vertices are taken as on the edge.
     """
 
     indices: torch.Tensor
@@ -145,6 +191,7 @@ class Outline(NamedTuple):
     normals: torch.Tensor
     valid: torch.Tensor
     covered: torch.Tensor
+    offsets: torch.Tensor | None = None
 
     @property
     def counts(self) -> torch.Tensor:
@@ -173,11 +220,20 @@ def _vertex_normals(fn: torch.Tensor, vertex_faces: torch.Tensor, idx: torch.Ten
     return out / out.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(fn.dtype).tiny)
 
 
+def _normals_at(fn: torch.Tensor, vertex_faces: torch.Tensor, frame: torch.Tensor,
+                vertex: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit normals ``(P, 3)`` of ``vertex (P,)`` in frames ``frame (P,)``."""
+    padded = torch.cat([fn, fn.new_zeros(fn.shape[0], 1, 3)], 1)
+    out = padded[frame[:, None], vertex_faces[vertex]].sum(1)  # (P, 3)
+    return out / out.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(fn.dtype).tiny)
+
+
 def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
                   scale: float = DEFAULT_SCALE,
                   depth_tolerance: float = DEFAULT_DEPTH_TOLERANCE_M,
                   radius_px: float = DEFAULT_RADIUS_PX,
-                  max_vertices: int | None = None) -> Outline:
+                  max_vertices: int | None = None,
+                  edge_px: float = DEFAULT_EDGE_PX) -> Outline:
     """The outline vertices of ``B`` posed copies of a mesh (module doc).
 
     Args:
@@ -190,6 +246,8 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
         radius_px: Full-resolution pixels.
         max_vertices: Thin a frame's outline evenly (every ``k``-th vertex in
             index order) to at most this many vertices; ``None``: all.
+        edge_px: Full-resolution pixels: the reach of each vertex's own edge
+            (module doc); 0 takes every vertex as on it (``offsets`` ``None``).
 
     Returns:
         :class:`Outline`. Vertices behind the camera or outside the image are
@@ -204,6 +262,8 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
         raise ShapeError(f"scale must be in (0, 1], got {scale}")
     if max_vertices is not None and int(max_vertices) < 1:
         raise ShapeError(f"max_vertices must be at least 1, got {max_vertices}")
+    if not float(edge_px) >= 0.0:
+        raise ShapeError(f"edge_px must be >= 0 (0: no offsets), got {edge_px}")
     v = vertices.detach()
     b, nv = v.shape[:2]
     faces = mesh.faces
@@ -236,13 +296,14 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     for dy in range(-reach, reach + 1):  # a background pixel (or the border) nearby
         for dx in range(-reach, reach + 1):
             rr, cc = r0 + dy, c0 + dx
-            out = (rr < 0) | (rr >= small.height) | (cc < 0) | (cc >= small.width)
+            off = (rr < 0) | (rr >= small.height) | (cc < 0) | (cc >= small.width)
             at = fi * hw + rr.clamp(0, small.height - 1) * small.width \
                 + cc.clamp(0, small.width - 1)
-            beside |= out | bg[at]
+            beside |= off | bg[at]
     keep = torch.zeros_like(gen)
     ok = visible & beside
     keep[fi[ok], vi[ok]] = True
+    every = keep.clone() if float(edge_px) > 0.0 else None  # before thinning, for the offsets
     if max_vertices is not None:  # thin evenly (every k-th in vertex order) to at most this
         total = keep.sum(1, keepdim=True)
         stride = torch.div(total + max_vertices - 1, max_vertices, rounding_mode="floor")
@@ -258,9 +319,77 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     n2 = projection_normals(torch.where(valid[..., None], pts, torch.ones_like(pts)), nrm3, camera)
     px = pix.gather(1, idx[..., None].expand(b, m, 2))
     covered = covered_px.reshape(b, -1).any(1)
-    return Outline(idx, torch.where(valid[..., None], px, 0.0),
-                   torch.where(valid[..., None], n2, 0.0), valid, covered)
+    outline = Outline(idx, torch.where(valid[..., None], px, 0.0),
+                      torch.where(valid[..., None], n2, 0.0), valid, covered)
+    if every is not None:
+        ef, ev = torch.nonzero(every, as_tuple=True)
+        en = projection_normals(v[ef, ev], _normals_at(fn, mesh.vertex_faces, ef, ev), camera)
+        offsets = _edge_offsets(outline, ef, pix[ef, ev], en, float(edge_px), camera)
+        outline = _near_coverage_edge(outline._replace(offsets=offsets), covered_px, small,
+                                      camera, float(edge_px))
+    return outline
 
 
-__all__ = ["COVERAGE_FACES", "Outline", "OutlineMesh", "model_outline", "outline_mesh",
-           "scaled_camera"]
+def _edge_offsets(out: Outline, frame: torch.Tensor, pixels: torch.Tensor, normals: torch.Tensor,
+                  radius: float, camera: Camera) -> torch.Tensor:
+    """``(B, M)`` offsets of ``out``'s vertices to the outline around them (module doc).
+
+    ``frame (P,)``, ``pixels (P, 2)`` and ``normals (P, 2)`` are every outline vertex
+    before thinning. The offset of vertex ``k`` is ``-max(0, max_j m_k . (p_j - p_k))``
+    over those ``j`` of its frame within ``radius`` pixels whose normal lies within
+    :data:`EDGE_ANGLE_DEG` of ``m_k``.
+    """
+    from scipy.spatial import cKDTree
+
+    fr, sl = torch.nonzero(out.valid, as_tuple=True)
+    offsets = torch.zeros(out.valid.shape, dtype=out.pixels.dtype)
+    if len(fr) == 0:
+        return offsets
+    spacing = 10.0 * (camera.width + camera.height + radius)  # no two frames meet
+
+    def key(f: torch.Tensor, p: np.ndarray) -> np.ndarray:
+        return np.concatenate([p, spacing * f.double().numpy()[:, None]], 1)
+
+    every = pixels.double().numpy()
+    q = out.pixels[fr, sl].double().numpy()
+    qn = out.normals[fr, sl].double().numpy()
+    k = min(EDGE_NEIGHBOURS, len(every))
+    dist, at = cKDTree(key(frame, every)).query(key(fr, q), k=k, distance_upper_bound=radius,
+                                                workers=torch.get_num_threads())
+    found = np.isfinite(dist.reshape(len(q), k))
+    at = np.where(found, at.reshape(len(q), k), 0)  # a missing neighbour's index is past the end
+    ok = found & ((normals.double().numpy()[at] * qn[:, None]).sum(-1)
+                  >= math.cos(math.radians(EDGE_ANGLE_DEG)))
+    step = every[at] - q[:, None]  # (Q, k, 2)
+    reach = (step * qn[:, None]).sum(-1)  # along m_k
+    across = (step * np.stack([-qn[:, 1], qn[:, 0]], -1)[:, None]).sum(-1)
+    ok &= np.abs(across) <= EDGE_BAND_PX
+    offsets[fr, sl] = torch.from_numpy(-np.where(ok, reach, 0.0).max(1).clip(min=0.0)
+                                       ).to(offsets)
+    return offsets
+
+
+def _near_coverage_edge(out: Outline, covered_px: torch.Tensor, small: Camera, camera: Camera,
+                        limit: float) -> Outline:
+    """``out`` less the vertices farther than ``limit`` pixels from the coverage's own edge."""
+    own = silhouette_contours(covered_px.numpy(), border_px=0)
+    sx, sy = camera.width / small.width, camera.height / small.height
+    pts = own.points.clone()  # coarse pixel centres to full-resolution ones (scaled_camera)
+    pts[..., 0] = (pts[..., 0] + 0.5) * sx - 0.5
+    pts[..., 1] = (pts[..., 1] + 0.5) * sy - 0.5
+    edge = match_outline(out._replace(offsets=None), own._replace(points=pts),
+                         normal_angle_deg=EDGE_ANGLE_DEG, max_distance_px=limit, method="kdtree")
+    keep = out.valid & edge.matched
+    order = torch.argsort(keep.to(torch.int8), dim=1, descending=True, stable=True)
+    order = order[:, :max(1, int(keep.sum(1).max()))]  # the kept first, in their order
+    valid = keep.gather(1, order)
+    pick = order[..., None].expand(*order.shape, 2)
+    offsets = out.offsets if out.offsets is not None else out.pixels.new_zeros(out.valid.shape)
+    return Outline(torch.where(valid, out.indices.gather(1, order), 0),
+                   torch.where(valid[..., None], out.pixels.gather(1, pick), 0.0),
+                   torch.where(valid[..., None], out.normals.gather(1, pick), 0.0),
+                   valid, out.covered, torch.where(valid, offsets.gather(1, order), 0.0))
+
+
+__all__ = ["COVERAGE_FACES", "DEFAULT_EDGE_PX", "Outline", "OutlineMesh", "model_outline",
+           "outline_mesh", "scaled_camera"]

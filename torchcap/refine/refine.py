@@ -320,7 +320,7 @@ class _Solver:
             verts = t.pose(x.reshape(-1, NUM_PARAMS).to(t.vertices.dtype))
         timer.lap("render")
         out = model_outline(verts, self.mesh, self.camera, scale=self.cfg.render_scale,
-                            max_vertices=self.cfg.max_outline or None)
+                            max_vertices=self.cfg.max_outline or None, edge_px=self.cfg.edge_px)
         timer.lap("outline")
         return out
 

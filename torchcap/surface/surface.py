@@ -385,7 +385,7 @@ class _Window:
                                          g.neighbours, g.weights)
             timer.lap("deform")
             outline = model_outline(deformed, self.mesh, cam, scale=cfg.render_scale,
-                                    max_vertices=cfg.max_outline or None)
+                                    max_vertices=cfg.max_outline or None, edge_px=cfg.edge_px)
             timer.lap("outline")
             matches = match_outline(outline, contours, normal_angle_deg=cfg.normal_angle_deg,
                                     max_distance_px=height_limit(outline, cfg.max_distance),
