@@ -48,7 +48,7 @@ it. So, with ``edge_px > 0``:
 
 Matched to the template's own rendered silhouettes at the true poses of the
 MakeHuman walk of BENCHMARKS.md, the mean signed distance goes from -0.93 px
-(vertices as projected) to +0.01 px, and from -0.32 to -0.01 px on the default
+(vertices as projected) to +0.07 px, and from -0.32 to -0.01 px on the default
 template at 854x480; ``tests/refine/test_outline.py`` checks the latter.
 """
 
@@ -356,16 +356,17 @@ def _edge_offsets(out: Outline, frame: torch.Tensor, pixels: torch.Tensor, norma
     k = min(EDGE_NEIGHBOURS, len(every))
     dist, at = cKDTree(key(frame, every)).query(key(fr, q), k=k, distance_upper_bound=radius,
                                                 workers=torch.get_num_threads())
-    found = np.isfinite(dist.reshape(len(q), k))
-    at = np.where(found, at.reshape(len(q), k), 0)  # a missing neighbour's index is past the end
-    ok = found & ((normals.double().numpy()[at] * qn[:, None]).sum(-1)
-                  >= math.cos(math.radians(EDGE_ANGLE_DEG)))
-    step = every[at] - q[:, None]  # (Q, k, 2)
-    reach = (step * qn[:, None]).sum(-1)  # along m_k
-    across = (step * np.stack([-qn[:, 1], qn[:, 0]], -1)[:, None]).sum(-1)
-    ok &= np.abs(across) <= EDGE_BAND_PX
-    offsets[fr, sl] = torch.from_numpy(-np.where(ok, reach, 0.0).max(1).clip(min=0.0)
-                                       ).to(offsets)
+    row, col = np.nonzero(np.isfinite(dist.reshape(len(q), k)))  # the neighbours found
+    j = at.reshape(len(q), k)[row, col]
+    m = qn[row]
+    step = every[j] - q[row]
+    reach = (step * m).sum(-1)  # along m_k
+    across = np.abs(step[:, 1] * m[:, 0] - step[:, 0] * m[:, 1])
+    ok = (reach > 0.0) & (across <= EDGE_BAND_PX) \
+        & ((normals.double().numpy()[j] * m).sum(-1) >= math.cos(math.radians(EDGE_ANGLE_DEG)))
+    out_most = np.zeros(len(q))
+    np.maximum.at(out_most, row[ok], reach[ok])
+    offsets[fr, sl] = torch.from_numpy(-out_most).to(offsets)
     return offsets
 
 
