@@ -64,7 +64,7 @@ from torchcap.camera.camera import Camera
 from torchcap.errors import ShapeError
 from torchcap.geometry.mesh import face_normals_and_corners
 from torchcap.refine.contour import silhouette_contours
-from torchcap.refine.match import match_outline
+from torchcap.refine.match import FRAME_SPACING_PX, match_outline
 from torchcap.render.rasterize import DEFAULT_NEAR, coverage_depth
 from torchcap.render.silhouette import (
     contour_generator,
@@ -209,22 +209,15 @@ def scaled_camera(camera: Camera, scale: float) -> Camera:
                   (float(k[1, 2]) + 0.5) * sy - 0.5, w, h)
 
 
-def _vertex_normals(fn: torch.Tensor, vertex_faces: torch.Tensor, idx: torch.Tensor
-                    ) -> torch.Tensor:
-    """Area-weighted unit normals ``(B, M, 3)`` of vertices ``idx (B, M)``; ``fn (B, F, 3)``."""
-    padded = torch.cat([fn, fn.new_zeros(fn.shape[0], 1, 3)], 1)
-    around = vertex_faces[idx]  # (B, M, D)
-    b, m, d = around.shape
-    out = padded.gather(1, around.reshape(b, m * d, 1).expand(b, m * d, 3)).reshape(b, m, d, 3)
-    out = out.sum(2)
-    return out / out.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(fn.dtype).tiny)
+def _vertex_normals(fn: torch.Tensor, vertex_faces: torch.Tensor, frame: torch.Tensor,
+                    vertex: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit normals ``(..., 3)`` of ``vertex (...)`` in frames ``frame (...)``.
 
-
-def _normals_at(fn: torch.Tensor, vertex_faces: torch.Tensor, frame: torch.Tensor,
-                vertex: torch.Tensor) -> torch.Tensor:
-    """Area-weighted unit normals ``(P, 3)`` of ``vertex (P,)`` in frames ``frame (P,)``."""
-    padded = torch.cat([fn, fn.new_zeros(fn.shape[0], 1, 3)], 1)
-    out = padded[frame[:, None], vertex_faces[vertex]].sum(1)  # (P, 3)
+    ``fn (B, F, 3)`` are the frames' face normals; ``frame`` and ``vertex`` have one shape.
+    """
+    padded = torch.cat([fn, fn.new_zeros(fn.shape[0], 1, 3)], 1).reshape(-1, 3)
+    at = frame[..., None] * (fn.shape[1] + 1) + vertex_faces[vertex]  # (..., D) rows of padded
+    out = padded.gather(0, at.reshape(-1, 1).expand(-1, 3)).reshape(*at.shape, 3).sum(-2)
     return out / out.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(fn.dtype).tiny)
 
 
@@ -315,7 +308,7 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
     valid = torch.arange(m)[None] < counts[:, None]
     idx = torch.where(valid, order, torch.zeros_like(order))
     pts = v.gather(1, idx[..., None].expand(b, m, 3))
-    nrm3 = _vertex_normals(fn, mesh.vertex_faces, idx)
+    nrm3 = _vertex_normals(fn, mesh.vertex_faces, torch.arange(b)[:, None].expand_as(idx), idx)
     n2 = projection_normals(torch.where(valid[..., None], pts, torch.ones_like(pts)), nrm3, camera)
     px = pix.gather(1, idx[..., None].expand(b, m, 2))
     covered = covered_px.reshape(b, -1).any(1)
@@ -323,21 +316,22 @@ def model_outline(vertices: torch.Tensor, mesh: OutlineMesh, camera: Camera, *,
                       torch.where(valid[..., None], n2, 0.0), valid, covered)
     if every is not None:
         ef, ev = torch.nonzero(every, as_tuple=True)
-        en = projection_normals(v[ef, ev], _normals_at(fn, mesh.vertex_faces, ef, ev), camera)
-        offsets = _edge_offsets(outline, ef, pix[ef, ev], en, float(edge_px), camera)
+        en = projection_normals(v[ef, ev], _vertex_normals(fn, mesh.vertex_faces, ef, ev),
+                                camera)
+        offsets = _edge_offsets(outline, ef, pix[ef, ev], en, float(edge_px))
         outline = _near_coverage_edge(outline._replace(offsets=offsets), covered_px, small,
                                       camera, float(edge_px))
     return outline
 
 
 def _edge_offsets(out: Outline, frame: torch.Tensor, pixels: torch.Tensor, normals: torch.Tensor,
-                  radius: float, camera: Camera) -> torch.Tensor:
+                  radius: float) -> torch.Tensor:
     """``(B, M)`` offsets of ``out``'s vertices to the outline around them (module doc).
 
     ``frame (P,)``, ``pixels (P, 2)`` and ``normals (P, 2)`` are every outline vertex
     before thinning. The offset of vertex ``k`` is ``-max(0, max_j m_k . (p_j - p_k))``
-    over those ``j`` of its frame within ``radius`` pixels whose normal lies within
-    :data:`EDGE_ANGLE_DEG` of ``m_k``.
+    over those ``j`` of its frame within ``radius`` pixels, at most :data:`EDGE_BAND_PX`
+    across ``m_k``, whose normal lies within :data:`EDGE_ANGLE_DEG` of ``m_k``.
     """
     from scipy.spatial import cKDTree
 
@@ -345,10 +339,9 @@ def _edge_offsets(out: Outline, frame: torch.Tensor, pixels: torch.Tensor, norma
     offsets = torch.zeros(out.valid.shape, dtype=out.pixels.dtype)
     if len(fr) == 0:
         return offsets
-    spacing = 10.0 * (camera.width + camera.height + radius)  # no two frames meet
 
-    def key(f: torch.Tensor, p: np.ndarray) -> np.ndarray:
-        return np.concatenate([p, spacing * f.double().numpy()[:, None]], 1)
+    def key(f: torch.Tensor, p: np.ndarray) -> np.ndarray:  # frames apart, as ContourIndex's
+        return np.concatenate([p, FRAME_SPACING_PX * f.double().numpy()[:, None]], 1)
 
     every = pixels.double().numpy()
     q = out.pixels[fr, sl].double().numpy()
