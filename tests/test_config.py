@@ -86,6 +86,8 @@ def test_bad_values(tmp_path):
                          ("refine.stab_depth=2", "refine.stab_depth must be in"),
                          ("refine.stab_relative_depth=0",
                           "refine.stab_relative_depth must be positive"),
+                         ("refine.stab_torso_depth=-0.1",
+                          "refine.stab_torso_depth must be non-negative"),
                          ("refine.huber_px=0", "refine.huber_px must be positive"),
                          ("refine.inside_weight=0", "refine.inside_weight must be in"),
                          ("refine.min_matches=0", "refine.min_matches must be at least 1"),

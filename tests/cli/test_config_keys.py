@@ -65,6 +65,7 @@ CHANGED: dict[str, Any] = {
     "refine.matcher": "brute",
     "refine.stab_depth": 0.6,  # in [0, 1]
     "refine.stab_relative_depth": 2.0,
+    "refine.stab_torso_depth": 0.5,
     "refine.inside_weight": 0.7,  # in (0, 1]
     "refine.min_matches": 5,  # the 320x240 clip's outlines are short
     "surface.placement": "decimate",

@@ -7,6 +7,7 @@ from torch.autograd import gradcheck
 
 from torchcap.camera import Camera
 from torchcap.refine.energy import (
+    TORSO_JOINTS,
     con_jacobian,
     con_residual,
     dense_bags,
@@ -14,6 +15,7 @@ from torchcap.refine.energy import (
     skinning_table_jacobian,
     stab_residual,
 )
+from torchcap.rig.joints import JOINT_INDEX
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
 from torchcap.solve.jacobians import block_jacobian
@@ -131,6 +133,35 @@ def test_stab_relative_depth_weighs_each_joints_depth_about_the_root() -> None:
     plain, _ = stab_residual(sk, inv, 1.0, depth=0.4)
     same, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=1.0)
     assert torch.equal(plain(y, *args), same(y, *args))
+
+
+def test_stab_torso_depth_weighs_the_torso_joints_depth_about_the_root() -> None:
+    _, sk, _, y, args, inv = _setup()
+    for depth, rel, torso in ((1.0, 1.0, 0.1), (0.4, 3.0, 0.0), (0.0, 0.5, 2.0)):
+        fn, jac = stab_residual(sk, inv, 2.0, depth=depth, relative_depth=rel, torso_depth=torso)
+        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
+        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+    d = sk(y * inv).joints - args[-1]
+    rz = d[..., 2] - d[..., :1, 2]
+    fn, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, torso_depth=0.1)
+    r = fn(y, *args).unflatten(-1, (-1, 3))
+    torch.testing.assert_close(r[..., :2], d[..., :2])
+    torso = [JOINT_INDEX[n] for n in ("spine", "neck", "head", "left_shoulder", "right_shoulder")]
+    assert sorted(TORSO_JOINTS) == sorted(torso)
+    rest = [i for i in range(1, 16) if i not in torso]
+    torch.testing.assert_close(r[..., torso, 2], 0.1 * rz[..., torso] + 0.4 * d[..., :1, 2])
+    torch.testing.assert_close(r[..., rest, 2], 3.0 * rz[..., rest] + 0.4 * d[..., :1, 2])
+    torch.testing.assert_close(r[..., 0, 2], 0.4 * d[..., 0, 2])  # the root: the depth shift only
+    # torso_depth None takes relative_depth; equal to it, the same rows bit for bit
+    a, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0)
+    b, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, torso_depth=3.0)
+    assert torch.equal(a(y, *args), b(y, *args))
+    # the paper's E_stab with every weight 1
+    plain, _ = stab_residual(sk, inv, 1.0)
+    ones, _ = stab_residual(sk, inv, 1.0, depth=1.0, relative_depth=1.0, torso_depth=1.0)
+    assert torch.equal(plain(y, *args), ones(y, *args))
+    torch.testing.assert_close(plain(y, *args), d.flatten(-2))
 
 
 def test_inside_weight_scales_the_distances_inside_the_silhouette() -> None:

@@ -28,7 +28,7 @@ import torch
 from torchcap.camera.camera import Camera
 from torchcap.functional.kinematics_jacobian import joint_twists, joints_jacobian
 from torchcap.geometry.rotations import skew
-from torchcap.rig.joints import NUM_JOINTS
+from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS
 from torchcap.rig.skeleton import Skeleton
 from torchcap.rig.template import Template
 
@@ -141,8 +141,14 @@ def con_jacobian(skeleton: Skeleton, inv_rest: torch.Tensor, camera: Camera,
     return jac
 
 
+TORSO_JOINTS: tuple[int, ...] = tuple(JOINT_INDEX[n] for n in (
+    "spine", "neck", "head", "left_shoulder", "right_shoulder"))
+"""The joints whose depth about the root ``stab_residual``'s ``torso_depth`` weighs."""
+
+
 def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torch.Tensor | float,
-                  depth: float = 1.0, relative_depth: float = 1.0
+                  depth: float = 1.0, relative_depth: float = 1.0,
+                  torso_depth: float | None = None
                   ) -> tuple[Callable[..., torch.Tensor], Callable[..., torch.Tensor]]:
     """The ``E_stab`` rows ``(B, R, 48)`` and their analytic Jacobian ``(B, R, 48, 33)``.
 
@@ -152,9 +158,19 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     whole body along the camera's ``z`` costs ``depth^2`` times as much, so the
     silhouette's size can correct the batch stage's depth while the joints'
     depths relative to the root (which a silhouette cannot see) stay held.
+
+    Each joint's depth relative to the root, ``(d_i - d_root) . e_z``, is
+    weighted by ``relative_depth``, except on the ``TORSO_JOINTS`` (spine, neck,
+    head, shoulders), which take ``torso_depth`` (``None``: ``relative_depth``
+    too). A torso that leans towards or away from the camera changes its
+    outline (its foreshortened length, the head over the hips), while a limb's
+    depth barely shows in it, so the torso's can be held more loosely.
     """
-    rel, common = float(relative_depth), float(depth)
-    plain = rel == 1.0 and common == 1.0
+    common = float(depth)
+    rel_t = torch.full((NUM_JOINTS,), float(relative_depth), dtype=torch.float64)
+    if torso_depth is not None:
+        rel_t[list(TORSO_JOINTS)] = float(torso_depth)
+    plain = bool((rel_t == 1.0).all()) and common == 1.0
 
     def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
            weight: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
@@ -162,8 +178,8 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
         d = joints - ref
         if not plain:
             z = d[..., 2]
-            d = torch.cat([d[..., :2], (rel * (z - z[..., :1]) + common * z[..., :1])[..., None]],
-                          -1)
+            d = torch.cat([d[..., :2],
+                           (rel_t.to(y) * (z - z[..., :1]) + common * z[..., :1])[..., None]], -1)
         return (d * sqrt_weight).flatten(-2)
 
     def jac(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
@@ -173,12 +189,12 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
                                 skeleton.dof_axes, skeleton._dof_joint)  # (B, R, 16, 3, 33)
         if not plain:
             dz = dj[..., 2, :]
-            dz = rel * (dz - dz[..., :1, :]) + common * dz[..., :1, :]
+            dz = rel_t.to(y)[:, None] * (dz - dz[..., :1, :]) + common * dz[..., :1, :]
             dj = torch.cat([dj[..., :2, :], dz[..., None, :]], -2)
         return dj.flatten(-3, -2) * (inv * sqrt_weight)
 
     return fn, jac
 
 
-__all__ = ["con_jacobian", "con_residual", "dense_bags", "skinning_table",
+__all__ = ["TORSO_JOINTS", "con_jacobian", "con_residual", "dense_bags", "skinning_table",
            "skinning_table_jacobian", "stab_residual"]
