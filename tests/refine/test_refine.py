@@ -343,3 +343,33 @@ def test_the_refinement_does_not_depend_on_the_video_resolution() -> None:
     true = sk(truth).joints
     assert float((joints[False, 2400] - true).norm(dim=-1).mean()) > 1.5 * float(
         (joints[True, 2400] - true).norm(dim=-1).mean())
+
+
+def test_the_silhouette_corrects_a_torso_leaning_in_depth() -> None:
+    """A batch torso leaning towards or away from the camera: the outline shows it."""
+    from torchcap.refine.energy import TORSO_JOINTS
+
+    t = Template.default()
+    cam = Camera.from_fov(320, 240, 40.0)
+    truth = torch.zeros(8, 33, dtype=torch.float64)
+    truth[:, 2] = 4.0
+    truth[:, 4] = 0.2
+    sk = t.skeleton.double()
+    truth = sk.clamp(truth)
+    r = ModelRenderer(t, cam, truth, normals=False)
+    masks = np.stack([r.view(i).mask() for i in range(len(truth))])
+
+    def lean(p: torch.Tensor) -> float:  # the torso joints' depth about the root, against truth
+        j, g = sk(p).joints, sk(truth).joints
+        d = (j[..., 2] - j[..., :1, 2]) - (g[..., 2] - g[..., :1, 2])
+        return float(d[:, list(TORSO_JOINTS)].abs().mean())
+
+    for flex in (0.25, -0.2):  # spine_flex: bent forward, then back
+        batch = truth.clone()
+        batch[:, 6] += flex
+        loose = refine_pose(masks, t, cam, batch)  # stab_torso_depth 0.1, the default
+        held = refine_pose(masks, t, cam, batch, RefineConfig(stab_torso_depth=1.0))
+        assert (loose.status == STATUS_REFINED).all()
+        assert lean(batch) > 0.03
+        assert lean(loose.params) < 0.4 * lean(batch)
+        assert lean(held.params) > 0.7 * lean(batch)  # the paper's E_stab keeps the lean
