@@ -157,7 +157,7 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     ``depth = 1`` the paper's ``J_i(S_f) - J_i(S_f^*)``; below 1 a shift of the
     whole body along the camera's ``z`` costs ``depth^2`` times as much, so the
     silhouette's size can correct the batch stage's depth while the joints'
-    depths relative to the root (which a silhouette cannot see) stay held.
+    depths relative to the root (which a silhouette barely sees) stay held.
 
     Each joint's depth relative to the root, ``(d_i - d_root) . e_z``, is
     weighted by ``relative_depth``, except on the ``TORSO_JOINTS`` (spine, neck,
