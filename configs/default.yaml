@@ -64,6 +64,7 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
   matcher: kdtree          # correspondence search: kdtree (scipy, per frame) or brute (exact, batched)
   max_distance: 0.06       # reject matches farther than this fraction of the person's height in pixels
+  max_gap: 0.03            # outline vertices facing a gap of the model narrower than this fraction of its height take no match (0 = off)
   w_stab: 100.0            # weight of E_stab (metres^2, joints to the batch pose) against E_con (reference pixels^2)
   stab_depth: 0.4          # E_stab weight of a whole-body depth shift (1 = the paper's E_stab)
   stab_relative_depth: 1.0 # E_stab weight of each limb's and hip's depth relative to the root (1 = the paper's)

@@ -88,6 +88,8 @@ def test_bad_values(tmp_path):
                           "refine.stab_relative_depth must be positive"),
                          ("refine.stab_torso_depth=-0.1",
                           "refine.stab_torso_depth must be non-negative"),
+                         ("refine.max_gap=-0.01", "refine.max_gap must be in"),
+                         ("refine.max_gap=1", "refine.max_gap must be in"),
                          ("refine.huber_px=0", "refine.huber_px must be positive"),
                          ("refine.inside_weight=0", "refine.inside_weight must be in"),
                          ("refine.min_matches=0", "refine.min_matches must be at least 1"),

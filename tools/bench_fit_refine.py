@@ -73,6 +73,8 @@ ABLATIONS = {
     "brute": ("exact brute-force matcher", {"matcher": "brute"}),
     "as_projected": ("outline vertices as projected (edge_px 0: the earlier default)",
                      {"edge_px": 0.0}),
+    "no_gaps": ("outline vertices facing a narrow gap of the model matched too "
+                "(max_gap 0: the earlier default)", {"max_gap": 0.0}),
 }
 """Refinement variants re-run on each sequence's batch pose and silhouettes."""
 

@@ -87,6 +87,7 @@ class RefineConfig:
     normal_angle_deg: float = 45.0
     matcher: str = "kdtree"
     max_distance: float = 0.06
+    max_gap: float = 0.03
     w_stab: float = 100.0
     stab_depth: float = 0.4
     stab_relative_depth: float = 1.0
@@ -247,6 +248,7 @@ class Config:
         _require(0.0 <= r.stab_depth <= 1.0, "refine.stab_depth must be in [0, 1]")
         _require(r.stab_relative_depth > 0.0, "refine.stab_relative_depth must be positive")
         _require(r.stab_torso_depth >= 0.0, "refine.stab_torso_depth must be non-negative")
+        _require(0.0 <= r.max_gap < 1.0, "refine.max_gap must be in [0, 1) (0: off)")
         _require(0.0 < r.inside_weight <= 1.0, "refine.inside_weight must be in (0, 1]")
         _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")
         _require(0.0 < r.max_depth_change < 1.0, "refine.max_depth_change must be in (0, 1)")

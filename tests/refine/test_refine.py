@@ -191,7 +191,9 @@ def test_huber_kernel_resists_an_unmodelled_blob(scene: tuple) -> None:
         j = r.view(i).joints2d.numpy()
         x, y = int(j[0, 0]), int(j[0, 1])
         blob[i, y - 4 : y + 10, x + 8 : x + 22] = True
-    both = {"inside_weight": 1.0, "stab_depth": 1.0}  # the kernel alone against the blob
+    # the kernel alone against the blob (the blob sits in the gap beside the arm, where
+    # max_gap would drop the matches of the vertices facing it)
+    both = {"inside_weight": 1.0, "stab_depth": 1.0, "max_gap": 0.0}
     robust = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=2.0, **both))
     plain = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6, **both))
     assert _joint_error(t, robust.params, truth) < _joint_error(t, plain.params, truth)
@@ -373,3 +375,37 @@ def test_the_silhouette_corrects_a_torso_leaning_in_depth() -> None:
         assert lean(batch) > 0.03
         assert lean(loose.params) < 0.4 * lean(batch)
         assert lean(held.params) > 0.7 * lean(batch)  # the paper's E_stab keeps the lean
+
+
+def test_a_silhouette_that_fills_the_gaps_beside_the_arms_does_not_pull_the_model() -> None:
+    """Segmentation closes the narrow gaps between the arms and the torso: max_gap ignores them."""
+    import cv2
+
+    t = Template.default()
+    cam = Camera.from_fov(320, 240, 40.0)
+    truth = torch.zeros(8, 33, dtype=torch.float64)
+    truth[:, 2] = 4.0
+    truth[:, 4] = torch.linspace(-0.1, 0.1, 8, dtype=torch.float64)
+    truth[:, 13] = truth[:, 18] = np.radians(-78.0)  # both arms nearly down by the sides
+    sk = t.skeleton.double()
+    truth = sk.clamp(truth)
+    r = ModelRenderer(t, cam, truth, normals=False)
+    exact = np.stack([r.view(i).mask() for i in range(len(truth))])
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    closed = np.stack([cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_CLOSE, disk).astype(bool)
+                       for m in exact])
+    assert (closed & ~exact).sum() > 200 * len(truth)  # the gaps beside the arms are filled
+    batch = truth.clone()
+    batch[:, 6] += 0.2
+    batch[:, 13] += 0.1
+    batch[:, 18] -= 0.1
+
+    def error(p: torch.Tensor) -> float:
+        return float((sk(p).joints - sk(truth).joints).norm(dim=-1).mean())
+
+    ours = refine_pose(closed, t, cam, batch)  # max_gap 0.03, the default
+    every = refine_pose(closed, t, cam, batch, RefineConfig(max_gap=0.0))
+    assert (ours.status == STATUS_REFINED).all() and (every.status == STATUS_REFINED).all()
+    assert error(ours.params) < 0.85 * error(every.params)  # scratch: 31.9 against 41.4 mm
+    # on silhouettes that keep the gaps the rule costs nothing
+    assert error(refine_pose(exact, t, cam, batch).params) < 0.6 * error(batch)

@@ -3,7 +3,9 @@
 The batch poses ``S^*`` are refined against the clip's silhouettes by ICP.
 Each round renders the template's outline in every frame at the current pose
 (:func:`~torchcap.refine.outline.model_outline`), matches it to the
-silhouette contours (:func:`~torchcap.refine.match.match_outline`) and
+silhouette contours (:func:`~torchcap.refine.match.match_outline`; outline
+vertices facing a gap of the model narrower than ``refine.max_gap`` of its
+height take no match, :mod:`torchcap.refine.gaps`) and
 solves ``E_con + w_stab E_stab`` (:mod:`torchcap.refine.energy`) with the
 project's LM engine, within the joint limits.
 
@@ -53,6 +55,7 @@ from torchcap.pose.estimate import param_scales
 from torchcap.pose.windows import blend_weights, window_spans
 from torchcap.refine.contour import Contours, clip_inputs, silhouette_contours
 from torchcap.refine.energy import con_jacobian, con_residual, dense_bags, stab_residual
+from torchcap.refine.gaps import drop_matches, narrow_gaps
 from torchcap.refine.match import ContourIndex, Matches, height_limit, match_outline
 from torchcap.refine.outline import Outline, model_outline, outline_mesh
 from torchcap.rig.joints import NUM_JOINTS, NUM_PARAMS
@@ -329,6 +332,8 @@ class _Solver:
         m = match_outline(outline, contours, normal_angle_deg=self.cfg.normal_angle_deg,
                           max_distance_px=height_limit(outline, self.cfg.max_distance),
                           method=self.cfg.matcher, index=index)
+        if self.cfg.max_gap > 0.0:  # a narrow gap the silhouette seldom keeps (refine.gaps)
+            m = drop_matches(m, narrow_gaps(outline, height_limit(outline, self.cfg.max_gap)))
         timer.lap("match")
         return m
 
