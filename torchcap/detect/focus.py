@@ -25,6 +25,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from torchcap.detect.identity import TORSO_NAMES
 from torchcap.detect.overlay import SUBPIXEL_SHIFT, fixed_point
 from torchcap.errors import ShapeError
 from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS, PARENTS
@@ -32,8 +33,8 @@ from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS, PARENTS
 FILL = 128
 """Grey level of the pixels outside the focus (each channel)."""
 
-TORSO = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")
-"""Joints whose polygon is filled."""
+TORSO = TORSO_NAMES
+"""Joints whose polygon is filled: the torso quadrilateral of :mod:`torchcap.detect.identity`."""
 
 HEAD_SCALE = 1.5
 """The head joint's disc is this many capsule radii wide."""

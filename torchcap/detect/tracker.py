@@ -51,7 +51,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from torchcap.detect.focus import focus_mask, focus_patch
-from torchcap.detect.identity import Identity, appearance_distance, torso_histogram, torso_quad
+from torchcap.detect.identity import (
+    TORSO_NAMES,
+    Identity,
+    appearance_distance,
+    torso_histogram,
+    torso_quad,
+)
 from torchcap.detect.mapping import JointMapping, load_mapping
 from torchcap.detect.people import TURNS, find_people
 from torchcap.detect.person import Detection, PersonDetector, select_person
@@ -228,9 +234,8 @@ class PoseTracker:
         self.subject = subject
         self.options = options or SubjectOptions()
         names = list(self.spec.keypoints)
-        torso = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")
-        self._torso = [names.index(n) for n in torso] if all(n in names for n in torso) \
-            else None
+        self._torso = [names.index(n) for n in TORSO_NAMES] \
+            if all(n in names for n in TORSO_NAMES) else None
         self.reset()
 
     def reset(self) -> None:
