@@ -26,8 +26,8 @@ def _outline(pixels: torch.Tensor, normals: torch.Tensor,
 def _two_blocks(gap: float, n: int = 40) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The outline of two 20x40 px rectangles side by side, ``gap`` px apart.
 
-    Returns pixels and normals ``(1, 4 n + ..., 2)`` and which vertices lie on the
-    two inner edges (those facing the gap).
+    Returns pixels and normals ``(1, 6 n, 2)`` (``n`` even) and which vertices lie
+    on the two inner edges (those facing the gap), ``(1, 6 n)``.
     """
     pts, nrm, inner = [], [], []
     for x0 in (0.0, 20.0 + gap):

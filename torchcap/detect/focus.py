@@ -33,14 +33,11 @@ from torchcap.rig.joints import JOINT_INDEX, NUM_JOINTS, PARENTS
 FILL = 128
 """Grey level of the pixels outside the focus (each channel)."""
 
-TORSO = TORSO_NAMES
-"""Joints whose polygon is filled: the torso quadrilateral of :mod:`torchcap.detect.identity`."""
-
 HEAD_SCALE = 1.5
 """The head joint's disc is this many capsule radii wide."""
 
 _BONES = tuple((int(PARENTS[k]), k) for k in range(1, NUM_JOINTS))
-_TORSO = tuple(JOINT_INDEX[n] for n in TORSO)
+_TORSO = tuple(JOINT_INDEX[n] for n in TORSO_NAMES)  # the polygon filled
 
 
 def focus_mask(joints: np.ndarray, width: int, height: int, radius: float) -> np.ndarray:

@@ -27,6 +27,7 @@ so ``E_con`` leaves them out.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -99,9 +100,7 @@ def drop_matches(matches: Matches, drop: torch.Tensor) -> Matches:
         raise ShapeError(f"drop must have shape {tuple(matches.matched.shape)}, "
                          f"got {tuple(drop.shape)}")
     return matches._replace(matched=matches.matched & ~drop,
-                            distance=torch.where(drop, torch.full_like(matches.distance,
-                                                                       float("inf")),
-                                                 matches.distance))
+                            distance=matches.distance.masked_fill(drop, math.inf))
 
 
 __all__ = ["FACING_COS", "MIN_AHEAD_PX", "drop_matches", "narrow_gaps"]
