@@ -28,13 +28,10 @@ the scale error). Figures, each beside its baseline from the same run:
 Usage::
 
     python tools/bench_template.py [--work DIR] [--only default|makehuman|makehuman_apose]
-                                   [--refit] [--rerig] [--write]
+                                   [--refit] [--write]
 
 ``--refit`` keeps the builds cached in ``--work`` and fits the downstream walks again (after a
-change to the fit, not to the build). ``--rerig`` also rigs the cached builds again with this
-version's rig step (:func:`torchcap.scan.build.rig_weights` on the built mesh and joints:
-after a change to the skin weights only; the other steps, and so the shape, joint and
-registration figures, are those cached).
+change to the fit, not to the build).
 """
 
 from __future__ import annotations
@@ -177,9 +174,9 @@ def downstream_split(built: Any, gt: dict[str, np.ndarray], work: Path, name: st
                      ) -> dict[str, Any]:
     """The walk fitted with the :data:`HYBRIDS`, and the built joints' offsets (mm)."""
     from torchcap.io.axes import to_body
+    from torchcap.rig.heat_weights import compute_skin_weights
     from torchcap.rig.joints import JOINT_NAMES
     from torchcap.rig.template import Template
-    from torchcap.scan.build import rig_weights
 
     v, j, _, _ = aligned(built, gt)
     gv, gj = gt["vertices"].astype(np.float64), gt["joints3d"].astype(np.float64)
@@ -190,7 +187,7 @@ def downstream_split(built: Any, gt: dict[str, np.ndarray], work: Path, name: st
     for label, mesh_of, joints_of in HYBRIDS:
         verts, faces = meshes[mesh_of]
         vb, jb = to_body(verts, "y_up"), to_body(joints[joints_of], "y_up")
-        weights = rig_weights(vb, faces, jb)
+        weights = compute_skin_weights(vb, faces, jb)
         hybrid = Template.from_bind_pose(torch.as_tensor(vb), torch.as_tensor(faces),
                                          torch.as_tensor(jb), torch.as_tensor(weights),
                                          name=label)
@@ -230,23 +227,8 @@ def posed_default(height: float, pose: str) -> Any:
                                faces=default.faces)
 
 
-def rerig(path: Path) -> None:
-    """Rig the built template at ``path`` again with :func:`torchcap.scan.build.rig_weights`."""
-    from torchcap.io.gltf import save_gltf_template
-    from torchcap.rig.template import Template
-    from torchcap.scan.build import rig_weights
-
-    t = Template.load(path)
-    v = t.vertices.detach().double().numpy()
-    j = t.bind_joints.detach().double().numpy()
-    w = rig_weights(v, t.faces.numpy(), j)
-    save_gltf_template(path, Template.from_bind_pose(
-        torch.as_tensor(v), t.faces, torch.as_tensor(j), torch.as_tensor(w),
-        vertex_colors=t.vertex_colors, name=t.name))
-
-
 def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tpose",
-                refit: bool = False, rerig_build: bool = False) -> dict[str, Any]:
+                refit: bool = False) -> dict[str, Any]:
     from torchcap.rig.template import Template
 
     cached = work / f"result_{name}.json"
@@ -255,9 +237,7 @@ def bench_actor(name: str, template_arg: str | None, work: Path, pose: str = "tp
         fig = dict(json.loads(cached.read_text()))
         gt = dict(np.load(work / f"orbit_{name}" / "orbit_gt.npz"))
         fig["baseline"] = shape_figures(posed_default(float(gt["height_m"]), pose), gt)
-        if rerig_build:
-            rerig(work / f"built_{name}" / "template.glb")
-        if refit or rerig_build:  # the same builds, the walks fitted again by this version's fit
+        if refit:  # the same builds, the downstream walks fitted again by this version's fit
             fig["downstream"] = downstream(work / f"orbit_{name}" / "template.npz",
                                            work / f"built_{name}" / "template.glb", work, name)
             fig.pop("split", None)
@@ -309,10 +289,7 @@ def main() -> int:
     parser.add_argument("--write", action="store_true")
     parser.add_argument("--refit", action="store_true",
                         help="keep the builds cached in --work; fit the downstream walks again")
-    parser.add_argument("--rerig", action="store_true",
-                        help="as --refit, the cached builds rigged again by this version first")
     args = parser.parse_args()
-    args.refit = args.refit or args.rerig
     from torchcap.rig.joints import JOINT_NAMES
 
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_template-"))
@@ -324,7 +301,7 @@ def main() -> int:
         actors = [a for a in actors if a[0] == args.only]
     rows_shape, rows_down, rows_time, rows_split, rows_off = [], [], [], [], []
     for name, tpl, pose in actors:
-        f = bench_actor(name, tpl, work, pose, refit=args.refit, rerig_build=args.rerig)
+        f = bench_actor(name, tpl, work, pose, refit=args.refit)
         print(name, json.dumps(f, indent=1, default=float), flush=True)
         b = f["baseline"]
         where = ", ".join(f"{k} {v:.1f}" for k, v in f["where_mm"].items())
@@ -351,14 +328,10 @@ def main() -> int:
                                                     f["timings"].items()) + " |")
     body = "\n".join([
         f"Machine: {machine('torch ' + torch.__version__)}. Command: `python "
-        f"tools/bench_template.py {'--work DIR ' if args.refit else ''}"
-        f"{'--rerig ' if args.rerig else '--refit ' if args.refit else ''}--write`, "
+        f"tools/bench_template.py {'--work DIR --refit ' if args.refit else ''}--write`, "
         f"{datetime.date.today().isoformat()}"
         + (" (the builds, their figures and timings cached in DIR by an earlier run of the "
-           "same build code"
-           + (", each rigged again by this version's rig step (`rig_weights`)" if args.rerig
-              else "")
-           + "; the downstream walks and hybrids fitted again in this run)"
+           "same build code; the downstream walks and hybrids fitted again in this run)"
            if args.refit else "") + ". Orbits: "
         "`torchcap synth --orbit` (1920x1080, 300 frames, seed 0; T-pose, and the MakeHuman "
         "actor once more in an A-pose, `--orbit-pose apose`); builds: 60 frames, "

@@ -21,7 +21,8 @@ stands still in a T-pose or an A-pose while the camera circles them:
    (:mod:`torchcap.scan.align`);
 8. **rig** -- the joints moved from the detector's landmarks to the joints' centres
    (:func:`anatomical_joints`), the bind pose checked against the joint limits, heat
-   skin weights, stiffer than the rig's default (:func:`rig_weights`).
+   skin weights
+   (:func:`torchcap.rig.heat_weights.compute_skin_weights`).
 
 It writes ``template.glb`` (:func:`torchcap.io.gltf.save_gltf_template`: loads
 with ``Template.load``), ``build.json`` (cameras, scale, timings, quality
@@ -331,39 +332,6 @@ def anatomical_joints(detected: np.ndarray, vertices: np.ndarray, faces: np.ndar
                         up=1)
 
 
-RIG_HEAT_STRENGTH = 10.0
-"""Heat strength of the built template's skin weights (``heat_strength`` of
-:func:`torchcap.rig.heat_weights.compute_skin_weights`; the rig's default is 1).
-
-A visual hull joins the body's parts where the views cannot carve between them: the
-upper arm to the chest at the armpit, the thighs at the crotch. Heat then spreads
-across the join, and the arm's skin follows the torso. Measured on the MakeHuman
-orbits' builds (``tools/bench_template.py``'s 90-frame walks, refinement from one batch
-pose), root-relative MPJPE with strength 1 / 5 / 10 / 20 / 30: A-pose 76.1 / 67.0 /
-60.4 / 58.9 / 58.3 mm (the true template 58.0), T-pose 62.6 / 55.6 / 55.0 / 54.7 /
-54.6 (true 57.3); the default actor's build 73.5 / 72.3 / 73.5 / 74.7 / 74.4 (true
-69.4)."""
-
-
-def rig_weights(vertices: np.ndarray, faces: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    """Skin weights of a built mesh: heat diffusion at :data:`RIG_HEAT_STRENGTH`.
-
-    Args:
-        vertices: ``(V, 3)`` bind-pose vertices, body frame, metres.
-        faces: ``(F, 3)`` triangles.
-        joints: ``(16, 3)`` bind joints, same frame.
-
-    Returns:
-        ``(V, 16)`` weights, rows summing to 1.
-
-    Raises:
-        ShapeError: If an array has the wrong shape or non-finite values.
-    """
-    from torchcap.rig.heat_weights import compute_skin_weights
-
-    return compute_skin_weights(vertices, faces, joints, heat_strength=RIG_HEAT_STRENGTH)
-
-
 def _bounds(joints: np.ndarray) -> np.ndarray:
     """A box around the triangulated joints with room for hands, feet and head."""
     lo, hi = joints.min(0), joints.max(0)
@@ -395,6 +363,7 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
     """
     from torchcap.detect.pipeline import JointDetector
     from torchcap.io.gltf import save_gltf_template
+    from torchcap.rig.heat_weights import compute_skin_weights
     from torchcap.rig.template import Template
     from torchcap.scan.colour import vertex_colours
     from torchcap.scan.consistency import check_views
@@ -510,7 +479,7 @@ def build_template(source: FrameSource, out: str | os.PathLike[str],
     seen = anatomical_joints(frame.apply(tri.joints), verts_actor, faces)
     own = model_skeleton(seen, det.model_joints)
     joints_body = rig_joints(to_body(own, "y_up"))
-    weights = rig_weights(verts_body, faces, joints_body)
+    weights = compute_skin_weights(verts_body, faces, joints_body)
     template = Template.from_bind_pose(torch.as_tensor(verts_body), torch.as_tensor(faces),
                                        torch.as_tensor(joints_body), torch.as_tensor(weights),
                                        vertex_colors=torch.as_tensor(colours), name=options.name)
@@ -558,6 +527,6 @@ def _contact_sheet(template: Any, path: Path) -> Path:
     return save_png(path, contact_sheet(views, 3, ["front", "side", "back"]))
 
 
-__all__ = ["BUILD_JSON_NAME", "RIG_HEAT_STRENGTH", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR",
-           "ArrayFrames", "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
-           "frame_silhouette", "hand_region", "rig_weights", "skeleton_mask", "with_hands"]
+__all__ = ["BUILD_JSON_NAME", "SHEET_NAME", "TEMPLATE_NAME", "WORK_DIR", "ArrayFrames",
+           "BuildOptions", "BuildResult", "anatomical_joints", "build_template",
+           "frame_silhouette", "hand_region", "skeleton_mask", "with_hands"]
