@@ -61,7 +61,7 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   icp_iterations: 3        # ICP rounds: render the outline, match it, solve (paper: re-render each round)
   max_iterations: 3        # LM iterations per ICP round
   ftol: 1.0e-3             # stop a round's solve when a step lowers the cost by less than this fraction
-  normal_angle_deg: 45.0   # a silhouette point matches an outline vertex when their normals differ by less
+  normal_angle_deg: 20.0   # a silhouette point matches an outline vertex when their normals differ by less
   matcher: kdtree          # correspondence search: kdtree (scipy, per frame) or brute (exact, batched)
   max_distance: 0.06       # reject matches farther than this fraction of the person's height in pixels
   max_gap: 0.03            # outline vertices facing a gap of the model narrower than this fraction of its height take no match (0 = off)

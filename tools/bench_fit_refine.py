@@ -75,6 +75,8 @@ ABLATIONS = {
                      {"edge_px": 0.0}),
     "no_gaps": ("outline vertices facing a narrow gap of the model matched too "
                 "(max_gap 0: the earlier default)", {"max_gap": 0.0}),
+    "wide_normals": ("normals matched within 45 degrees (normal_angle_deg 45: the earlier "
+                     "default)", {"normal_angle_deg": 45.0}),
 }
 """Refinement variants re-run on each sequence's batch pose and silhouettes."""
 

@@ -84,7 +84,7 @@ class RefineConfig:
     icp_iterations: int = 3
     max_iterations: int = 3
     ftol: float = 1e-3
-    normal_angle_deg: float = 45.0
+    normal_angle_deg: float = 20.0
     matcher: str = "kdtree"
     max_distance: float = 0.06
     max_gap: float = 0.03

@@ -170,8 +170,14 @@ def test_divergence_takes_the_depth_shift_out() -> None:
 
 
 def test_border_silhouette_does_not_pull_the_model(scene: tuple) -> None:
-    t, cam, truth, whole = scene
-    # from the true pose, exact silhouettes leave about a pixel of error (17 mm here)
+    t, _, truth, _ = scene
+    # twice the module's resolution: at 200x150 (a person 63 px tall) the contours' normals
+    # are too coarse for the normal gate, and the drift from the true pose alone (11-19 mm
+    # over gates of 15-45 degrees) hides what the border does
+    cam = Camera.from_fov(400, 300, 55.0)
+    r = ModelRenderer(t, cam, truth, normals=False)
+    whole = np.stack([r.view(i).mask() for i in range(N)])
+    # from the true pose, exact silhouettes leave under a pixel of error (about 5 mm here)
     baseline = _joint_error(t, refine_pose(whole, t, cam, truth).params, truth)
     cut = truth.clone()
     cut[:, 0] -= 1.55  # the body is cut by the left image border
@@ -193,7 +199,9 @@ def test_huber_kernel_resists_an_unmodelled_blob(scene: tuple) -> None:
         blob[i, y - 4 : y + 10, x + 8 : x + 22] = True
     # the kernel alone against the blob (the blob sits in the gap beside the arm, where
     # max_gap would drop the matches of the vertices facing it)
-    both = {"inside_weight": 1.0, "stab_depth": 1.0, "max_gap": 0.0}
+    # (and a gate as wide as the earlier default: the default 20 degrees rejects part of the
+    # blob's matches by their normals already)
+    both = {"inside_weight": 1.0, "stab_depth": 1.0, "max_gap": 0.0, "normal_angle_deg": 45.0}
     robust = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=2.0, **both))
     plain = refine_pose(blob, t, cam, truth, RefineConfig(huber_px=1e6, **both))
     assert _joint_error(t, robust.params, truth) < _joint_error(t, plain.params, truth)
@@ -373,8 +381,10 @@ def test_the_silhouette_corrects_a_torso_leaning_in_depth() -> None:
         held = refine_pose(masks, t, cam, batch, RefineConfig(stab_torso_depth=1.0))
         assert (loose.status == STATUS_REFINED).all()
         assert lean(batch) > 0.03
-        assert lean(loose.params) < 0.4 * lean(batch)
-        assert lean(held.params) > 0.7 * lean(batch)  # the paper's E_stab keeps the lean
+        # the outline takes away more than half of the lean (scratch: 27 % of it is left
+        # bent forward, 41 % bent back), the paper's E_stab keeps it (92 % and 95 %)
+        assert lean(loose.params) < 0.5 * lean(batch)
+        assert lean(held.params) > 0.7 * lean(batch)
 
 
 def test_a_silhouette_that_fills_the_gaps_beside_the_arms_does_not_pull_the_model() -> None:
@@ -403,9 +413,14 @@ def test_a_silhouette_that_fills_the_gaps_beside_the_arms_does_not_pull_the_mode
     def error(p: torch.Tensor) -> float:
         return float((sk(p).joints - sk(truth).joints).norm(dim=-1).mean())
 
-    ours = refine_pose(closed, t, cam, batch)  # max_gap 0.03, the default
-    every = refine_pose(closed, t, cam, batch, RefineConfig(max_gap=0.0))
+    # the rule alone, under a normal gate as wide as the earlier default (45 degrees): the
+    # default gate (20) rejects part of those matches by their normals already
+    wide = 45.0
+    ours = refine_pose(closed, t, cam, batch, RefineConfig(normal_angle_deg=wide))  # max_gap 0.03
+    every = refine_pose(closed, t, cam, batch, RefineConfig(max_gap=0.0, normal_angle_deg=wide))
     assert (ours.status == STATUS_REFINED).all() and (every.status == STATUS_REFINED).all()
     assert error(ours.params) < 0.85 * error(every.params)  # scratch: 31.9 against 41.4 mm
+    # the default gate with the rule does better still (scratch: 18.4 mm)
+    assert error(refine_pose(closed, t, cam, batch).params) < 0.85 * error(ours.params)
     # on silhouettes that keep the gaps the rule costs nothing
     assert error(refine_pose(exact, t, cam, batch).params) < 0.6 * error(batch)
