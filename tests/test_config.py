@@ -86,6 +86,8 @@ def test_bad_values(tmp_path):
                          ("refine.stab_depth=2", "refine.stab_depth must be in"),
                          ("refine.stab_relative_depth=0",
                           "refine.stab_relative_depth must be positive"),
+                         ("refine.stab_leg_depth=-0.1",
+                          "refine.stab_leg_depth must be non-negative"),
                          ("refine.stab_torso_depth=-0.1",
                           "refine.stab_torso_depth must be non-negative"),
                          ("refine.max_gap=-0.01", "refine.max_gap must be in"),

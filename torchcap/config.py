@@ -92,6 +92,7 @@ class RefineConfig:
     stab_depth: float = 0.4
     stab_relative_depth: float = 1.0
     stab_torso_depth: float = 0.1
+    stab_leg_depth: float = 0.1
     wd: float = 0.0
     w_accel: float = 30.0
     huber_px: float = 3.0
@@ -248,6 +249,7 @@ class Config:
         _require(0.0 <= r.stab_depth <= 1.0, "refine.stab_depth must be in [0, 1]")
         _require(r.stab_relative_depth > 0.0, "refine.stab_relative_depth must be positive")
         _require(r.stab_torso_depth >= 0.0, "refine.stab_torso_depth must be non-negative")
+        _require(r.stab_leg_depth >= 0.0, "refine.stab_leg_depth must be non-negative")
         _require(0.0 <= r.max_gap < 1.0, "refine.max_gap must be in [0, 1) (0: off)")
         _require(0.0 < r.inside_weight <= 1.0, "refine.inside_weight must be in (0, 1]")
         _require(r.max_shift_m > 0.0, "refine.max_shift_m must be positive")

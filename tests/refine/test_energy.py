@@ -7,6 +7,7 @@ from torch.autograd import gradcheck
 
 from torchcap.camera import Camera
 from torchcap.refine.energy import (
+    LEG_JOINTS,
     TORSO_JOINTS,
     con_jacobian,
     con_residual,
@@ -162,6 +163,34 @@ def test_stab_torso_depth_weighs_the_torso_joints_depth_about_the_root() -> None
     ones, _ = stab_residual(sk, inv, 1.0, depth=1.0, relative_depth=1.0, torso_depth=1.0)
     assert torch.equal(plain(y, *args), ones(y, *args))
     torch.testing.assert_close(plain(y, *args), d.flatten(-2))
+
+
+def test_stab_leg_depth_weighs_the_knees_and_ankles_depth_about_the_root() -> None:
+    _, sk, _, y, args, inv = _setup()
+    for torso, leg in ((0.1, 0.1), (None, 0.0), (2.0, 3.0)):
+        fn, jac = stab_residual(sk, inv, 2.0, depth=0.4, relative_depth=0.5, torso_depth=torso,
+                                leg_depth=leg)
+        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
+        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+    d = sk(y * inv).joints - args[-1]
+    rz = d[..., 2] - d[..., :1, 2]
+    fn, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, torso_depth=0.2,
+                          leg_depth=0.1)
+    r = fn(y, *args).unflatten(-1, (-1, 3))
+    torch.testing.assert_close(r[..., :2], d[..., :2])
+    legs = [JOINT_INDEX[n] for n in ("left_knee", "left_ankle", "right_knee", "right_ankle")]
+    assert sorted(LEG_JOINTS) == sorted(legs)
+    rest = [i for i in range(1, 16) if i not in legs and i not in TORSO_JOINTS]
+    assert JOINT_INDEX["left_hip"] in rest and JOINT_INDEX["right_wrist"] in rest
+    torch.testing.assert_close(r[..., legs, 2], 0.1 * rz[..., legs] + 0.4 * d[..., :1, 2])
+    torch.testing.assert_close(r[..., list(TORSO_JOINTS), 2],
+                               0.2 * rz[..., list(TORSO_JOINTS)] + 0.4 * d[..., :1, 2])
+    torch.testing.assert_close(r[..., rest, 2], 3.0 * rz[..., rest] + 0.4 * d[..., :1, 2])
+    # leg_depth None takes relative_depth; equal to it, the same rows bit for bit
+    a, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0)
+    b, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, leg_depth=3.0)
+    assert torch.equal(a(y, *args), b(y, *args))
 
 
 def test_inside_weight_scales_the_distances_inside_the_silhouette() -> None:

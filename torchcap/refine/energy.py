@@ -145,10 +145,14 @@ TORSO_JOINTS: tuple[int, ...] = tuple(JOINT_INDEX[n] for n in (
     "spine", "neck", "head", "left_shoulder", "right_shoulder"))
 """The joints whose depth about the root ``stab_residual``'s ``torso_depth`` weighs."""
 
+LEG_JOINTS: tuple[int, ...] = tuple(JOINT_INDEX[n] for n in (
+    "left_knee", "left_ankle", "right_knee", "right_ankle"))
+"""The joints whose depth about the root ``stab_residual``'s ``leg_depth`` weighs."""
+
 
 def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torch.Tensor | float,
                   depth: float = 1.0, relative_depth: float = 1.0,
-                  torso_depth: float | None = None
+                  torso_depth: float | None = None, leg_depth: float | None = None
                   ) -> tuple[Callable[..., torch.Tensor], Callable[..., torch.Tensor]]:
     """The ``E_stab`` rows ``(B, R, 48)`` and their analytic Jacobian ``(B, R, 48, 33)``.
 
@@ -161,15 +165,23 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
 
     Each joint's depth relative to the root, ``(d_i - d_root) . e_z``, is
     weighted by ``relative_depth``, except on the ``TORSO_JOINTS`` (spine, neck,
-    head, shoulders), which take ``torso_depth`` (``None``: ``relative_depth``
-    too). A torso that leans towards or away from the camera changes its
-    outline (its foreshortened length, the head over the hips), while a limb's
-    depth barely shows in it, so the torso's can be held more loosely.
+    head, shoulders), which take ``torso_depth``, and the ``LEG_JOINTS`` (knees,
+    ankles), which take ``leg_depth`` (``None``: ``relative_depth`` for either).
+    A torso that leans towards or away from the camera changes its outline (its
+    foreshortened length, the head over the hips), so the torso's can be held
+    more loosely. So can the legs': a leg's outline fixes where its knee and
+    ankle are in the image, and with the bones' lengths that fixes how far each
+    bone reaches in depth, while the batch stage's depth swing of a walking leg
+    is about half the true one (the CMU walk: 0.41-0.50 of it at the knees).
+    The sign of that depth, which the outline cannot tell, stays the batch
+    pose's wherever a bone reaches well out of the image plane.
     """
     common = float(depth)
     rel_t = torch.full((NUM_JOINTS,), float(relative_depth), dtype=torch.float64)
     if torso_depth is not None:
         rel_t[list(TORSO_JOINTS)] = float(torso_depth)
+    if leg_depth is not None:
+        rel_t[list(LEG_JOINTS)] = float(leg_depth)
     plain = bool((rel_t == 1.0).all()) and common == 1.0
 
     def fn(y: torch.Tensor, bags: torch.Tensor, targets: torch.Tensor, normals: torch.Tensor,
@@ -196,5 +208,5 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     return fn, jac
 
 
-__all__ = ["TORSO_JOINTS", "con_jacobian", "con_residual", "dense_bags", "skinning_table",
-           "skinning_table_jacobian", "stab_residual"]
+__all__ = ["LEG_JOINTS", "TORSO_JOINTS", "con_jacobian", "con_residual", "dense_bags",
+           "skinning_table", "skinning_table_jacobian", "stab_residual"]
