@@ -54,8 +54,8 @@ SPEED_REPEATS = 3
 """Runs of the default refinement timed; each part's fastest is reported."""
 
 ABLATIONS = {
-    "paper": ("the paper's E_stab (stab_depth 1, stab_torso_depth 1, stab_leg_depth 1)",
-              {"stab_depth": 1.0, "stab_torso_depth": 1.0, "stab_leg_depth": 1.0}),
+    "paper": ("the paper's E_stab (stab_depth 1, stab_torso_depth 1)",
+              {"stab_depth": 1.0, "stab_torso_depth": 1.0}),
     "inside": ("silhouette beyond the model at half weight (inside_weight 0.5)",
                {"inside_weight": 0.5}),
     "no_kernel": ("no robust kernel (huber_px 1e6)", {"huber_px": 1e6}),
@@ -65,9 +65,9 @@ ABLATIONS = {
     "weak_stab": ("E_stab 10x weaker (w_stab 10)", {"w_stab": 10.0}),
     "torso_held": ("the torso's depth held as the limbs' (stab_torso_depth 1: the earlier default)",
                    {"stab_torso_depth": 1.0}),
-    "legs_held": ("the knees' and ankles' depth held as the other limbs' (stab_leg_depth 1: the "
-                  "earlier default)", {"stab_leg_depth": 1.0}),
-    "hold_depth": ("E_stab on the arms' and hips' depths 10x stronger (stab_relative_depth 10)",
+    "legs_loose": ("the knees' and ankles' depth about the root held loosely "
+                   "(stab_leg_depth 0.1)", {"stab_leg_depth": 0.1}),
+    "hold_depth": ("E_stab on the limbs' depths 10x stronger (stab_relative_depth 10)",
                    {"stab_relative_depth": 10.0}),
     "strong_stab": ("E_stab 10x stronger (w_stab 1000)", {"w_stab": 1000.0}),
     "no_reject": ("no distance rejection (max_distance 1.0, the person's height)",

@@ -92,7 +92,7 @@ class RefineConfig:
     stab_depth: float = 0.4
     stab_relative_depth: float = 1.0
     stab_torso_depth: float = 0.1
-    stab_leg_depth: float = 0.1
+    stab_leg_depth: float = 1.0
     wd: float = 0.0
     w_accel: float = 30.0
     huber_px: float = 3.0

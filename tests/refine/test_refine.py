@@ -133,15 +133,11 @@ def test_a_diverging_frame_is_set_back(scene: tuple) -> None:
 
 def test_a_depth_correction_is_no_divergence(scene: tuple) -> None:
     # the batch pose 0.4 m too far (10 %): refinement brings the body nearer, every joint by
-    # more than max_shift_m, and keeps it; a depth change above max_depth_change is set back.
-    # The legs are held in depth as the paper holds them (stab_leg_depth 1): with the default
-    # 0.1 these legs, straight and in the image plane where their outline barely shows their
-    # depth, tilt towards the camera to make up part of the size (scratch: 5.6 cm of joint
-    # movement, above this test's 5 cm; the legs' depth about the root 8.9 cm off, 1.9 held)
+    # more than max_shift_m, and keeps it; a depth change above max_depth_change is set back
     t, cam, truth, masks = scene
     far = truth.clone()
     far[:, 2] += 0.4
-    cfg = RefineConfig(max_shift_m=0.05, stab_leg_depth=1.0)
+    cfg = RefineConfig(max_shift_m=0.05)
     res = refine_pose(masks, t, cam, far, cfg)
     assert (res.status == STATUS_REFINED).all()
     moved = (res.joints3d - t.skeleton.double()(far).joints).norm(dim=-1).mean(-1)
@@ -385,8 +381,8 @@ def test_the_silhouette_corrects_a_torso_leaning_in_depth() -> None:
         held = refine_pose(masks, t, cam, batch, RefineConfig(stab_torso_depth=1.0))
         assert (loose.status == STATUS_REFINED).all()
         assert lean(batch) > 0.03
-        # the outline takes away more than half of the lean (scratch: 39 % of it is left
-        # bent forward, 29 % bent back), the paper's E_stab keeps it (92 % and 95 %)
+        # the outline takes away more than half of the lean (scratch: 27 % of it is left
+        # bent forward, 41 % bent back), the paper's E_stab keeps it (92 % and 95 %)
         assert lean(loose.params) < 0.5 * lean(batch)
         assert lean(held.params) > 0.7 * lean(batch)
 
@@ -454,10 +450,10 @@ def test_the_outline_restores_a_legs_reach_in_depth() -> None:
         d = (j[..., 2] - j[..., :1, 2]) - (g[..., 2] - g[..., :1, 2])
         return float(d[:, list(LEG_JOINTS)].abs().mean())
 
-    loose = refine_pose(masks, t, cam, batch)  # stab_leg_depth 0.1, the default
-    held = refine_pose(masks, t, cam, batch, RefineConfig(stab_leg_depth=1.0))
+    loose = refine_pose(masks, t, cam, batch, RefineConfig(stab_leg_depth=0.1))
+    held = refine_pose(masks, t, cam, batch)  # stab_leg_depth 1, the default (the paper's)
     assert (loose.status == STATUS_REFINED).all()
     assert reach(batch) > 0.1
-    # scratch: 11.2 cm off in the batch pose, 5.8 refined, 9.9 with the paper's E_stab
+    # scratch: 11.2 cm off in the batch pose, 5.8 held loosely, 9.9 held as the paper's
     assert reach(loose.params) < 0.6 * reach(batch)
     assert reach(loose.params) < 0.7 * reach(held.params)

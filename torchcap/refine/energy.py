@@ -169,12 +169,14 @@ def stab_residual(skeleton: Skeleton, inv_scale: torch.Tensor, sqrt_weight: torc
     ankles), which take ``leg_depth`` (``None``: ``relative_depth`` for either).
     A torso that leans towards or away from the camera changes its outline (its
     foreshortened length, the head over the hips), so the torso's can be held
-    more loosely. So can the legs': a leg's outline fixes where its knee and
-    ankle are in the image, and with the bones' lengths that fixes how far each
-    bone reaches in depth, while the batch stage's depth swing of a walking leg
-    is about half the true one (the CMU walk: 0.41-0.50 of it at the knees).
+    more loosely. So can the legs' where the outline is theirs: it fixes where
+    a knee and an ankle are in the image, and with the bones' lengths how far
+    each bone reaches in depth, while the batch stage's depth swing of a walking
+    leg is about half the true one (the CMU walk: 0.41-0.50 of it at the knees).
     The sign of that depth, which the outline cannot tell, stays the batch
-    pose's wherever a bone reaches well out of the image plane.
+    pose's wherever a bone reaches well out of the image plane. Under a skirt
+    the outline is the skirt's, and loosely held legs follow it
+    (docs/conventions.md).
     """
     common = float(depth)
     rel_t = torch.full((NUM_JOINTS,), float(relative_depth), dtype=torch.float64)
