@@ -3,22 +3,22 @@
 Run as ``python tools/bench_fit.py --part refine [--frames 150] [--write]``. Measured in one
 run, each figure beside its baseline:
 
-1. **Synthetic sequences** (``torchcap synth``, 854x480): the three of the batch part and
-   two more variants of the CMU walk (a skirt on the default template, a loose shirt on
-   MakeHuman). Each goes through ``torchcap fit --stages refine`` (the real detector, the
-   chain's silhouettes); the rows compare the batch pose with the refined one: MPJPE
-   root-relative and in camera space, acceleration error, the rendered model's IoU
-   against the ground-truth masks, and the IoU of the silhouettes extracted from the batch
-   pose and again from the refined one, and the IoU of the template at the true pose (the
-   ceiling of a pose-only fit, since the cloth is not in the template). Ablations re-run the
-   refinement on the same inputs: the paper's E_stab (on the joints as they are, depth
-   included), the silhouette beyond the model at half weight, without the robust kernel,
-   the batch stage's DCT term in place of the acceleration term (the earlier default),
-   without any temporal term, E_stab 10x weaker and stronger, E_stab on each joint's depth
-   relative to the root 10x stronger, without the distance rejection, and the exact
-   brute-force matcher. Two oracles start the refinement from the true pose
-   (E_stab then holds the true joints), with the default w_stab and with w_stab 1, to show
-   where the silhouette energy itself leads.
+1. **Synthetic sequences** (``torchcap synth``, 854x480): the three of the batch part, two more
+   variants of the CMU walk (a skirt on the default template, a loose shirt on MakeHuman) and
+   the jumping jack in a skirt (the legs in the image plane under a skirt: where the outline is
+   the skirt's, not the legs'). Each goes through ``torchcap fit --stages refine`` (the real
+   detector, the chain's silhouettes); the rows compare the batch pose with the refined one:
+   MPJPE root-relative and in camera space, acceleration error, the rendered model's IoU against
+   the ground-truth masks, and the IoU of the silhouettes extracted from the batch pose and
+   again from the refined one, and the IoU of the template at the true pose (the ceiling of a
+   pose-only fit, since the cloth is not in the template). Ablations re-run the refinement on
+   the same inputs: the paper's E_stab (on the joints as they are, depth included), the
+   silhouette beyond the model at half weight, without the robust kernel, the batch stage's DCT
+   term in place of the acceleration term (the earlier default), without any temporal term,
+   E_stab 10x weaker and stronger, E_stab on each joint's depth relative to the root 10x
+   stronger, without the distance rejection, and the exact brute-force matcher. Two oracles
+   start the refinement from the true pose (E_stab then holds the true joints), with the default
+   w_stab and with w_stab 1, to show where the silhouette energy itself leads.
 2. **DAVIS dance-twirl** (90 real frames): the IoU against the annotations of the model
    mask and of the full chain's silhouettes, batch beside refined (re-extracted).
 3. **Human3.6M frames**: each frame alone (detections, per-frame pose with the default
@@ -112,7 +112,7 @@ def _scores(template: Any, params: Any, truth: torch.Tensor, camera: Any,
 
 
 def synthetic_cases(frames: int, data: Path) -> list[tuple[str, Path | None, Any]]:
-    """The batch part's three sequences, and two more variants of the CMU walk."""
+    """The batch part's three sequences, two more CMU walk variants, a skirted jumping jack."""
     from bench_fit import synthetic_cases as batch_cases
 
     from torchcap.synth import SynthOptions
@@ -122,7 +122,9 @@ def synthetic_cases(frames: int, data: Path) -> list[tuple[str, Path | None, Any
             ("CMU walk, default template, skirt, yaw 30", None,
              SynthOptions(bvh=bvh, frames=frames, cloth="skirt", seed=7, yaw_deg=30.0)),
             ("CMU walk, MakeHuman, loose shirt, yaw -40", data / "mesh" / "makehuman_hm08",
-             SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=8, yaw_deg=-40.0))]
+             SynthOptions(bvh=bvh, frames=frames, cloth="loose", seed=8, yaw_deg=-40.0)),
+            ("procedural jumping jack, default template, skirt", None,
+             SynthOptions(motion="jumping_jack", frames=frames, cloth="skirt", seed=6))]
 
 
 def _refine_again(template: Any, camera: Any, batch: np.ndarray, masks: np.ndarray,
@@ -326,8 +328,11 @@ def report(syn: list[dict[str, Any]], dv: dict[str, Any] | None, h: dict[str, An
         "BlazePose detections, batch pose, the chain's silhouettes, refinement, silhouettes "
         "extracted again). Errors in mm, acceleration error in mm/frame^2; model IoU: the "
         "rendered template against the ground-truth masks (which include the cloth the "
-        "template lacks). Targets: root-relative <= 45 mm, camera space <= 100 mm, model "
-        "IoU >= 0.93, acceleration error at most 10 % above the batch stage's.",
+        "template lacks). Targets: root-relative <= 45 mm (in a skirt: no worse than the batch "
+        "stage), camera space <= 100 mm, model IoU >= 0.93, acceleration error at most 10 % "
+        "above the batch stage's. The jumping jack in a skirt is not one of the issue's five "
+        "sequences: it shows what a setting costs where a skirt, not the legs, draws the "
+        "outline.",
         "",
         "The root-relative error is split into its part in the image plane (camera x, y) "
         "and its part in depth (camera z), both mean per joint, the root's zero included.",
