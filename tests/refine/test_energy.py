@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch.autograd import gradcheck
 
@@ -95,6 +97,14 @@ def test_distorted_camera_falls_back_to_autograd() -> None:
     assert con_jacobian(sk, t.skinning.inv_rest_transforms, cam, inv) is None
 
 
+def _check_derivatives(fn: Callable[..., torch.Tensor], jac: Callable[..., torch.Tensor],
+                       y: torch.Tensor, args: tuple) -> None:
+    """``jac`` against autograd's Jacobian of ``fn``, and gradcheck of ``fn`` (float64)."""
+    _, auto = block_jacobian(lambda z: fn(z, *args), y, "forward")
+    torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
+    assert gradcheck(lambda z: fn(z, *args), (y[:1, :1].clone().requires_grad_(),))
+
+
 def test_stab_jacobian_and_depth_discount() -> None:
     _, sk, _, y, args, inv = _setup()
     for depth in (1.0, 0.3, 0.0):
@@ -120,9 +130,7 @@ def test_stab_relative_depth_weighs_each_joints_depth_about_the_root() -> None:
     _, sk, _, y, args, inv = _setup()
     for depth, rel in ((1.0, 3.0), (0.4, 0.5), (0.0, 10.0)):
         fn, jac = stab_residual(sk, inv, 2.0, depth=depth, relative_depth=rel)
-        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
-        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
-        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+        _check_derivatives(fn, jac, y, args)
     ref = args[-1]
     d = sk(y * inv).joints - ref
     z = d[..., 2]
@@ -140,9 +148,7 @@ def test_stab_torso_depth_weighs_the_torso_joints_depth_about_the_root() -> None
     _, sk, _, y, args, inv = _setup()
     for depth, rel, torso in ((1.0, 1.0, 0.1), (0.4, 3.0, 0.0), (0.0, 0.5, 2.0)):
         fn, jac = stab_residual(sk, inv, 2.0, depth=depth, relative_depth=rel, torso_depth=torso)
-        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
-        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
-        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+        _check_derivatives(fn, jac, y, args)
     d = sk(y * inv).joints - args[-1]
     rz = d[..., 2] - d[..., :1, 2]
     fn, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, torso_depth=0.1)
@@ -170,9 +176,7 @@ def test_stab_leg_depth_weighs_the_knees_and_ankles_depth_about_the_root() -> No
     for torso, leg in ((0.1, 0.1), (None, 0.0), (2.0, 3.0)):
         fn, jac = stab_residual(sk, inv, 2.0, depth=0.4, relative_depth=0.5, torso_depth=torso,
                                 leg_depth=leg)
-        _, auto = block_jacobian(lambda z, f=fn: f(z, *args), y, "forward")
-        torch.testing.assert_close(jac(y, *args), auto, rtol=1e-10, atol=1e-10)
-        assert gradcheck(lambda z, f=fn: f(z, *args), (y[:1, :1].clone().requires_grad_(),))
+        _check_derivatives(fn, jac, y, args)
     d = sk(y * inv).joints - args[-1]
     rz = d[..., 2] - d[..., :1, 2]
     fn, _ = stab_residual(sk, inv, 1.0, depth=0.4, relative_depth=3.0, torso_depth=0.2,

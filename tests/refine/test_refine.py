@@ -37,9 +37,13 @@ def scene() -> tuple[Template, Camera, torch.Tensor, np.ndarray]:
     truth[:, 4] = 0.3 + 0.02 * f  # turning slowly
     truth[:, 6 + 14] = -0.6 + 0.05 * f  # an arm moving
     truth = t.skeleton.double().clamp(truth)
-    r = ModelRenderer(t, cam, truth, normals=False)
-    masks = np.stack([r.view(i).mask() for i in range(N)])
-    return t, cam, truth, masks
+    return t, cam, truth, _render(t, cam, truth)
+
+
+def _render(t: Template, cam: Camera, params: torch.Tensor) -> np.ndarray:
+    """The template's masks ``(N, H, W)`` at the poses ``params (N, 33)``."""
+    r = ModelRenderer(t, cam, params, normals=False)
+    return np.stack([r.view(i).mask() for i in range(len(r))])
 
 
 def _batch(truth: torch.Tensor) -> torch.Tensor:
@@ -56,9 +60,7 @@ def _joint_error(t: Template, a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def _iou(t: Template, cam: Camera, params: torch.Tensor, masks: np.ndarray) -> float:
-    r = ModelRenderer(t, cam, params, normals=False)
-    ours = np.stack([r.view(i).mask() for i in range(len(masks))])
-    return float(silhouette_iou(ours, masks).mean())
+    return float(silhouette_iou(_render(t, cam, params), masks).mean())
 
 
 def test_refinement_moves_the_model_onto_the_silhouettes(scene: tuple) -> None:
@@ -175,14 +177,12 @@ def test_border_silhouette_does_not_pull_the_model(scene: tuple) -> None:
     # are too coarse for the normal gate, and the drift from the true pose alone (11-19 mm
     # over gates of 15-45 degrees) hides what the border does
     cam = Camera.from_fov(400, 300, 55.0)
-    r = ModelRenderer(t, cam, truth, normals=False)
-    whole = np.stack([r.view(i).mask() for i in range(N)])
+    whole = _render(t, cam, truth)
     # from the true pose, exact silhouettes leave under a pixel of error (about 5 mm here)
     baseline = _joint_error(t, refine_pose(whole, t, cam, truth).params, truth)
     cut = truth.clone()
     cut[:, 0] -= 1.55  # the body is cut by the left image border
-    r = ModelRenderer(t, cam, cut, normals=False)
-    masks = np.stack([r.view(i).mask() for i in range(N)])
+    masks = _render(t, cam, cut)
     assert masks[:, :, 0].any()  # the silhouettes touch the border
     res = refine_pose(masks, t, cam, cut)
     assert (res.status == STATUS_REFINED).all()
@@ -366,8 +366,7 @@ def test_the_silhouette_corrects_a_torso_leaning_in_depth() -> None:
     truth[:, 4] = 0.2
     sk = t.skeleton.double()
     truth = sk.clamp(truth)
-    r = ModelRenderer(t, cam, truth, normals=False)
-    masks = np.stack([r.view(i).mask() for i in range(len(truth))])
+    masks = _render(t, cam, truth)
 
     def lean(p: torch.Tensor) -> float:  # the torso joints' depth about the root, against truth
         j, g = sk(p).joints, sk(truth).joints
@@ -399,8 +398,7 @@ def test_a_silhouette_that_fills_the_gaps_beside_the_arms_does_not_pull_the_mode
     truth[:, 13] = truth[:, 18] = np.radians(-78.0)  # both arms nearly down by the sides
     sk = t.skeleton.double()
     truth = sk.clamp(truth)
-    r = ModelRenderer(t, cam, truth, normals=False)
-    exact = np.stack([r.view(i).mask() for i in range(len(truth))])
+    exact = _render(t, cam, truth)
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
     closed = np.stack([cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_CLOSE, disk).astype(bool)
                        for m in exact])
@@ -440,8 +438,7 @@ def test_the_outline_restores_a_legs_reach_in_depth() -> None:
     truth[:, 28] = -0.4 * torch.sin(phase) - 0.1  # right_hip_flex
     truth[:, 26], truth[:, 31] = 0.4, 0.2  # the knees bent
     truth = sk.clamp(truth)
-    r = ModelRenderer(t, cam, truth, normals=False)
-    masks = np.stack([r.view(i).mask() for i in range(len(truth))])
+    masks = _render(t, cam, truth)
     batch = truth.clone()
     batch[:, [23, 28]] *= 0.5
 
