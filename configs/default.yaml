@@ -69,7 +69,7 @@ refine:                    # silhouette pose refinement (stage 5, --stages ...,r
   stab_depth: 0.4          # E_stab weight of a whole-body depth shift (1 = the paper's E_stab)
   stab_relative_depth: 1.0 # E_stab weight of each limb's and hip's depth relative to the root (1 = the paper's)
   stab_torso_depth: 0.1    # ... and of the spine's, neck's, head's and shoulders' (1 = the paper's): the outline shows a torso's lean
-  stab_leg_depth: 1.0      # ... and of the knees' and ankles' (1 = the paper's; 0.1 restores a walking leg's depth swing, but not under a skirt)
+  stab_leg_depth: 1.0      # ... times stab_relative_depth on the knees and ankles (1: as the other limbs; 0.1 restores a walking leg's depth swing, but not under a skirt)
   wd: 0.0                  # weight of the DCT null-space penalty inside the pose windows (off: it flattens true motion)
   w_accel: 30.0            # weight of each parameter's acceleration (Lambda s per frame^2), inside the pose windows
   huber_px: 3.0            # Huber threshold of E_con, reference pixels of point-to-line distance

@@ -454,3 +454,22 @@ def test_the_outline_restores_a_legs_reach_in_depth() -> None:
     # scratch: 11.2 cm off in the batch pose, 5.8 held loosely, 9.9 held as the paper's
     assert reach(loose.params) < 0.6 * reach(batch)
     assert reach(loose.params) < 0.7 * reach(held.params)
+
+
+def test_stab_leg_depth_is_a_factor_on_the_limbs_weight(scene: tuple,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """``stab_relative_depth`` reaches the knees and ankles too, times ``stab_leg_depth``."""
+    import torchcap.refine.refine as module
+
+    t, cam, truth, masks = scene
+    seen: list[dict] = []
+    real = module.stab_residual
+
+    def spy(*args: object, **kwargs: object) -> object:
+        seen.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "stab_residual", spy)
+    refine_pose(masks[:4], t, cam, truth[:4],
+                RefineConfig(stab_relative_depth=4.0, stab_leg_depth=0.25, icp_iterations=1))
+    assert seen and all(k["relative_depth"] == 4.0 and k["leg_depth"] == 1.0 for k in seen)

@@ -361,7 +361,8 @@ class _Solver:
         stab, stab_jac = stab_residual(sk, inv, stab_w, depth=cfg.stab_depth,
                                         relative_depth=cfg.stab_relative_depth,
                                         torso_depth=cfg.stab_torso_depth,
-                                        leg_depth=cfg.stab_leg_depth)
+                                        # a factor on the limbs' weight: it reaches the legs too
+                                        leg_depth=cfg.stab_relative_depth * cfg.stab_leg_depth)
         rows = torch.arange(r * NUM_PARAMS).reshape(r, NUM_PARAMS)
         linear: list[SubspaceResidual | SparseLinearResidual] = [
             *dct_penalty(r, self.pcfg.dct_k, cfg.wd, NUM_PARAMS),
